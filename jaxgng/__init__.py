@@ -1,0 +1,31 @@
+"""jaxgng: Fast MS-DBL-GNG topological maps of point clouds in JAX.
+
+The core (this namespace) imports without Open3D; registration and I/O load it on first use.
+"""
+
+from jaxgng.config import GNGConfig
+from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
+from jaxgng.learning import Accumulators, grow, growth_count, learn, update
+from jaxgng.nearest import nearest_distances, quantization_error
+from jaxgng.state import GNGState, export_graph, select
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Accumulators",
+    "FitInfo",
+    "GNGConfig",
+    "GNGState",
+    "export_graph",
+    "fit",
+    "fit_batch",
+    "grow",
+    "growth_count",
+    "learn",
+    "nearest_distances",
+    "pad_clouds",
+    "prepare_points",
+    "quantization_error",
+    "select",
+    "update",
+]

@@ -1,0 +1,131 @@
+"""Distributed initialisation (Alg. 1, eqs. 6-13) with fixed shapes and masks."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from jaxgng.config import GNGConfig
+from jaxgng.state import GNGState, empty_state
+
+
+def smallest_k_mask(dist: jax.Array, k: jax.Array) -> jax.Array:
+    """bool[D]: exactly the ``k`` smallest of ``dist``, ties taken in index order.
+
+    Args:
+      dist: f32[D] non-negative distances, ``+inf`` where a point must not be taken.
+      k: i32[], ``0 <= k <=`` the number of finite entries.
+
+    The threshold is found by bisection on the value, stopping as soon as exactly ``k`` values
+    lie at or below it (15-25 counting passes for a million distinct values): on XLA:CPU that is
+    ten times cheaper than sorting. Only values tied across the threshold need the running
+    count that takes the first of them.
+    """
+    k = jnp.asarray(k, jnp.int32)
+
+    def count(v):
+        return jnp.sum(dist <= v, dtype=jnp.int32)
+
+    # Invariant: count(lo) < k <= count(hi) = n_hi.
+    def unresolved(bounds):
+        lo, hi, n_hi = bounds
+        mid = 0.5 * (lo + hi)
+        return (n_hi != k) & (mid > lo) & (mid < hi)
+
+    def halve(bounds):
+        lo, hi, n_hi = bounds
+        mid = 0.5 * (lo + hi)
+        n = count(mid)
+        enough = n >= k
+        return jnp.where(enough, lo, mid), jnp.where(enough, mid, hi), jnp.where(enough, n, n_hi)
+
+    top = jnp.max(jnp.where(jnp.isfinite(dist), dist, -1.0))
+    start = (jnp.float32(-1.0), top, count(top))
+    _, threshold, n_hi = lax.while_loop(unresolved, halve, start)
+
+    def with_ties(_):
+        below = dist < threshold
+        tied = dist == threshold
+        room = k - jnp.sum(below, dtype=jnp.int32)
+        return below | (tied & (jnp.cumsum(tied, dtype=jnp.int32) <= room))
+
+    mask = lax.cond(n_hi == k, lambda _: dist <= threshold, with_ties, None)
+    return mask & (k > 0)
+
+
+def _mix32(x: jax.Array) -> jax.Array:
+    """A bijective 32-bit integer hash (lowbias32): cheap per-point tickets from one random word."""
+    x = x ^ (x >> 16)
+    x = x * np.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * np.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConfig):
+    """Place ``n_starts`` pairs of nodes spread over the cloud and split it into regions.
+
+    For each start t (eqs. 7-13): pick a random point of the "far end" of the remaining data,
+    i.e. among the ``B`` remaining points farthest from the previous start (the paper keeps the
+    data sorted by distance to the previous start and draws from its last batch); pair it with
+    the point of rank ``cfg.neighbour_rank`` in distance (rank 0 is the start itself, so rank 2
+    is the paper's "third closest"), join them by an edge, and take the ``B = n_valid // eta``
+    nearest remaining points as region t. The first start is drawn from the whole cloud: before
+    any sorting, the paper's "last batch" is whatever the input order puts last (the bottom rows
+    of a depth image), which should not matter to the user.
+
+    Args:
+      points: f32[D, F].
+      valid: bool[D] which rows are points (False rows are padding and never used).
+      key: the random key of the initialisation.
+      cfg: static config.
+
+    Returns:
+      state: the initial network, ``2 * n_starts`` nodes.
+      labels: i32[D] the region of each point, ``n_starts`` for the points in none (padding
+        and the ``n_valid % n_starts`` left over).
+      per_region: i32[] ``B``, the number of points in each region.
+    """
+    n_points, n_features = points.shape
+    eta = cfg.n_starts
+    index = jnp.arange(n_points, dtype=jnp.uint32)
+    planes = [points[:, k] for k in range(3)]  # one array per coordinate: faster on XLA:CPU
+    per_region = jnp.sum(valid, dtype=jnp.int32) // eta
+    state = empty_state(cfg.max_nodes, n_features)
+
+    def start(t, carry):
+        weights, edges, labels, remaining, candidates = carry
+        # A uniform pick among the candidates: the largest hashed ticket, the hash seeded by one
+        # random word per start (threefry for every point would cost more than the bisections).
+        salt = jax.random.bits(jax.random.fold_in(key, t), (), jnp.uint32)
+        ticket = _mix32(index ^ salt)
+        first = jnp.argmax(jnp.where(candidates, ticket, 0))
+        dist = sum((plane - plane[first]) ** 2 for plane in planes)
+        # The start is rank 0; drop it and the next ranks below neighbour_rank.
+        dist = jnp.where(remaining, dist, jnp.inf)
+        masked = dist.at[first].set(jnp.inf)
+        for _ in range(cfg.neighbour_rank - 1):
+            masked = masked.at[jnp.argmin(masked)].set(jnp.inf)
+        second = jnp.argmin(masked)
+
+        region = smallest_k_mask(dist, per_region)
+        labels = jnp.where(region, t, labels)
+        remaining = remaining & ~region
+        n_left = jnp.sum(remaining, dtype=jnp.int32)
+        near_rest = smallest_k_mask(jnp.where(remaining, dist, jnp.inf), n_left - per_region)
+        candidates = remaining & ~near_rest
+
+        weights = weights.at[2 * t].set(points[first]).at[2 * t + 1].set(points[second])
+        edges = edges.at[2 * t, 2 * t + 1].set(True).at[2 * t + 1, 2 * t].set(True)
+        return weights, edges, labels, remaining, candidates
+
+    labels = jnp.full((n_points,), eta, jnp.int32)
+    carry = (state.weights, state.edges, labels, valid, valid)
+    weights, edges, labels, _, _ = lax.fori_loop(0, eta, start, carry)
+    active = jnp.arange(cfg.max_nodes) < 2 * eta
+    state = GNGState(
+        weights=weights, error=state.error, active=active, edges=edges, fresh=state.fresh
+    )
+    return state, labels, per_region

@@ -1,0 +1,231 @@
+"""Batch learning (Alg. 3), network update (Alg. 4) and growth (Alg. 5): pure, unbatched functions.
+
+Each takes one network; callers ``jax.vmap`` them for several cameras. Nothing here raises
+under jit: a full network stops growing and says so through its node count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxgng.config import GNGConfig
+from jaxgng.nearest import two_nearest
+from jaxgng.state import GNGState
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Accumulators:
+    """The temporary variables of one mini-batch (section 3.3).
+
+    Attributes:
+      delta_winner: f32[M, F] Delta W1 (eq. 20): alpha * sum over the points a node won of (x - w).
+      delta_neighbour: f32[M, F] Delta W2 (eq. 21): beta * sum over the points won by a node's
+        neighbours of (x - w).
+      count_winner: f32[M] A1 (eq. 22): points won.
+      count_neighbour: f32[M] A2 (eq. 23): points won by neighbours.
+      error: f32[M] the error added to E (eq. 19): alpha * sum of sqrt(d^2 + error_eps).
+      pair_edges: bool[M, M] c-hat (eq. 24): True where some point had this first/second winner
+        pair; not symmetrised (``update`` does it).
+    """
+
+    delta_winner: jax.Array
+    delta_neighbour: jax.Array
+    count_winner: jax.Array
+    count_neighbour: jax.Array
+    error: jax.Array
+    pair_edges: jax.Array
+
+
+def learn(state: GNGState, batch: jax.Array, valid: jax.Array, cfg: GNGConfig) -> Accumulators:
+    """Learn one mini-batch (eqs. 16-24) without touching the network.
+
+    Winners are found by position only (the first three features), as DT-GNG does; colour, if
+    present, moves with the same deltas. The batch is processed in chunks of ``cfg.chunk_size``
+    points so that at most ``chunk_size * M`` distances exist at once. Everything the paper
+    writes as products with one-hot or adjacency matrices reduces to per-node sums of the
+    points each node won (``sum_x``, ``n_won``): the neighbour terms are then
+    ``edges @ sum_x`` and ``edges @ n_won``, an [M, M] x [M, F] product instead of a
+    [lambda, M] one.
+
+    Args:
+      state: the network.
+      batch: f32[N, F] the mini-batch.
+      valid: bool[N] which rows of ``batch`` are points.
+      cfg: static config.
+
+    Returns:
+      The accumulators of this mini-batch.
+    """
+    n_rows, n_features = batch.shape
+    m = state.capacity
+    chunk = min(cfg.chunk_size, n_rows)
+    n_chunks = -(-n_rows // chunk)
+    pad = n_chunks * chunk - n_rows
+    batch = jnp.pad(batch, ((0, pad), (0, 0)))
+    valid = jnp.pad(valid, (0, pad))
+    nodes_xyz = state.weights[:, :3]
+
+    def step(carry, xs):
+        sum_x, n_won, error, pairs = carry
+        points, ok = xs
+        s1, s2, d1 = two_nearest(points[:, :3], nodes_xyz, state.active)
+        s1 = jnp.where(ok, s1, m)  # out of range: dropped by the scatters below
+        s2 = jnp.where(ok, s2, m)
+        sum_x = sum_x.at[s1].add(points, mode="drop")
+        n_won = n_won.at[s1].add(1.0, mode="drop")
+        error = error.at[s1].add(jnp.sqrt(d1 + cfg.error_eps), mode="drop")
+        pairs = pairs.at[s1, s2].set(True, mode="drop")
+        return (sum_x, n_won, error, pairs), None
+
+    init = (
+        jnp.zeros((m, n_features), jnp.float32),
+        jnp.zeros((m,), jnp.float32),
+        jnp.zeros((m,), jnp.float32),
+        jnp.zeros((m, m), bool),
+    )
+    xs = (batch.reshape(n_chunks, chunk, n_features), valid.reshape(n_chunks, chunk))
+    (sum_x, n_won, error, pairs), _ = lax.scan(step, init, xs)
+
+    weights = state.weights
+    adjacency = state.edges.astype(jnp.float32)
+    near_sum = adjacency @ sum_x  # sum of the points won by each node's neighbours
+    near_count = adjacency @ n_won
+    return Accumulators(
+        delta_winner=cfg.alpha * (sum_x - n_won[:, None] * weights),
+        delta_neighbour=cfg.beta * (near_sum - near_count[:, None] * weights),
+        count_winner=n_won,
+        count_neighbour=near_count,
+        error=cfg.alpha * error,
+        pair_edges=pairs,
+    )
+
+
+def _without(state: GNGState, keep: jax.Array) -> GNGState:
+    """Delete the nodes where ``keep`` is False, and their edges; free slots are zeroed.
+
+    A deletion that would leave fewer than two nodes is skipped: on a degenerate cloud (all
+    points equal, so one node wins everything) the map keeps its last pair instead of vanishing.
+    """
+    active = state.active & keep
+    active = jnp.where(jnp.sum(active) >= 2, active, state.active)
+    return dataclasses.replace(
+        state,
+        weights=jnp.where(active[:, None], state.weights, 0.0),
+        error=jnp.where(active, state.error, 0.0),
+        active=active,
+        edges=state.edges & active[:, None] & active[None, :],
+        fresh=state.fresh & active,
+    )
+
+
+def _without_isolated(state: GNGState) -> GNGState:
+    return _without(state, jnp.any(state.edges, axis=1))
+
+
+def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -> GNGState:
+    """Apply one mini-batch's accumulators (eqs. 25-29).
+
+    Moves every node by its averaged winner and neighbour deltas, replaces the edges by the
+    batch's first/second-winner pairs, deletes isolated nodes, discounts all errors by delta, and
+    with probability ``prune_probability`` deletes every node that won no point (except nodes
+    inserted by the growth just before, see ``GNGState.fresh``). A deletion can leave a
+    neighbour without edges; such nodes are deleted too, so that the network never holds an
+    isolated node (the paper does not say; Alg. 4 deletes isolated nodes before the inactive
+    ones).
+
+    Args:
+      state: the network the accumulators were learned on.
+      acc: from ``learn``.
+      key: decides whether inactive nodes are deleted in this update.
+      cfg: static config.
+    """
+    m = state.capacity
+    weights = (
+        state.weights
+        + acc.delta_winner / (acc.count_winner + cfg.eps)[:, None]
+        + acc.delta_neighbour / (acc.count_neighbour + cfg.eps)[:, None]
+    )
+    pairs = acc.pair_edges | acc.pair_edges.T
+    pairs = pairs & ~jnp.eye(m, dtype=bool)
+    state = dataclasses.replace(
+        state,
+        weights=weights,
+        error=state.error + acc.error,
+        edges=pairs & state.active[:, None] & state.active[None, :],
+    )
+    state = _without_isolated(state)
+    state = dataclasses.replace(state, error=state.error * cfg.delta)
+    prune = jax.random.uniform(key) < cfg.prune_probability
+    keep = (acc.count_winner > 0) | state.fresh | ~prune
+    state = _without_isolated(_without(state, keep))
+    return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh))
+
+
+def growth_count(state: GNGState, cfg: GNGConfig) -> jax.Array:
+    """i32[]: g of eq. 30, the number of active nodes whose error exceeds the percentile.
+
+    The percentile is numpy's default (linear interpolation) over the active nodes only.
+    """
+    m_active = jnp.sum(state.active, dtype=jnp.int32)
+    ordered = jnp.sort(jnp.where(state.active, state.error, jnp.inf))
+    rank = (cfg.growth_percentile / 100.0) * jnp.maximum(m_active - 1, 0).astype(jnp.float32)
+    below = jnp.floor(rank).astype(jnp.int32)
+    above = jnp.minimum(below + 1, jnp.maximum(m_active - 1, 0))
+    low, high = ordered[below], ordered[above]
+    threshold = low + (high - low) * (rank - below.astype(jnp.float32))
+    return jnp.sum(state.active & (state.error > threshold), dtype=jnp.int32)
+
+
+def grow(state: GNGState, cfg: GNGConfig) -> GNGState:
+    """Insert ``growth_count`` nodes, one at a time, while the network has room (eqs. 30-35).
+
+    Each new node goes halfway (all features) between the node of highest error and its
+    neighbour of highest error; their edge is replaced by two edges through the new node; the
+    two errors are multiplied by rho and the new node gets their mean (after the reduction,
+    as eq. 35 is written). Only nodes with at least one edge can be the highest-error node, so
+    every insertion has a neighbour to split towards. New nodes are marked ``fresh``.
+    """
+    m = state.capacity
+    wanted = growth_count(state, cfg)
+    n_inserts = jnp.minimum(wanted, m - jnp.sum(state.active, dtype=jnp.int32))
+
+    def insert(_, carry):
+        # Scalar-conditional writes instead of a select over whole arrays: an [M, M] copy per
+        # insertion would cost more than everything else in growth.
+        state, has_edge = carry
+        candidates = state.active & has_edge
+        ok = jnp.any(candidates)
+        q1 = jnp.argmax(jnp.where(candidates, state.error, -jnp.inf))
+        q2 = jnp.argmax(jnp.where(state.edges[q1], state.error, -jnp.inf))
+        q3 = jnp.argmin(state.active)  # first free slot
+        e1 = jnp.where(ok, state.error[q1] * cfg.rho, state.error[q1])
+        e2 = jnp.where(ok, state.error[q2] * cfg.rho, state.error[q2])
+        # One scatter of six entries, all computed from the old values: XLA then updates the
+        # [M, M] matrix in place instead of copying it per insertion.
+        rows = jnp.stack([q1, q2, q1, q3, q2, q3])
+        cols = jnp.stack([q2, q1, q3, q1, q3, q2])
+        old = state.edges[rows, cols]
+        new = jnp.where(jnp.arange(6) < 2, old & ~ok, old | ok)
+        edges = state.edges.at[rows, cols].set(new)
+        middle = 0.5 * (state.weights[q1] + state.weights[q2])
+        state = GNGState(
+            weights=state.weights.at[q3].set(jnp.where(ok, middle, state.weights[q3])),
+            error=state.error.at[q1]
+            .set(e1)
+            .at[q2]
+            .set(e2)
+            .at[q3]
+            .set(jnp.where(ok, 0.5 * (e1 + e2), state.error[q3])),
+            active=state.active.at[q3].set(ok | state.active[q3]),
+            edges=edges,
+            fresh=state.fresh.at[q3].set(ok | state.fresh[q3]),
+        )
+        return state, has_edge.at[q3].set(ok | has_edge[q3])
+
+    state, _ = lax.fori_loop(0, n_inserts, insert, (state, jnp.any(state.edges, axis=1)))
+    return state

@@ -1,0 +1,403 @@
+"""Fast MS-DBL-GNG core: each step against a numpy reference, invariants, seeds, jit, vmap."""
+
+import dataclasses
+import functools
+import warnings
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from reference import grow_reference, learn_reference, update_reference
+
+import jaxgng
+from jaxgng.batches import phase_batch, phase_groups, shuffle_regions
+from jaxgng.initialise import initialise, smallest_k_mask
+from jaxgng.learning import grow, growth_count, learn, update
+
+SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
+
+
+def random_state(seed, m=32, n_active=20, f=6):
+    rng = np.random.default_rng(seed)
+    active = np.zeros(m, bool)
+    active[rng.choice(m, n_active, replace=False)] = True
+    weights = np.where(active[:, None], rng.uniform(0, 1, (m, f)), 0).astype(np.float32)
+    upper = np.triu(rng.uniform(size=(m, m)) < 0.15, 1)
+    edges = (upper | upper.T) & active[:, None] & active[None, :]
+    error = np.where(active, rng.uniform(0, 2, m), 0).astype(np.float32)
+    fresh = active & (rng.uniform(size=m) < 0.2)
+    state = jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.asarray(error),
+        active=jnp.asarray(active),
+        edges=jnp.asarray(edges),
+        fresh=jnp.asarray(fresh),
+    )
+    batch = rng.uniform(0, 1, (300, f)).astype(np.float32)
+    valid = rng.uniform(size=300) < 0.9
+    return state, batch, valid
+
+
+def check_invariants(state):
+    edges, active = np.asarray(state.edges), np.asarray(state.active)
+    assert np.array_equal(edges, edges.T), "edges not symmetric"
+    assert not edges.diagonal().any(), "self loop"
+    assert not edges[~active].any(), "edge touches a free slot"
+    assert active.sum() <= active.shape[-1]
+    assert np.isfinite(np.asarray(state.weights)).all()
+    assert np.isfinite(np.asarray(state.error)).all()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_learn_matches_reference(seed):
+    state, batch, valid = random_state(seed)
+    cfg = dataclasses.replace(SMALL, max_nodes=32, chunk_size=64)
+    got = jax.jit(learn, static_argnames="cfg")(state, batch, valid, cfg=cfg)
+    want = learn_reference(
+        np.asarray(state.weights),
+        np.asarray(state.active),
+        np.asarray(state.edges),
+        batch,
+        valid,
+        cfg,
+    )
+    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
+        np.testing.assert_allclose(
+            getattr(got, name), want[name], rtol=2e-5, atol=2e-5, err_msg=name
+        )
+    np.testing.assert_array_equal(got.pair_edges, want["pair_edges"])
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("prune", [False, True])
+def test_update_matches_reference(seed, prune):
+    state, batch, valid = random_state(seed)
+    cfg = dataclasses.replace(SMALL, max_nodes=32, prune_probability=1.0 if prune else 0.0)
+    acc = learn(state, batch, valid, cfg)
+    got = jax.jit(update, static_argnames="cfg")(state, acc, jax.random.key(seed), cfg=cfg)
+    acc_np = {k: np.asarray(v, np.float64) for k, v in dataclasses.asdict(acc).items()}
+    acc_np["pair_edges"] = np.asarray(acc.pair_edges)
+    w, e, active, c = update_reference(
+        *(
+            np.asarray(x)
+            for x in (state.weights, state.error, state.active, state.edges, state.fresh)
+        ),
+        acc_np,
+        prune,
+        cfg,
+    )
+    np.testing.assert_array_equal(got.active, active)
+    np.testing.assert_array_equal(got.edges, c)
+    np.testing.assert_allclose(got.weights, w, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got.error, e, rtol=1e-5, atol=1e-6)
+    assert not np.asarray(got.fresh).any()
+    check_invariants(got)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_grow_matches_reference(seed):
+    state, _, _ = random_state(seed, m=48, n_active=30)
+    # growth needs every candidate to have an edge somewhere; give isolated nodes one
+    edges = np.asarray(state.edges).copy()
+    act = np.flatnonzero(np.asarray(state.active))
+    for a, b in zip(act[:-1], act[1:]):
+        if not edges[a].any():
+            edges[a, b] = edges[b, a] = True
+    state = dataclasses.replace(state, edges=jnp.asarray(edges), fresh=jnp.zeros_like(state.fresh))
+    cfg = dataclasses.replace(SMALL, max_nodes=48)
+    got = jax.jit(grow, static_argnames="cfg")(state, cfg=cfg)
+    w, e, active, c, fresh = grow_reference(
+        *(np.asarray(x) for x in (state.weights, state.error, state.active, state.edges)), cfg
+    )
+    assert int(growth_count(state, cfg)) == int(
+        np.sum(np.asarray(state.error)[act] > np.percentile(np.asarray(state.error)[act], 85))
+    )
+    np.testing.assert_array_equal(got.active, active)
+    np.testing.assert_array_equal(got.edges, c)
+    np.testing.assert_array_equal(got.fresh, fresh)
+    np.testing.assert_allclose(got.weights, w, rtol=1e-6)
+    np.testing.assert_allclose(got.error, e, rtol=1e-6)
+    check_invariants(got)
+
+
+def test_grow_stops_at_capacity():
+    state, _, _ = random_state(0, m=24, n_active=22)
+    edges = np.asarray(state.edges) | np.eye(24, k=1, dtype=bool) | np.eye(24, k=-1, dtype=bool)
+    act = np.asarray(state.active)
+    state = dataclasses.replace(
+        state,
+        edges=jnp.asarray(edges & act[:, None] & act[None, :]),
+        error=jnp.where(state.active, jnp.linspace(0, 1, 24), 0.0),
+    )
+    cfg = dataclasses.replace(SMALL, max_nodes=24, growth_percentile=10.0)
+    got = grow(state, cfg)
+    assert int(got.n_active()) == 24
+    check_invariants(got)
+
+
+def test_smallest_k_mask_exact_with_ties():
+    rng = np.random.default_rng(0)
+    dist = rng.integers(0, 20, 1000).astype(np.float32)  # many ties
+    dist[rng.uniform(size=1000) < 0.1] = np.inf
+    for k in (0, 1, 7, 50, 333, int(np.isfinite(dist).sum())):
+        got = np.asarray(smallest_k_mask(jnp.asarray(dist), k))
+        want = np.zeros(1000, bool)
+        want[np.argsort(dist, kind="stable")[:k]] = True
+        np.testing.assert_array_equal(got, want, err_msg=f"k={k}")
+
+
+def test_initialise_regions_and_pairs():
+    rng = np.random.default_rng(1)
+    points = rng.uniform(0, 1, (2003, 3)).astype(np.float32)
+    cfg = SMALL
+    state, labels, per_region = initialise(
+        jnp.asarray(points), jnp.ones(2003, bool), jax.random.key(0), cfg
+    )
+    labels = np.asarray(labels)
+    assert int(per_region) == 2003 // cfg.n_starts
+    counts = np.bincount(labels, minlength=cfg.n_starts + 1)
+    np.testing.assert_array_equal(counts[:-1], 2003 // cfg.n_starts)
+    w = np.asarray(state.weights)
+    assert int(state.n_active()) == 2 * cfg.n_starts
+    for t in range(cfg.n_starts):
+        start, partner = w[2 * t], w[2 * t + 1]
+        own = points[labels == t]
+        d_own = np.linalg.norm(own - start, axis=1)
+        # the region is the nearest points of those left when start t was placed
+        left = points[labels >= t]
+        d_left = np.sort(np.linalg.norm(left - start, axis=1))
+        np.testing.assert_allclose(np.sort(d_own), d_left[: len(own)], rtol=1e-6)
+        # its partner is the point of rank 2 (the paper's third closest)
+        np.testing.assert_allclose(np.linalg.norm(partner - start), d_left[2], rtol=1e-5)
+        assert bool(state.edges[2 * t, 2 * t + 1])
+
+
+def test_phase_batches_are_disjoint_and_balanced():
+    rng = np.random.default_rng(2)
+    points = rng.uniform(0, 1, (4099, 3)).astype(np.float32)
+    cfg = SMALL
+    _, labels, per_region = initialise(
+        jnp.asarray(points), jnp.ones(4099, bool), jax.random.key(0), cfg
+    )
+    index = jnp.arange(4099, dtype=jnp.float32)
+    tagged = jnp.concatenate([jnp.asarray(points), index[:, None]], axis=1)
+    order = shuffle_regions(labels, jax.random.key(1))
+    seen = []
+    group = int(per_region) // cfg.group_count
+    for phase in range(1, cfg.n_phases + 1):
+        batch, valid = phase_batch(tagged, order, per_region, phase, cfg)
+        ids = np.asarray(batch[:, 3])[np.asarray(valid)].astype(int)
+        assert len(ids) == cfg.n_starts * group * phase_groups(phase, cfg)[1]
+        # balanced: the same number of points from every region
+        counts = np.bincount(np.asarray(labels)[ids], minlength=cfg.n_starts)
+        assert (counts == counts[0]).all()
+        seen.append(ids)
+    everything = np.concatenate(seen)
+    assert len(np.unique(everything)) == len(everything), "phases overlap"
+    assert everything.max() < 4099
+
+
+def test_phase_reading_never_passes_the_data():
+    cfg = jaxgng.GNGConfig()
+    spans = [phase_groups(phase, cfg) for phase in range(1, 7)]
+    assert spans == [(0, 1), (2, 2), (4, 4), (8, 8), (16, 16), (32, 32)]
+    assert max(first + count for first, count in spans) == cfg.group_count
+
+
+def cloud(seed=0, n=3000, colour=True):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-1, 1, (n, 2))
+    xyz = np.c_[a, 0.2 * np.sin(2 * a[:, 0])]
+    rgb = (xyz - xyz.min(0)) / np.ptp(xyz, 0)
+    return np.c_[xyz, rgb].astype(np.float32) if colour else xyz.astype(np.float32)
+
+
+def test_fit_small_cloud_invariants_and_coverage():
+    points = cloud()
+    state, info = jaxgng.fit(points, seed=0, config=SMALL, return_info=True)
+    check_invariants(state)
+    nodes, edges = jaxgng.export_graph(state)
+    assert nodes.shape[1] == 6 and len(nodes) == int(info.nodes)
+    assert len(nodes) >= 0.9 * SMALL.max_nodes
+    assert edges.min() >= 0 and edges.max() < len(nodes) and (edges[:, 0] < edges[:, 1]).all()
+    # 64 nodes over a 2 x 2 sheet: spacing about 0.25, so points are well within that
+    assert jaxgng.quantization_error(points, nodes) < 0.12
+    # colours are learned through the same deltas: nodes carry colours of nearby points
+    assert np.all((nodes[:, 3:] > -0.05) & (nodes[:, 3:] < 1.05))
+
+
+def test_same_seed_same_map_and_different_seed_differs():
+    points = cloud(1)
+    a = jaxgng.fit(points, seed=3, config=SMALL)
+    b = jaxgng.fit(points, seed=3, config=SMALL)
+    c = jaxgng.fit(points, seed=4, config=SMALL)
+    for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+    assert not np.array_equal(np.asarray(a.weights), np.asarray(c.weights))
+    k = jaxgng.fit(points, key=jax.random.key(3), config=SMALL)
+    np.testing.assert_array_equal(k.weights, a.weights)
+
+
+def test_second_fit_of_same_size_compiles_nothing():
+    points = cloud(2, n=3100)
+    jaxgng.fit(points, seed=0, config=SMALL)
+    compiled = []
+    with jax.log_compiles(True):
+        import logging
+
+        handler = logging.Handler()
+        handler.emit = lambda record: compiled.append(record.getMessage())
+        logger = logging.getLogger("jax._src.dispatch")
+        logger.addHandler(handler)
+        try:
+            jaxgng.fit(cloud(3, n=3100), seed=1, config=SMALL)
+        finally:
+            logger.removeHandler(handler)
+    assert not [m for m in compiled if "Compiling" in m or "Finished XLA compilation" in m], (
+        compiled
+    )
+
+
+def test_phase_traces_once():
+    from jaxgng import fitting as fit_module
+
+    traced = chex.assert_max_traces(fit_module._phase, n=SMALL.n_phases)
+    jitted = jax.jit(traced, static_argnames=("phase", "cfg"))
+    points = jnp.asarray(cloud(4, n=2900))
+    state, labels, per_region = fit_module._start_jit(
+        points, jnp.ones(2900, bool), jax.random.key(0), cfg=SMALL
+    )
+    order = fit_module._shuffle_jit(labels, jax.random.key(0), 1)
+    for _ in range(2):
+        for phase in range(1, SMALL.n_phases + 1):
+            state = jitted(
+                state, points, order, per_region, jax.random.key(0), 1, phase=phase, cfg=SMALL
+            )
+    chex.clear_trace_counter()
+
+
+def test_fit_batch_equals_fitting_each_cloud_alone():
+    clouds = [cloud(5, n=3000), cloud(6, n=3600), cloud(7, n=3300)]
+    padded, valid = jaxgng.pad_clouds(clouds)
+    batch = jaxgng.fit_batch(padded, valid, seeds=[10, 11, 12], config=SMALL)
+    for c, points in enumerate(clouds):
+        alone = jaxgng.fit(points, seed=10 + c, config=SMALL)
+        mine = jaxgng.select(batch, c)
+        check_invariants(mine)
+        if np.array_equal(np.asarray(mine.weights), np.asarray(alone.weights)):
+            np.testing.assert_array_equal(mine.edges, alone.edges)
+            continue
+        assert int(mine.n_active()) == int(alone.n_active())
+        qe = [jaxgng.quantization_error(points, jaxgng.export_graph(s)[0]) for s in (mine, alone)]
+        assert abs(qe[0] - qe[1]) <= 0.01 * qe[1]
+
+
+def test_camera_map_does_not_depend_on_batch_mates():
+    clouds = [cloud(8, n=3000), cloud(9, n=3400)]
+    padded, valid = jaxgng.pad_clouds(clouds, length=3600)
+    pair = jaxgng.fit_batch(padded, valid, seeds=[1, 2], config=SMALL)
+    other = [cloud(8, n=3000), cloud(20, n=3600)]
+    padded2, valid2 = jaxgng.pad_clouds(other, length=3600)
+    pair2 = jaxgng.fit_batch(padded2, valid2, seeds=[1, 5], config=SMALL)
+    np.testing.assert_array_equal(jaxgng.select(pair, 0).weights, jaxgng.select(pair2, 0).weights)
+
+
+def test_vmap_of_learn_equals_loop():
+    states, batches, valids = zip(*(random_state(s) for s in range(3)))
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+    cfg = dataclasses.replace(SMALL, max_nodes=32, chunk_size=64)
+    got = jax.vmap(functools.partial(learn, cfg=cfg))(
+        stacked, jnp.asarray(np.stack(batches)), jnp.asarray(np.stack(valids))
+    )
+    for i in range(3):
+        want = learn(states[i], batches[i], valids[i], cfg)
+        np.testing.assert_allclose(got.delta_winner[i], want.delta_winner, rtol=1e-6)
+        np.testing.assert_array_equal(got.pair_edges[i], want.pair_edges)
+
+
+@pytest.mark.parametrize(
+    "points",
+    [
+        np.zeros((5000, 3), np.float32),  # all identical
+        np.c_[np.random.default_rng(0).uniform(size=(5000, 2)), np.zeros(5000)].astype(np.float32),
+    ],
+)  # planar
+def test_degenerate_clouds_give_finite_maps(points):
+    state = jaxgng.fit(points, seed=0, config=SMALL)
+    check_invariants(state)
+    assert int(state.n_active()) >= 2
+
+
+@pytest.mark.parametrize(
+    "points, error, match",
+    [
+        (np.zeros((5000,), np.float32), ValueError, r"\[D, 3\]"),
+        (np.zeros((5000, 4), np.float32), ValueError, r"\[D, 3\] \(xyz\) or \[D, 6\]"),
+        (np.zeros((5000, 3), np.int32), TypeError, "floats"),
+        (np.zeros((10, 3), np.float32), ValueError, "at least"),
+        (
+            np.c_[np.zeros((5000, 3)), np.full((5000, 3), 255.0)].astype(np.float32),
+            ValueError,
+            "divide by 255",
+        ),
+        ("cloud.ply", TypeError, "numpy or jax array"),
+    ],
+)
+def test_bad_inputs_are_named(points, error, match):
+    with pytest.raises(error, match=match):
+        jaxgng.fit(points, config=SMALL)
+
+
+def test_nan_rows_dropped_with_warning():
+    points = cloud(10, n=3000)
+    points[::100, 1] = np.nan
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        state = jaxgng.fit(points, config=SMALL)
+    assert any("dropped 30 rows" in str(w.message) for w in caught)
+    check_invariants(state)
+
+
+def test_bad_config_and_keys():
+    with pytest.raises(ValueError, match="max_nodes"):
+        jaxgng.GNGConfig(max_nodes=5000)
+    with pytest.raises(ValueError, match="percent"):
+        jaxgng.GNGConfig(growth_percentile=0.85)
+    with pytest.raises(ValueError, match="seed or key"):
+        jaxgng.fit(cloud(), seed=1, key=jax.random.key(1), config=SMALL)
+    with pytest.raises(TypeError, match="GNGConfig"):
+        jaxgng.fit(cloud(), config={"max_nodes": 10})
+    with pytest.raises(ValueError, match="one int per camera"):
+        jaxgng.fit_batch(cloud()[None], seeds=[1, 2], config=SMALL)
+
+
+def test_quantization_error_matches_brute_force():
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(5000, 3)).astype(np.float32)
+    nodes = rng.normal(size=(77, 3)).astype(np.float32)
+    want = np.mean(np.min(np.linalg.norm(points[:, None] - nodes[None], axis=2), axis=1))
+    assert jaxgng.quantization_error(points, nodes) == pytest.approx(want, rel=1e-5)
+    with pytest.raises(ValueError, match="empty"):
+        jaxgng.quantization_error(points, nodes[:0])
+
+
+def test_export_graph_rejects_batched_state():
+    padded, valid = jaxgng.pad_clouds([cloud(11, n=3000)])
+    batch = jaxgng.fit_batch(padded, valid, config=SMALL)
+    with pytest.raises(ValueError, match="select"):
+        jaxgng.export_graph(batch)
+
+
+def test_fit_real_frame(data_dir):
+    from jaxgng.io import read_cloud
+
+    points = read_cloud(data_dir / "clouds/7scenes_redkitchen/frame-000999.ply")
+    points = points[::8]  # 37k points keep the test quick; the benchmark runs the full frame
+    state, info = jaxgng.fit(points, seed=0, return_info=True)
+    nodes, _ = jaxgng.export_graph(state)
+    assert 1900 <= len(nodes) <= 2000 and bool(info.reached_capacity)
+    check_invariants(state)
+    # 2000 nodes over a 4 m-deep kitchen frame: about 1.8 cm measured; a broken learner is >3 cm
+    assert jaxgng.quantization_error(points, nodes) < 0.025
