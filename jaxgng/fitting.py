@@ -10,11 +10,13 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from jaxgng.batches import phase_batch, shuffle_regions
 from jaxgng.config import GNGConfig
 from jaxgng.initialise import initialise
-from jaxgng.learning import grow, learn, update
+from jaxgng.learning import grow, learn, slot_bounds, update
+from jaxgng.scale import bucket_length, camera_sharding, check_mesh, over_cameras
 from jaxgng.state import GNGState
 
 Progress = Callable[[dict], None]
@@ -60,9 +62,17 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
     """One learning phase: its mini-batch learned ``learnings_per_phase`` times (Alg. 2)."""
     batch, valid = phase_batch(points, order, per_region, phase, cfg)
     _, update_key = _epoch_keys(key, epoch)
+    bounds = slot_bounds(cfg)
     for repeat in range(cfg.learnings_per_phase):
         step_key = jax.random.fold_in(update_key, phase * cfg.learnings_per_phase + repeat)
-        acc = learn(state, batch, valid, cfg)
+        # One branch per distinct slot bound of this (phase, learning) over the epochs; the
+        # epoch is the same for every camera of a batch, so under vmap this stays a switch.
+        sizes = [epoch[phase - 1][repeat] for epoch in bounds] + [cfg.max_nodes]
+        distinct = sorted(set(sizes))
+        branches = [functools.partial(learn, cfg=cfg, slots=size) for size in distinct]
+        which = jnp.asarray([distinct.index(size) for size in sizes])
+        pick = which[jnp.minimum(epoch - 1, len(sizes) - 1)]
+        acc = lax.switch(pick, branches, state, batch, valid)
         state = update(state, acc, step_key, cfg)
         state = grow(state, cfg)
     return state
@@ -73,25 +83,37 @@ _shuffle_jit = jax.jit(_shuffle)
 _phase_jit = jax.jit(_phase, static_argnames=("phase", "cfg"))
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
-def _start_batch(points, valid, keys, cfg):
-    return jax.vmap(functools.partial(_start, cfg=cfg))(points, valid, keys)
+# The batched units: vmapped over cameras and, given a mesh, run per device on its own block of
+# cameras (``over_cameras``). The mesh is static: one compiled program per mesh.
 
 
-@jax.jit
-def _shuffle_batch(labels, keys, epoch):
-    return jax.vmap(_shuffle, in_axes=(0, 0, None))(labels, keys, epoch)
+@functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
+def _start_batch(points, valid, keys, cfg, mesh=None):
+    start = jax.vmap(functools.partial(_start, cfg=cfg))
+    return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
 
 
-@functools.partial(jax.jit, static_argnames=("phase", "cfg"))
-def _phase_batch(state, points, order, per_region, keys, epoch, done, phase, cfg):
-    step = functools.partial(_phase, phase=phase, cfg=cfg)
-    new = jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None))(
-        state, points, order, per_region, keys, epoch
+@functools.partial(jax.jit, static_argnames=("mesh",))
+def _shuffle_batch(labels, keys, epoch, mesh=None):
+    shuffle = jax.vmap(_shuffle, in_axes=(0, 0, None))
+    return over_cameras(shuffle, mesh, (True, True, False))(labels, keys, epoch)
+
+
+@functools.partial(jax.jit, static_argnames=("phase", "cfg", "mesh"))
+def _phase_batch(state, points, order, per_region, keys, epoch, done, phase, cfg, mesh=None):
+    def phase_all(state, points, order, per_region, keys, epoch, done):
+        step = functools.partial(_phase, phase=phase, cfg=cfg)
+        new = jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None))(
+            state, points, order, per_region, keys, epoch
+        )
+        # A camera that has finished keeps its map, so it never depends on its batch-mates.
+        keep = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
+        return jax.tree_util.tree_map(keep, state, new)
+
+    batched = (True, True, True, True, True, False, True)
+    return over_cameras(phase_all, mesh, batched)(
+        state, points, order, per_region, keys, epoch, done
     )
-    # A camera that has finished keeps its map, so it never depends on its batch-mates.
-    keep = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
-    return jax.tree_util.tree_map(keep, state, new)
 
 
 # --- the public entry points ------------------------------------------------------------------
@@ -105,6 +127,7 @@ def fit(
     config: GNGConfig | None = None,
     progress: Progress | None = None,
     return_info: bool = False,
+    bucket: bool = True,
 ) -> GNGState | tuple[GNGState, FitInfo]:
     """Learn a Fast MS-DBL-GNG topological map of one point cloud.
 
@@ -117,19 +140,24 @@ def fit(
       progress: called after the initialisation and after each phase with a dict
         (``epoch``, ``phase``, ``nodes``, ``stage``), e.g. to drive a progress bar.
       return_info: also return a ``FitInfo``.
+      bucket: pad the cloud with masked rows to ``jaxgng.scale.bucket_length(D)`` (the next
+        ``2^k * {1, 1.25, 1.5, 1.75}``), so that clouds of other sizes in the same bucket reuse
+        the compiled programs. The padding does not change the map; ``False`` compiles for
+        the exact size instead (up to 25 % fewer rows to compute, one compilation per size).
 
     Returns:
       The network (unbatched ``GNGState``); with ``return_info``, ``(state, info)``.
 
-    Every phase is one jitted program, compiled once per (cloud size, feature count, config):
-    a second fit of a cloud of the same size compiles nothing.
+    Every phase is one jitted program, compiled once per (size bucket, feature count, config):
+    a second fit of a cloud in the same bucket compiles nothing.
     """
     cfg = config if config is not None else GNGConfig()
     _check_config(cfg)
     cloud = prepare_points(points, cfg)
     key = _resolve_key(seed, key)
-    points_j = jnp.asarray(cloud)
-    valid = jnp.ones((len(cloud),), bool)
+    length = bucket_length(len(cloud)) if bucket else len(cloud)
+    padded, mask = pad_clouds([cloud], length=length)
+    points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
     state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
@@ -162,6 +190,8 @@ def fit_batch(
     config: GNGConfig | None = None,
     progress: Progress | None = None,
     return_info: bool = False,
+    bucket: bool = True,
+    mesh=None,
 ) -> GNGState | tuple[GNGState, FitInfo]:
     """Learn one map per camera in single compiled calls (``jax.vmap`` of ``fit``'s phases).
 
@@ -175,12 +205,19 @@ def fit_batch(
       config: as for ``fit``.
       progress: as for ``fit``; ``nodes`` is then a list.
       return_info: also return a ``FitInfo`` with per-camera arrays.
+      bucket: pad ``D`` with masked rows to ``jaxgng.scale.bucket_length(D)``, so that batches
+        of other lengths in the same bucket reuse the compiled programs (as for ``fit``).
+      mesh: a one-axis ``jax.sharding.Mesh`` (``jaxgng.scale.camera_mesh()``): the cameras are
+        split over its devices, each device fitting its own block with no communication. When
+        C is not a multiple of the device count, the batch is topped up with copies of camera
+        0 whose maps are dropped. The maps are those of the unsharded call.
 
     Returns:
       A ``GNGState`` whose arrays have a leading camera axis (``jaxgng.select(state, c)``).
     """
     cfg = config if config is not None else GNGConfig()
     _check_config(cfg)
+    mesh = check_mesh(mesh)
     points = np.asarray(points)
     if points.ndim != 3:
         raise ValueError(
@@ -199,16 +236,31 @@ def fit_batch(
     for c in range(n_cams):
         cloud = prepare_points(points[c][valid[c]], cfg, name=f"points[{c}]")
         clouds.append(cloud)
-    padded, masks = pad_clouds(clouds, length=n_rows)
+    length = bucket_length(n_rows) if bucket else n_rows
+    padded, masks = pad_clouds(clouds, length=length)
     keys = _resolve_keys(seeds, keys, n_cams)
+    n_total = n_cams
+    if mesh is not None and n_cams % mesh.size:
+        # Top up to a multiple of the device count with copies of camera 0 (dropped below).
+        n_total = -(-n_cams // mesh.size) * mesh.size
+        extra = np.zeros(n_total - n_cams, np.int32)
+        padded = np.concatenate([padded, padded[extra]])
+        masks = np.concatenate([masks, masks[extra]])
+        keys = jnp.concatenate([keys, keys[extra]])
 
-    points_j, valid_j = jnp.asarray(padded), jnp.asarray(masks)
-    state, labels, per_region = _start_batch(points_j, valid_j, keys, cfg=cfg)
-    _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
-    done = np.zeros(n_cams, bool)
-    epochs = np.zeros(n_cams, np.int32)
+    place = (
+        jnp.asarray
+        if mesh is None
+        else functools.partial(jax.device_put, device=camera_sharding(mesh))
+    )
+    points_j, valid_j, keys = place(padded), place(masks), place(keys)
+    state, labels, per_region = _start_batch(points_j, valid_j, keys, cfg=cfg, mesh=mesh)
+    report = lambda state: state.n_active()[:n_cams]
+    _report(progress, epoch=0, phase=0, stage="initialised", nodes=report(state))
+    done = np.zeros(n_total, bool)
+    epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
-        order = _shuffle_batch(labels, keys, epoch)
+        order = _shuffle_batch(labels, keys, epoch, mesh=mesh)
         epochs[~done] = epoch
         for phase in range(1, cfg.n_phases + 1):
             state = _phase_batch(
@@ -218,14 +270,18 @@ def fit_batch(
                 per_region,
                 keys,
                 epoch,
-                jnp.asarray(done),
+                place(done),
                 phase=phase,
                 cfg=cfg,
+                mesh=mesh,
             )
-            _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=state.n_active())
+            _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=report(state))
         done = done | (np.asarray(state.n_active()) >= cfg.max_nodes)
         if done.all():
             break
+    if n_total != n_cams:
+        state = jax.tree_util.tree_map(lambda a: a[:n_cams], state)
+        epochs = epochs[:n_cams]
     if not return_info:
         return state
     nodes = np.asarray(state.n_active())

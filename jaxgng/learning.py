@@ -41,7 +41,43 @@ class Accumulators:
     pair_edges: jax.Array
 
 
-def learn(state: GNGState, batch: jax.Array, valid: jax.Array, cfg: GNGConfig) -> Accumulators:
+def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
+    """Static bounds on the slots that can hold a node, per [epoch][phase][learning].
+
+    Growth always fills the lowest free slot and starts from the ``2 * n_starts`` slots of the
+    initialisation, so every node sits below the largest node count reached so far. That count
+    is bounded: eq. 30 counts the nodes strictly above the interpolated percentile, at most
+    ``m - 1 - floor(p (m - 1))`` of ``m`` (one less is allowed for float rounding of the rank),
+    and deletions only lower it. The winner search therefore only needs the first ``bound``
+    slots, rounded up to ``block``: early updates search a few hundred slots instead of ``M``.
+    The list covers the epochs until the bound reaches ``M``; later epochs use ``M``.
+    """
+    m = 2 * cfg.n_starts
+    epochs = []
+    while True:
+        epoch = []
+        for _ in range(cfg.n_phases):
+            phase = []
+            for _ in range(cfg.learnings_per_phase):
+                phase.append(min(cfg.max_nodes, -(-m // block) * block))
+                rank_floor = max(0, int(cfg.growth_percentile / 100.0 * (m - 1)) - 1)
+                m = min(cfg.max_nodes, m + max(0, m - 1 - rank_floor))
+            epoch.append(phase)
+        epochs.append(epoch)
+        if (
+            all(s == cfg.max_nodes for phase in epoch for s in phase)
+            or len(epochs) >= cfg.max_epochs
+        ):
+            return epochs
+
+
+def learn(
+    state: GNGState,
+    batch: jax.Array,
+    valid: jax.Array,
+    cfg: GNGConfig,
+    slots: int | None = None,
+) -> Accumulators:
     """Learn one mini-batch (eqs. 16-24) without touching the network.
 
     Winners are found by position only (the first three features), as DT-GNG does; colour, if
@@ -57,6 +93,8 @@ def learn(state: GNGState, batch: jax.Array, valid: jax.Array, cfg: GNGConfig) -
       batch: f32[N, F] the mini-batch.
       valid: bool[N] which rows of ``batch`` are points.
       cfg: static config.
+      slots: static; search winners among the first ``slots`` slots only (all active nodes
+        must lie there, see ``slot_bounds``). Default: all ``M``.
 
     Returns:
       The accumulators of this mini-batch.
@@ -68,12 +106,15 @@ def learn(state: GNGState, batch: jax.Array, valid: jax.Array, cfg: GNGConfig) -
     pad = n_chunks * chunk - n_rows
     batch = jnp.pad(batch, ((0, pad), (0, 0)))
     valid = jnp.pad(valid, (0, pad))
-    nodes_xyz = state.weights[:, :3]
+    slots = m if slots is None else min(slots, m)
+    nodes_xyz = state.weights[:slots, :3]
+    searched = state.active[:slots]
 
     def step(carry, xs):
         sum_x, n_won, error, pairs = carry
         points, ok = xs
-        s1, s2, d1 = two_nearest(points[:, :3], nodes_xyz, state.active)
+        s1, s2, d1 = two_nearest(points[:, :3], nodes_xyz, searched)
+        s2 = jnp.where(s2 == slots, m, s2)
         s1 = jnp.where(ok, s1, m)  # out of range: dropped by the scatters below
         s2 = jnp.where(ok, s2, m)
         sum_x = sum_x.at[s1].add(points, mode="drop")

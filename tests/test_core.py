@@ -401,3 +401,33 @@ def test_fit_real_frame(data_dir):
     check_invariants(state)
     # 2000 nodes over a 4 m-deep kitchen frame: about 1.8 cm measured; a broken learner is >3 cm
     assert jaxgng.quantization_error(points, nodes) < 0.025
+
+
+def test_slot_bounds_hold_during_a_fit():
+    """Every node lies below the static slot bound its next winner search relies on."""
+    from jaxgng import fitting
+    from jaxgng.learning import slot_bounds
+
+    cfg = jaxgng.GNGConfig(max_nodes=400, n_starts=10, n_phases=4, chunk_size=256)
+    bounds = slot_bounds(cfg, block=1)  # the exact bounds, before rounding up to blocks
+    assert bounds[0][0][0] == 2 * cfg.n_starts
+    points = jnp.asarray(cloud(12, n=20000))
+    key = jax.random.key(0)
+    state, labels, per_region = fitting._start_jit(points, jnp.ones(20000, bool), key, cfg=cfg)
+
+    @functools.partial(jax.jit, static_argnames="phase")
+    def batch_of(order, phase):
+        return phase_batch(points, order, per_region, phase, cfg)
+
+    @jax.jit
+    def step(state, batch, valid, step_key):
+        return grow(update(state, learn(state, batch, valid, cfg), step_key, cfg), cfg)
+
+    for epoch, epoch_bounds in enumerate(bounds, start=1):
+        order = fitting._shuffle_jit(labels, key, epoch)
+        for phase in range(1, cfg.n_phases + 1):
+            batch, valid = batch_of(order, phase)
+            for repeat in range(cfg.learnings_per_phase):
+                highest = int(np.flatnonzero(np.asarray(state.active)).max())
+                assert highest < epoch_bounds[phase - 1][repeat]
+                state = step(state, batch, valid, jax.random.key(100 * epoch + repeat))
