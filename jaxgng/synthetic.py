@@ -1,8 +1,23 @@
-"""Coloured scenes the project makes itself, for demos and tests (no downloads)."""
+"""Coloured scenes the project makes itself, for demos and tests (no downloads).
+
+``room_cloud`` samples a coloured room directly as points. ``room_mesh`` builds a furnished
+room as a triangle mesh with per-vertex colours; ``render_rgbd`` casts depth rays into it
+(Open3D's ``RaycastingScene``, headless) to make RGB-D frames with sensor-like noise, and
+``demo_scene`` puts it together: several virtual RGB-D cameras with overlapping views, their
+clouds in their own frames and their true poses.
+
+World frame of the room: metres, z up, floor at z = 0, the room spans x in [0, 5], y in [0, 4].
+Cameras use the OpenCV frame (x right, y down, z forward); poses are camera-to-world.
+"""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+
+from jaxgng._open3d import open3d
+from jaxgng.io import Intrinsics, _check_transform, rgbd_to_cloud
 
 
 def room_cloud(n_points: int = 60_000, *, seed: int = 0, noise: float = 0.003) -> np.ndarray:
@@ -37,3 +52,416 @@ def room_cloud(n_points: int = 60_000, *, seed: int = 0, noise: float = 0.003) -
     cloud = np.concatenate(parts)
     cloud[:, :3] += rng.normal(scale=noise, size=(len(cloud), 3))
     return cloud[rng.permutation(len(cloud))].astype(np.float32)
+
+
+# --------------------------------------------------------------------------------------------
+# A furnished room as a coloured mesh
+
+ROOM_SIZE = (5.0, 4.0, 2.6)  # x, y, z extent in metres
+_CELL = 0.04  # mesh grid spacing in metres: the resolution of the per-vertex texture
+
+# Furniture standing on the floor, as axis-aligned boxes (min corner, max corner, rgb, pattern).
+_FURNITURE = [
+    ((0.9, 2.9, 0.0), (1.5, 3.45, 0.9), (0.20, 0.55, 0.25), "stripes"),  # green cabinet
+    ((3.2, 3.6, 0.0), (4.4, 3.95, 1.8), (0.20, 0.35, 0.75), "shelves"),  # blue bookcase
+    ((1.6, 0.2, 0.0), (3.3, 0.95, 0.45), (0.50, 0.25, 0.55), "checker"),  # purple sofa seat
+    ((1.6, 0.05, 0.0), (3.3, 0.25, 0.9), (0.45, 0.20, 0.50), "checker"),  # sofa back
+    ((3.9, 0.9, 0.0), (4.45, 1.4, 0.5), (0.90, 0.55, 0.15), "stripes"),  # orange box
+]
+# The table: a top on four legs.
+_TABLE_TOP = ((1.8, 1.6, 0.71), (3.2, 2.4, 0.75), (0.70, 0.20, 0.15), "grain")
+_TABLE_LEGS = [
+    ((x, y, 0.0), (x + 0.06, y + 0.06, 0.71), (0.30, 0.18, 0.10), "plain")
+    for x in (1.85, 3.09)
+    for y in (1.65, 2.29)
+]
+# Flat things on the walls, a few cm proud of them (door, window, picture).
+_WALL_THINGS = [
+    ((-0.0, 1.0, 0.0), (0.03, 1.9, 2.05), (0.40, 0.25, 0.12), "grain"),  # door, wall x = 0
+    ((4.97, 1.2, 0.9), (5.0, 2.6, 2.0), (0.75, 0.85, 0.95), "window"),  # window, wall x = 5
+    ((1.2, 3.97, 1.2), (2.4, 4.0, 1.9), (0.85, 0.75, 0.20), "checker"),  # picture, wall y = 4
+]
+_BALL = ((1.1, 1.5, 0.25), 0.25, (0.95, 0.85, 0.10))  # centre, radius, rgb
+
+FLOOR_AREA = ROOM_SIZE[0] * ROOM_SIZE[1]  # m^2
+
+
+def floor_footprints() -> list[tuple[float, float, float, float]]:
+    """(x0, y0, x1, y1) world rectangles of the floor covered by furniture (table included)."""
+    boxes = [*_FURNITURE, _TABLE_TOP]
+    footprints = [(low[0], low[1], high[0], high[1]) for low, high, _, _ in boxes]
+    (cx, cy, _), radius, _ = _BALL
+    return [*footprints, (cx - radius, cy - radius, cx + radius, cy + radius)]
+
+
+def free_floor_mask(xy) -> np.ndarray:
+    """bool[n]: which world points (x, y) lie on the floor and outside every footprint.
+
+    Args:
+      xy: f[n, 2 | 3] world coordinates (only x and y are read).
+    """
+    xy = np.asarray(xy, np.float64)[:, :2]
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] <= ROOM_SIZE[0]) & (xy[:, 1] >= 0)
+    inside &= xy[:, 1] <= ROOM_SIZE[1]
+    for x0, y0, x1, y1 in floor_footprints():
+        inside &= ~((xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1))
+    return inside
+
+
+def free_floor_area(resolution: float = 0.01) -> float:
+    """m^2 of floor not under furniture (rasterised at ``resolution`` metres)."""
+    xs = np.arange(resolution / 2, ROOM_SIZE[0], resolution)
+    ys = np.arange(resolution / 2, ROOM_SIZE[1], resolution)
+    grid = np.stack(np.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    return float(free_floor_mask(grid).sum() * resolution**2)
+
+
+def _pattern(name: str, a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """f64[n] brightness offsets of a surface texture at surface coordinates (a, b) in metres."""
+    if name == "stripes":
+        return 0.12 * (np.floor(a / 0.1) % 2) - 0.06
+    if name == "checker":
+        return 0.14 * ((np.floor(a / 0.15) + np.floor(b / 0.15)) % 2) - 0.07
+    if name == "shelves":
+        return -0.25 * (np.mod(b, 0.45) < 0.05)
+    if name == "grain":
+        return 0.08 * np.sin(2 * np.pi * (b / 0.09 + 0.3 * np.sin(a / 0.4)))
+    if name == "window":
+        frame = (np.mod(a, 0.7) < 0.06) | (np.mod(b, 0.55) < 0.06)
+        return np.where(frame, -0.45, 0.0)
+    if name == "planks":
+        plank = np.floor(b / 0.2)
+        offsets = rng.uniform(-0.08, 0.08, size=int(plank.max()) + 2)
+        seam = np.mod(b, 0.2) < 0.012
+        return offsets[plank.astype(int)] - 0.2 * seam + 0.03 * np.sin(a / 0.05 + plank)
+    if name == "wallpaper":
+        return 0.07 * (np.mod(a, 0.32) < 0.12) + 0.03 * np.sin(b / 0.11)
+    return np.zeros_like(a)
+
+
+def _quad(origin, u, v, rgb, pattern, rng, cell=_CELL):
+    """A gridded rectangle origin + a u + b v (a, b in [0, 1]) with per-vertex colours."""
+    origin, u, v = (np.asarray(x, np.float64) for x in (origin, u, v))
+    nu = max(1, int(np.ceil(np.linalg.norm(u) / cell)))
+    nv = max(1, int(np.ceil(np.linalg.norm(v) / cell)))
+    a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
+    a, b = a.ravel(), b.ravel()
+    vertices = origin + a[:, None] * u + b[:, None] * v
+    shade = _pattern(pattern, a * np.linalg.norm(u), b * np.linalg.norm(v), rng)
+    shade = shade + rng.normal(scale=0.025, size=len(a))  # the seed's own texture noise
+    colours = np.clip(np.asarray(rgb)[None, :] + shade[:, None], 0, 1)
+    index = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+    corner = index[:-1, :-1].ravel()
+    right, up, diagonal = index[1:, :-1].ravel(), index[:-1, 1:].ravel(), index[1:, 1:].ravel()
+    triangles = np.concatenate(
+        [np.stack([corner, right, diagonal], 1), np.stack([corner, diagonal, up], 1)]
+    )
+    return vertices, triangles, colours
+
+
+def _box(low, high, rgb, pattern, rng, skip_bottom=True):
+    """The faces of an axis-aligned box, each a gridded quad."""
+    (x0, y0, z0), (x1, y1, z1) = low, high
+    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+    faces = [
+        ((x0, y0, z1), (dx, 0, 0), (0, dy, 0)),  # top
+        ((x0, y0, z0), (dx, 0, 0), (0, 0, dz)),  # y = y0
+        ((x0, y1, z0), (dx, 0, 0), (0, 0, dz)),  # y = y1
+        ((x0, y0, z0), (0, dy, 0), (0, 0, dz)),  # x = x0
+        ((x1, y0, z0), (0, dy, 0), (0, 0, dz)),  # x = x1
+    ]
+    if not skip_bottom:
+        faces.append(((x0, y0, z0), (dx, 0, 0), (0, dy, 0)))
+    return [_quad(o, u, v, rgb, pattern, rng) for o, u, v in faces]
+
+
+def _sphere(centre, radius, rgb, rng):
+    o3d = open3d()
+    sphere = o3d.geometry.TriangleMesh.create_sphere(radius=radius, resolution=24)
+    vertices = np.asarray(sphere.vertices) + np.asarray(centre)
+    relative = vertices - np.asarray(centre)
+    # a beach ball: six coloured segments around the vertical axis
+    segment = np.floor((np.arctan2(relative[:, 1], relative[:, 0]) + np.pi) / (np.pi / 3)) % 2
+    shade = -0.35 * segment + rng.normal(scale=0.02, size=len(vertices))
+    colours = np.clip(np.asarray(rgb)[None, :] + shade[:, None], 0, 1)
+    return vertices, np.asarray(sphere.triangles), colours
+
+
+def room_mesh(seed: int = 0):
+    """A furnished room as an Open3D ``TriangleMesh`` with per-vertex colours.
+
+    Floor (planks), four walls (each its own colour, wallpaper stripes) with a door, a window
+    and a picture; a table on legs, a cabinet, a bookcase, a sofa, a box and a ball, each with
+    a distinct colour and texture. The geometry is fixed; ``seed`` varies the texture noise.
+    The mesh is a grid of about 4 cm cells, so the texture has that resolution.
+
+    Args:
+      seed: integer seed of the texture noise.
+
+    Returns:
+      ``open3d.geometry.TriangleMesh`` in the room's world frame (metres, z up).
+    """
+    rng = np.random.default_rng(seed)
+    sx, sy, sz = ROOM_SIZE
+    parts = [
+        _quad((0, 0, 0), (sx, 0, 0), (0, sy, 0), (0.55, 0.42, 0.30), "planks", rng),  # floor
+        _quad((0, sy, 0), (sx, 0, 0), (0, 0, sz), (0.85, 0.82, 0.70), "wallpaper", rng),
+        _quad((0, 0, 0), (sx, 0, 0), (0, 0, sz), (0.70, 0.80, 0.70), "wallpaper", rng),
+        _quad((0, 0, 0), (0, sy, 0), (0, 0, sz), (0.60, 0.72, 0.85), "wallpaper", rng),
+        _quad((sx, 0, 0), (0, sy, 0), (0, 0, sz), (0.88, 0.70, 0.65), "wallpaper", rng),
+    ]
+    for low, high, rgb, pattern in [*_FURNITURE, _TABLE_TOP, *_TABLE_LEGS, *_WALL_THINGS]:
+        parts += _box(low, high, rgb, pattern, rng)
+    parts.append(_sphere(*_BALL, rng))
+    vertices, triangles, colours, offset = [], [], [], 0
+    for part_vertices, part_triangles, part_colours in parts:
+        vertices.append(part_vertices)
+        triangles.append(part_triangles + offset)
+        colours.append(part_colours)
+        offset += len(part_vertices)
+    o3d = open3d()
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.concatenate(vertices)),
+        o3d.utility.Vector3iVector(np.concatenate(triangles).astype(np.int32)),
+    )
+    mesh.vertex_colors = o3d.utility.Vector3dVector(np.concatenate(colours))
+    return mesh
+
+
+# --------------------------------------------------------------------------------------------
+# Virtual RGB-D cameras
+
+
+@dataclasses.dataclass(frozen=True)
+class SensorNoise:
+    """What a structured-light RGB-D sensor does to a perfect rendering.
+
+    Attributes:
+      depth_sigma: Gaussian depth noise, as a fraction of the depth (0.003: 6 mm at 2 m).
+      dropout: fraction of pixels that lose their depth at random.
+      grazing_deg: pixels whose ray meets the surface more than this far from its normal lose
+        their depth (structured light fails at grazing angles).
+      color_sigma: Gaussian noise on each colour channel (colours stay in [0, 1]).
+      depth_unit: metres per raw depth unit (0.001: millimetres, as Kinect PNGs store it).
+    """
+
+    depth_sigma: float = 0.003
+    dropout: float = 0.02
+    grazing_deg: float = 80.0
+    color_sigma: float = 0.01
+    depth_unit: float = 0.001
+
+    def __post_init__(self):
+        for name in ("depth_sigma", "dropout", "color_sigma"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"SensorNoise.{name} must be a finite number >= 0; got {value}")
+        if not self.dropout < 1:
+            raise ValueError(f"SensorNoise.dropout must be below 1; got {self.dropout}")
+        if not 0 < self.grazing_deg <= 90:
+            raise ValueError(f"SensorNoise.grazing_deg must be in (0, 90]; got {self.grazing_deg}")
+        if not (np.isfinite(self.depth_unit) and self.depth_unit > 0):
+            raise ValueError(f"SensorNoise.depth_unit must be positive; got {self.depth_unit}")
+
+
+# No noise at all, but the same millimetre depth units: exact renderings for tests.
+NO_NOISE = SensorNoise(depth_sigma=0.0, dropout=0.0, grazing_deg=90.0, color_sigma=0.0)
+
+# The demo's virtual camera: a Kinect-like 62 x 49 degree field of view at 320 x 240 pixels.
+DEMO_INTRINSICS = Intrinsics(fx=262.5, fy=262.5, cx=159.5, cy=119.5, width=320, height=240)
+
+
+def _raycasting_scene(mesh):
+    o3d = open3d()
+    if isinstance(mesh, o3d.geometry.TriangleMesh):
+        if not mesh.has_triangles():
+            raise ValueError("the mesh has no triangles")
+        tensor_mesh = o3d.t.geometry.TriangleMesh.from_legacy(mesh)
+    else:
+        raise TypeError(f"mesh must be an open3d.geometry.TriangleMesh; got {type(mesh)}")
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(tensor_mesh)
+    return scene
+
+
+def render_rgbd(
+    mesh,
+    intrinsics: Intrinsics,
+    camera_to_world,
+    *,
+    noise: SensorNoise | None = SensorNoise(),  # noqa: B008 (frozen, so sharing is safe)
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Render a coloured mesh from a pinhole camera, as an RGB-D sensor would see it.
+
+    Each pixel (u, v) casts the ray through camera direction ((u - cx) / fx, (v - cy) / fy, 1)
+    (the exact inverse of ``jaxgng.io.rgbd_to_cloud``), so the depth is the hit's camera z.
+    Colours come from the mesh's vertex colours, interpolated at the hit; they do not depend
+    on the viewpoint (no shading), as for a well-exposed colour camera.
+
+    Args:
+      mesh: ``open3d.geometry.TriangleMesh`` with vertex colours (grey where it has none).
+      intrinsics: the camera, with width and height.
+      camera_to_world: f64[4, 4] pose (OpenCV camera frame: x right, y down, z forward).
+      noise: a ``SensorNoise``, or None for an exact rendering (millimetre depth units).
+      seed: integer seed of the noise.
+
+    Returns:
+      color: f32[H, W, 3] in [0, 1] (black where no surface is hit).
+      depth: u16[H, W] in ``noise.depth_unit`` (millimetres by default); 0 = no depth.
+    """
+    if not isinstance(intrinsics, Intrinsics):
+        raise TypeError(f"intrinsics must be a jaxgng.io.Intrinsics; got {type(intrinsics)}")
+    if intrinsics.width is None or intrinsics.height is None:
+        raise ValueError("render_rgbd needs the image size: give the Intrinsics width and height")
+    pose = _check_transform(np.asarray(camera_to_world, np.float64), "camera_to_world")
+    noise = NO_NOISE if noise is None else noise
+    if not isinstance(noise, SensorNoise):
+        raise TypeError(f"noise must be a SensorNoise or None; got {type(noise).__name__}")
+    o3d = open3d()
+    scene = _raycasting_scene(mesh)
+    width, height = intrinsics.width, intrinsics.height
+    u, v = np.meshgrid(np.arange(width), np.arange(height))
+    directions_camera = np.stack(
+        [
+            (u - intrinsics.cx) / intrinsics.fx,
+            (v - intrinsics.cy) / intrinsics.fy,
+            np.ones(u.shape),
+        ],
+        axis=-1,
+    )
+    directions = directions_camera @ pose[:3, :3].T  # camera z stays the unit of t_hit
+    origins = np.broadcast_to(pose[:3, 3], directions.shape)
+    rays = np.concatenate([origins, directions], axis=-1).astype(np.float32)
+    hits = scene.cast_rays(o3d.core.Tensor(rays))
+    z = hits["t_hit"].numpy().astype(np.float64)
+    hit = np.isfinite(z)
+    triangle = np.where(hit, hits["primitive_ids"].numpy(), 0).astype(np.int64)
+    barycentric = hits["primitive_uvs"].numpy().astype(np.float64)
+    normals = hits["primitive_normals"].numpy().astype(np.float64)
+
+    triangles = np.asarray(mesh.triangles)[triangle]  # [H, W, 3] vertex indices
+    if mesh.has_vertex_colors():
+        vertex_colours = np.asarray(mesh.vertex_colors)
+    else:
+        vertex_colours = np.full((len(mesh.vertices), 3), 0.5)
+    weights = np.stack(
+        [1 - barycentric[..., 0] - barycentric[..., 1], barycentric[..., 0], barycentric[..., 1]],
+        axis=-1,
+    )
+    color = np.einsum("hwk,hwkc->hwc", weights, vertex_colours[triangles])
+    color = np.where(hit[..., None], color, 0.0)
+
+    rng = np.random.default_rng(seed)
+    if noise.depth_sigma > 0:
+        z = z * (1 + noise.depth_sigma * rng.standard_normal(z.shape))
+    valid = hit & (z > 0)
+    if noise.dropout > 0:
+        valid &= rng.uniform(size=z.shape) >= noise.dropout
+    if noise.grazing_deg < 90:
+        unit_directions = directions / np.linalg.norm(directions, axis=-1, keepdims=True)
+        cosine = np.abs(np.sum(unit_directions * normals, axis=-1))
+        valid &= cosine >= np.cos(np.deg2rad(noise.grazing_deg))
+    raw = np.round(np.where(valid, z, 0.0) / noise.depth_unit)
+    depth = np.where(raw <= np.iinfo(np.uint16).max, raw, 0).astype(np.uint16)
+    if noise.color_sigma > 0:
+        color = color + noise.color_sigma * rng.standard_normal(color.shape)
+    return np.clip(color, 0, 1).astype(np.float32), depth
+
+
+def look_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """f64[4, 4] camera-to-world pose of an OpenCV camera at ``position`` looking at ``target``.
+
+    The camera's x axis (right) is level, its y axis (down) points away from ``up``.
+    """
+    position, target, up = (np.asarray(x, np.float64) for x in (position, target, up))
+    forward = target - position
+    if np.linalg.norm(forward) < 1e-9:
+        raise ValueError("the camera position and its target coincide")
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    if np.linalg.norm(right) < 1e-9:
+        raise ValueError("the camera looks straight along up: give another up vector")
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    pose = np.eye(4)
+    pose[:3, :3] = np.stack([right, down, forward], axis=1)
+    pose[:3, 3] = position
+    return pose
+
+
+def demo_cameras(n: int = 4, seed: int = 0) -> list[np.ndarray]:
+    """Camera-to-world poses of ``n`` cameras around the room, all looking at its middle.
+
+    The cameras stand on an ellipse near the walls (1.4 to 1.8 m high), evenly spread in angle
+    starting from a corner, and look down at the table, so neighbouring views overlap on the
+    floor, the furniture and the far walls. ``seed`` jitters positions (up to 0.2 m), targets
+    (up to 0.3 m) and the heights.
+
+    Args:
+      n: number of cameras (1 to 12).
+      seed: integer seed.
+
+    Returns:
+      ``n`` f64[4, 4] camera-to-world matrices (OpenCV camera frame).
+    """
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 12:
+        raise ValueError(f"n must be an int from 1 to 12; got {n!r}")
+    rng = np.random.default_rng(seed)
+    sx, sy, _ = ROOM_SIZE
+    centre = np.array([sx / 2, sy / 2])
+    poses = []
+    for index in range(n):
+        angle = np.pi * (1.25 + 2 * index / n) + rng.uniform(-0.1, 0.1)
+        ground = centre + np.array([0.42 * sx, 0.40 * sy]) * [np.cos(angle), np.sin(angle)]
+        ground += rng.uniform(-0.2, 0.2, size=2)
+        ground = np.clip(ground, 0.25, [sx - 0.25, sy - 0.25])
+        position = np.array([*ground, rng.uniform(1.4, 1.8)])
+        target = np.array([*(centre + rng.uniform(-0.3, 0.3, size=2)), rng.uniform(0.3, 0.7)])
+        poses.append(look_at(position, target))
+    return poses
+
+
+def demo_scene(
+    n_cameras: int = 4,
+    seed: int = 0,
+    *,
+    intrinsics: Intrinsics = DEMO_INTRINSICS,
+    noise: SensorNoise | None = SensorNoise(),  # noqa: B008 (frozen)
+) -> dict:
+    """The demo: virtual RGB-D cameras around the furnished room, each cloud in its own frame.
+
+    Args:
+      n_cameras: number of cameras (``demo_cameras``).
+      seed: integer seed of the texture, the camera placement and the sensor noise.
+      intrinsics: the cameras (with width and height); 320 x 240 by default.
+      noise: the sensor noise (None: exact).
+
+    Returns:
+      A dict with
+        clouds: list of f32[D_i, 6] (xyz in metres + rgb in [0, 1]), camera i's own frame.
+        poses: list of f64[4, 4] true camera-to-world poses (``X_world = P_i @ X_cam_i``); the
+          pose of camera i in camera 0's frame is ``inv(poses[0]) @ poses[i]``.
+        intrinsics: the ``Intrinsics``.
+        images: list of (color f32[H, W, 3], depth u16[H, W] in millimetres).
+        up: f64[3] the world's up direction (0, 0, 1), opposite to gravity.
+        floor_area, free_floor_area: m^2 of the room's floor, and of it not under furniture.
+    """
+    mesh = room_mesh(seed)
+    poses = demo_cameras(n_cameras, seed)
+    images, clouds = [], []
+    for index, pose in enumerate(poses):
+        camera_seed = int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+        color, depth = render_rgbd(mesh, intrinsics, pose, noise=noise, seed=camera_seed)
+        images.append((color, depth))
+        unit = (noise or NO_NOISE).depth_unit
+        clouds.append(rgbd_to_cloud(color, depth, intrinsics, depth_scale=1.0 / unit))
+    return {
+        "clouds": clouds,
+        "poses": poses,
+        "intrinsics": intrinsics,
+        "images": images,
+        "up": np.array([0.0, 0.0, 1.0]),
+        "floor_area": FLOOR_AREA,
+        "free_floor_area": free_floor_area(),
+    }
