@@ -131,17 +131,21 @@ def render_map(
     faded = highlight is not None
     marker = float(np.clip(3000 / max(len(nodes), 1), 2, 30))
 
-    segments = xyz[edges]  # [k, 2, 3]
-    edge_colours = np.full((len(edges), 4), (0.35, 0.35, 0.35, 0.25 if faded else 0.5))
-    if highlight is not None and len(edges):
-        both = highlight[edges[:, 0]] & highlight[edges[:, 1]]
-        edge_colours[both] = (0.0, 0.78, 0.33, 0.9)
-    view.add_collection3d(Line3DCollection(segments, colors=edge_colours, linewidths=0.5))
-    plan.add_collection(LineCollection(segments[:, :, :2], colors=edge_colours, linewidths=0.5))
-    alpha = 0.35 if faded else 1.0
-    view.scatter(*xyz.T, c=colours, s=marker, alpha=alpha, depthshade=False, linewidths=0)
-    order = np.argsort(xyz[:, 2])  # plan view: higher nodes drawn over lower ones
-    plan.scatter(*xyz[order, :2].T, c=colours[order], s=marker, alpha=alpha, linewidths=0)
+    if len(edges):
+        segments = xyz[edges]  # [k, 2, 3]
+        edge_colours = np.full((len(edges), 4), (0.35, 0.35, 0.35, 0.25 if faded else 0.5))
+        if highlight is not None:
+            both = highlight[edges[:, 0]] & highlight[edges[:, 1]]
+            edge_colours[both] = (0.0, 0.78, 0.33, 0.9)
+        view.add_collection3d(Line3DCollection(segments, colors=edge_colours, linewidths=0.5))
+        plan.add_collection(LineCollection(segments[:, :, :2], colors=edge_colours, linewidths=0.5))
+    if len(nodes):
+        alpha = 0.35 if faded else 1.0
+        view.scatter(*xyz.T, c=colours, s=marker, alpha=alpha, depthshade=False, linewidths=0)
+        order = np.argsort(xyz[:, 2])  # plan view: higher nodes drawn over lower ones
+        plan.scatter(*xyz[order, :2].T, c=colours[order], s=marker, alpha=alpha, linewidths=0)
+    else:
+        plan.text(0.5, 0.5, "empty map", ha="center", va="center", transform=plan.transAxes)
     if highlight is not None and highlight.any():
         label = f"walkable ({int(highlight.sum())} nodes)"
         view.scatter(*xyz[highlight].T, c=HIGHLIGHT, s=marker * 1.5, depthshade=False)
@@ -222,14 +226,16 @@ def render_clouds(
         else:
             colours = _heights_to_colours(xyz[:, 2])
         drawn.append((xyz, colours, labels[index]))
-    marker = float(np.clip(20_000 / max(max_points, 1), 0.2, 4))
+    marker = float(np.clip(20_000 / max(sum(len(xyz) for xyz, _, _ in drawn), 1), 0.2, 4))
     for xyz, colours, _ in drawn:
-        view.scatter(*xyz.T, c=colours, s=marker, depthshade=False, linewidths=0)
+        if len(xyz):
+            view.scatter(*xyz.T, c=colours, s=marker, depthshade=False, linewidths=0)
     # the plan view interleaves all clouds by height, so no camera hides another wholesale
     every = np.concatenate([xyz for xyz, _, _ in drawn])
-    every_colour = np.concatenate([np.asarray(colours) for _, colours, _ in drawn])
+    every_colour = np.concatenate([np.asarray(colours).reshape(-1, 3) for _, colours, _ in drawn])
     order = np.argsort(every[:, 2])
-    plan.scatter(*every[order, :2].T, c=every_colour[order], s=marker, linewidths=0)
+    if len(every):
+        plan.scatter(*every[order, :2].T, c=every_colour[order], s=marker, linewidths=0)
     if color_by == "cloud":
         for index, (_, _, label) in enumerate(drawn):
             plan.scatter([], [], c=[palette(index % 10)[:3]], s=20, label=label)

@@ -365,7 +365,10 @@ def render_rgbd(
     raw = np.round(np.where(valid, z, 0.0) / noise.depth_unit)
     depth = np.where(raw <= np.iinfo(np.uint16).max, raw, 0).astype(np.uint16)
     if noise.color_sigma > 0:
-        color = color + noise.color_sigma * rng.standard_normal(color.shape)
+        # nothing is there where no ray hit: that stays black
+        color = color + np.where(hit[..., None], noise.color_sigma, 0.0) * rng.standard_normal(
+            color.shape
+        )
     return np.clip(color, 0, 1).astype(np.float32), depth
 
 
