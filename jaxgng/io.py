@@ -434,6 +434,26 @@ def read_pose(path) -> np.ndarray:
     return _check_transform(matrix, str(path))
 
 
+def read_gravity(path) -> np.ndarray:
+    """A 7-Scenes ``gravity-direction.txt``: f64[3] unit vector along gravity, world frame.
+
+    Up is its negative; in camera i's frame, gravity is ``P_i[:3, :3].T @ g``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such gravity file: {path}")
+    try:
+        gravity = np.loadtxt(path, dtype=np.float64).reshape(-1)
+    except ValueError as error:
+        raise ValueError(f"{path} is not 3 numbers ({error})") from None
+    if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
+        raise ValueError(f"{path}: a gravity direction is 3 finite numbers; got {gravity.size}")
+    norm = np.linalg.norm(gravity)
+    if norm < 1e-6:
+        raise ValueError(f"{path}: the gravity direction is the zero vector")
+    return gravity / norm
+
+
 def read_gt_log(path) -> list[tuple[int, int, np.ndarray]]:
     """A 3DMatch/Redwood ``*_gt.log``: blocks of ``a b n`` and a 4x4 matrix mapping a into b.
 

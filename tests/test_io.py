@@ -16,6 +16,7 @@ from jaxgng.io import (
     read_cloud,
     read_color,
     read_depth,
+    read_gravity,
     read_gt_log,
     read_pose,
     read_rgbd_frame,
@@ -271,6 +272,23 @@ def test_poses_and_logs(tmp_path, data_dir):
     slam.write_text("0 0 0 0 0 1\n")
     with pytest.raises(ValueError, match="7 numbers"):
         read_slambook_poses(slam)
+
+
+def test_gravity(tmp_path, data_dir):
+    kitchen = data_dir / "7scenes_redkitchen"
+    gravity = read_gravity(kitchen / "gravity-direction.txt")
+    assert gravity.shape == (3,) and np.linalg.norm(gravity) == pytest.approx(1)
+    np.testing.assert_allclose(gravity, [-0.008875, 0.904426, 0.426539], atol=1e-5)
+    # in the first frame's camera (y down), gravity points mostly along +y
+    pose = read_pose(kitchen / "frames" / "frame-000000.pose.txt")
+    assert (pose[:3, :3].T @ gravity)[1] > 0.7
+    bad = tmp_path / "gravity.txt"
+    bad.write_text("0 0\n")
+    with pytest.raises(ValueError, match="3 finite numbers"):
+        read_gravity(bad)
+    bad.write_text("0 0 0\n")
+    with pytest.raises(ValueError, match="zero"):
+        read_gravity(bad)
 
 
 def test_slambook_quaternion_order():
