@@ -690,6 +690,22 @@ def _check_graph(nodes, edges) -> tuple[np.ndarray, np.ndarray]:
     return nodes, edges.astype(np.int32)
 
 
+def write_json(path, data, *, overwrite: bool = False) -> Path:
+    """Write ``data`` as indented JSON (extrinsics, summaries), atomically.
+
+    numpy scalars and arrays become numbers and nested lists, dataclasses dicts, paths strings.
+
+    Returns:
+      The path written.
+    """
+    path = Path(path)
+    try:
+        text = json.dumps(data, indent=2, default=_jsonable, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as error:
+        raise TypeError(f"cannot write {path.name} as JSON ({error})") from None
+    return _write_atomically(path, lambda temporary: temporary.write_text(text), overwrite)
+
+
 def _write_npz(path: Path, arrays: dict) -> None:
     with open(path, "wb") as handle:
         np.savez_compressed(handle, **arrays)

@@ -24,6 +24,7 @@ from jaxgng.io import (
     rgbd_to_cloud,
     save_map,
     write_cloud,
+    write_json,
 )
 from jaxgng.state import GNGState
 
@@ -547,3 +548,25 @@ def test_write_cloud_round_trip(tmp_path):
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         write_cloud(tmp_path / "c.ply", bad)
+
+
+def test_write_json(tmp_path):
+    import json
+
+    data = {"poses": np.eye(4)[:2], "n": np.int32(4), "ok": [True, None], "path": tmp_path}
+    path = write_json(tmp_path / "extrinsics.json", data)
+    assert json.loads(path.read_text()) == {
+        "poses": [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]],
+        "n": 4,
+        "ok": [True, None],
+        "path": str(tmp_path),
+    }
+    with pytest.raises(FileExistsError, match="overwrite=True"):
+        write_json(path, {})
+    write_json(path, {"a": 1}, overwrite=True)
+    assert json.loads(path.read_text()) == {"a": 1}
+    with pytest.raises(TypeError, match="JSON"):
+        write_json(tmp_path / "nan.json", {"x": float("nan")})
+    with pytest.raises(TypeError, match="JSON"):
+        write_json(tmp_path / "obj.json", {"x": object()})
+    assert [p.name for p in tmp_path.iterdir()] == ["extrinsics.json"]
