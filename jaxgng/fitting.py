@@ -62,20 +62,23 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
     """One learning phase: its mini-batch learned ``learnings_per_phase`` times (Alg. 2)."""
     batch, valid = phase_batch(points, order, per_region, phase, cfg)
     _, update_key = _epoch_keys(key, epoch)
-    bounds = slot_bounds(cfg)
-    for repeat in range(cfg.learnings_per_phase):
+    # Slot bounds of this phase's learnings, one row per epoch (the last row, all M, serves
+    # every later epoch); each distinct bound is one branch of a switch. The epoch is the same
+    # for every camera of a batch, so under vmap the switch stays a switch.
+    sizes = [bounds[phase - 1] for bounds in slot_bounds(cfg)]
+    sizes.append([cfg.max_nodes] * cfg.learnings_per_phase)
+    distinct = sorted({size for per_epoch in sizes for size in per_epoch})
+    branches = [functools.partial(learn, cfg=cfg, slots=size) for size in distinct]
+    which = jnp.asarray([[distinct.index(size) for size in per_epoch] for per_epoch in sizes])
+    row = which[jnp.minimum(epoch - 1, len(sizes) - 1)]
+
+    def learning(repeat, state):
+        # A loop, not an unrolled sequence, so each phase compiles its step once.
         step_key = jax.random.fold_in(update_key, phase * cfg.learnings_per_phase + repeat)
-        # One branch per distinct slot bound of this (phase, learning) over the epochs; the
-        # epoch is the same for every camera of a batch, so under vmap this stays a switch.
-        sizes = [epoch[phase - 1][repeat] for epoch in bounds] + [cfg.max_nodes]
-        distinct = sorted(set(sizes))
-        branches = [functools.partial(learn, cfg=cfg, slots=size) for size in distinct]
-        which = jnp.asarray([distinct.index(size) for size in sizes])
-        pick = which[jnp.minimum(epoch - 1, len(sizes) - 1)]
-        acc = lax.switch(pick, branches, state, batch, valid)
-        state = update(state, acc, step_key, cfg)
-        state = grow(state, cfg)
-    return state
+        acc = lax.switch(row[repeat], branches, state, batch, valid)
+        return grow(update(state, acc, step_key, cfg), cfg)
+
+    return lax.fori_loop(0, cfg.learnings_per_phase, learning, state)
 
 
 _start_jit = jax.jit(_start, static_argnames="cfg")
