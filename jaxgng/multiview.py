@@ -1,0 +1,712 @@
+"""Multi-camera 3D environmental map building (section 4.2, Fig. 11), and a pose-graph option.
+
+The paper's greedy strategy: fit one topological map per camera; register every map against
+every other; merge each map with its best match (highest RANSAC fitness); keep one of identical
+merges; fine-tune with Colored ICP; repeat on the enlarged maps until all maps are connected.
+
+Beyond the paper, ``refine="posegraph"`` runs Open3D's pose-graph global optimisation over every
+successful pairwise registration (the greedy poses as the start, the greedy merges as trusted
+edges, the others prunable), which uses all the overlap rather than one best match per round.
+
+Cameras no successful registration reaches are reported with ``pose=None`` and
+``connected=False``: a camera is never placed at a guessed pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+
+import jax
+import numpy as np
+
+from jaxgng.config import GNGConfig
+from jaxgng.fitting import fit_batch, pad_clouds, prepare_points
+from jaxgng.state import export_graph, select
+
+REFINES = ("greedy", "posegraph")
+REPRESENTATIONS = ("gng", "voxel")
+METHODS = ("ransac", "open3d_ransac", "fgr")
+Progress = Callable[[dict], None]
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiViewResult:
+    """A merged multi-camera map.
+
+    Attributes:
+      poses: one f64[4, 4] per camera, mapping that camera's points into camera 0's frame
+        (``X_0 = pose @ X_c``), or None for a camera that could not be connected to camera 0.
+      connected: bool per camera: whether it has a pose.
+      merged_cloud: f32[N, 6 | 3] every connected camera's cloud in camera 0's frame,
+        voxel-averaged at ``voxel_size``.
+      merged_nodes: f32[m, F] the connected cameras' map nodes in camera 0's frame.
+      merged_edges: i32[k, 2] their edges, indices into ``merged_nodes`` (the maps side by side).
+      node_camera: i32[m] the camera each merged node came from.
+      seconds: wall time per stage (``downsample``, ``fit``, ``register``, ``icp``,
+        ``posegraph``, ``merge``) and ``total``.
+      pairs: the pairwise registration table, one dict per registration tried (``round``,
+        ``source`` and ``target`` as lists of cameras, ``fitness``, ``inlier_rmse``, ``success``,
+        ``accepted``, ``transform`` as nested lists, ``seconds``).
+      merges: one list per round of the merges made: dicts (``source``, ``target`` camera
+        lists, ``fitness``, ``icp_fitness``).
+      groups: the camera groups at the end (camera 0's first); more than one when some cameras
+        could not be connected.
+      greedy_poses: the greedy strategy's poses (equal to ``poses`` for ``refine="greedy"``),
+        so that one run compares both.
+      refine: ``"greedy"`` or ``"posegraph"``.
+      maps: the per-camera maps, ``(nodes f32[m_c, F], edges i32[k_c, 2])`` in each camera's
+        own frame.
+    """
+
+    poses: list
+    connected: list
+    merged_cloud: np.ndarray
+    merged_nodes: np.ndarray
+    merged_edges: np.ndarray
+    node_camera: np.ndarray
+    seconds: dict
+    pairs: list
+    merges: list
+    groups: list
+    greedy_poses: list
+    refine: str
+    maps: list
+
+    def summary(self) -> dict:
+        """A JSON-ready dict: poses, connectivity, groups, timings, merges."""
+        return {
+            "cameras": len(self.poses),
+            "connected": [bool(c) for c in self.connected],
+            "poses": [None if p is None else np.asarray(p).tolist() for p in self.poses],
+            "greedy_poses": [
+                None if p is None else np.asarray(p).tolist() for p in self.greedy_poses
+            ],
+            "groups": [list(map(int, g)) for g in self.groups],
+            "refine": self.refine,
+            "seconds": dict(self.seconds),
+            "merges": self.merges,
+            "merged_nodes": int(len(self.merged_nodes)),
+            "merged_edges": int(len(self.merged_edges)),
+            "merged_points": int(len(self.merged_cloud)),
+        }
+
+
+def build_map(
+    clouds,
+    *,
+    seed: int = 0,
+    config: GNGConfig | None = None,
+    refine: str = "greedy",
+    voxel_size: float = 0.01,
+    representation: str = "gng",
+    method: str = "ransac",
+    icp: bool = True,
+    max_rounds: int | None = None,
+    min_colour_agreement: float = 0.7,
+    fine_voxel: float = 0.0,
+    progress: Progress | None = None,
+    maps=None,
+    register_fn=None,
+    refine_fn=None,
+) -> MultiViewResult:
+    """Calibrate several cameras from their clouds and merge them into one map.
+
+    Args:
+      clouds: a list of C >= 1 arrays f32[D_i, 3 | 6] (xyz in metres, rgb in [0, 1]), each in its
+        own camera's frame, in no particular order. Camera 0 is the reference frame.
+      seed: integer seed of the map fits and the registrations.
+      config: the ``GNGConfig`` of the per-camera maps (default ``GNGConfig()``).
+      refine: ``"greedy"`` (the paper's strategy) or ``"posegraph"`` (greedy, then a pose graph
+        over all successful pairs; the greedy poses stay in ``greedy_poses``).
+      voxel_size: the voxel edge in metres the clouds are averaged at before fitting (the
+        paper's 0.01) and the merged cloud is averaged at.
+      representation: ``"gng"`` (the topological maps) or ``"voxel"`` (the voxel clouds
+        themselves, the voxel-only baseline).
+      method: the global registration: ``"ransac"``, ``"open3d_ransac"`` or ``"fgr"``.
+      icp: fine-tune every merge with Colored ICP on the two merged maps.
+      max_rounds: stop merging after this many rounds (default: C - 1, the most needed).
+      min_colour_agreement: a registration is accepted only when at least this fraction of its
+        geometric inliers also match in colour (``colour_fitness``); 0 turns the check off.
+        Rooms are nearly symmetric boxes: a view turned by 180 degrees often has a *higher*
+        geometric fitness than the true pose, but puts a wall on a wall of another colour.
+      fine_voxel: after the merging, every connected camera's cloud (voxel-averaged at this
+        size, metres) is fine-tuned with Colored ICP against the others'
+        (``refine_dense``): map nodes lie several cm apart, the clouds one or two. 0 skips it.
+      progress: called with dicts (``stage``, ``done``, ``total``) while working.
+      maps: skip the fits and use these per-camera maps, one ``(nodes f32[m_c, F], edges
+        i32[k_c, 2])`` per cloud in its camera's frame (e.g. loaded with ``jaxgng.io.load_map``).
+      register_fn: replaces the pairwise registration: ``f(source f32[n, F], target f32[m, F],
+        seed) -> object`` with ``transform`` (source -> target), ``fitness``, ``inlier_rmse``,
+        ``success``. Default: ``jaxgng.registration.register`` with ``method``.
+      refine_fn: replaces the Colored ICP fine-tune: ``f(source, target, init) -> object`` like
+        ``register_fn``'s, or None to use the default.
+
+    Returns:
+      A ``MultiViewResult``.
+
+    Raises:
+      ValueError / TypeError: bad clouds or options, naming the fix.
+    """
+    start = time.perf_counter()
+    cfg = config if config is not None else GNGConfig()
+    if not isinstance(cfg, GNGConfig):
+        raise TypeError(f"config must be a jaxgng.GNGConfig; got {type(cfg).__name__}")
+    if refine not in REFINES:
+        raise ValueError(f"refine must be one of {REFINES}; got {refine!r}")
+    if representation not in REPRESENTATIONS:
+        raise ValueError(f"representation must be one of {REPRESENTATIONS}; got {representation!r}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}; got {method!r}")
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
+        raise TypeError(f"seed must be an int; got {type(seed).__name__}")
+    if not (isinstance(voxel_size, (int, float)) and np.isfinite(voxel_size) and voxel_size >= 0):
+        raise ValueError(f"voxel_size must be a number >= 0 (0: no averaging); got {voxel_size!r}")
+    clouds = _check_clouds(clouds)
+    n_cams = len(clouds)
+    rounds = n_cams - 1 if max_rounds is None else int(max_rounds)
+    seconds = {}
+
+    tick = time.perf_counter()
+    dense = [_voxel(cloud, voxel_size) for cloud in clouds]
+    seconds["downsample"] = time.perf_counter() - tick
+
+    tick = time.perf_counter()
+    _report(progress, stage="fit", done=0, total=n_cams)
+    if maps is not None:
+        maps = _check_maps(maps, n_cams)
+    elif representation == "gng":
+        maps = _fit_maps(dense, clouds, cfg, seed)
+    else:
+        maps = [(cloud, np.zeros((0, 2), np.int32)) for cloud in dense]
+    _report(progress, stage="fit", done=n_cams, total=n_cams)
+    seconds["fit"] = time.perf_counter() - tick
+
+    register_fn = register_fn or _default_register(method)
+    refine_fn = refine_fn or _default_refine()
+    merger = _GreedyMerger(
+        [nodes for nodes, _ in maps],
+        register_fn,
+        refine_fn if icp else None,
+        seed,
+        progress,
+        min_colour_agreement,
+    )
+    merger.run(rounds)
+    seconds["register"] = merger.seconds_register
+    seconds["icp"] = merger.seconds_icp
+    greedy = merger.poses_to_camera0()
+
+    poses = greedy
+    if refine == "posegraph":
+        tick = time.perf_counter()
+        poses = optimise_pose_graph(greedy, merger.pose_graph_edges(), reference=0)
+        seconds["posegraph"] = time.perf_counter() - tick
+    if fine_voxel and icp and n_cams > 1:
+        tick = time.perf_counter()
+        fine = [_voxel(cloud, fine_voxel) for cloud in dense]
+        greedy = refine_dense(fine, greedy)
+        poses = greedy if refine == "greedy" else refine_dense(fine, poses)
+        seconds["fine_icp"] = time.perf_counter() - tick
+
+    tick = time.perf_counter()
+    merged_cloud, merged_nodes, merged_edges, node_camera = _merge(dense, maps, poses, voxel_size)
+    seconds["merge"] = time.perf_counter() - tick
+    seconds["total"] = time.perf_counter() - start
+    return MultiViewResult(
+        poses=poses,
+        connected=[p is not None for p in poses],
+        merged_cloud=merged_cloud,
+        merged_nodes=merged_nodes,
+        merged_edges=merged_edges,
+        node_camera=node_camera,
+        seconds=seconds,
+        pairs=merger.table,
+        merges=merger.merges,
+        groups=merger.final_groups(),
+        greedy_poses=greedy,
+        refine=refine,
+        maps=maps,
+    )
+
+
+# --- the greedy strategy (Fig. 11) ----------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Group:
+    """Cameras merged so far: their poses in the anchor camera's frame and the merged map."""
+
+    anchor: int
+    members: dict  # camera -> f64[4, 4] camera -> anchor
+    nodes: np.ndarray  # f32[n, F] in the anchor's frame
+
+    @property
+    def key(self) -> frozenset:
+        return frozenset(self.members)
+
+
+class _GreedyMerger:
+    """The bookkeeping of Fig. 11: which group merges with which, round after round.
+
+    Every group is registered against every other (both directions: RANSAC fitness is not
+    symmetric); each group picks its accepted match of highest fitness; the picks are unordered
+    pairs, so a mutual pick (a -> b and b -> a) is one merge; picks that chain (a -> b, b -> c)
+    join into one group. Pair results between groups that did not change are reused.
+    """
+
+    def __init__(self, maps, register_fn, refine_fn, seed, progress, min_agreement):
+        self.register_fn, self.refine_fn = register_fn, refine_fn
+        self.min_agreement = float(min_agreement)
+        self.seed, self.progress = int(seed), progress
+        self.camera_maps = [np.asarray(m, np.float32) for m in maps]
+        self.groups = [
+            _Group(anchor=c, members={c: np.eye(4)}, nodes=m)
+            for c, m in enumerate(self.camera_maps)
+        ]
+        self.table: list[dict] = []
+        self.merges: list[list[dict]] = []
+        self.cache: dict = {}
+        self.trusted: list[tuple[int, int, np.ndarray]] = []  # merge edges, camera level
+        self.seconds_register = 0.0
+        self.seconds_icp = 0.0
+        self.calls = 0
+
+    def _register(self, source: _Group, target: _Group, round_index: int):
+        key = (source.key, target.key)
+        if key in self.cache:
+            return self.cache[key]
+        tick = time.perf_counter()
+        result = self.register_fn(source.nodes, target.nodes, self.seed + self.calls)
+        self.calls += 1
+        took = time.perf_counter() - tick
+        self.seconds_register += took
+        transform = np.asarray(result.transform, np.float64)
+        finite = bool(np.all(np.isfinite(transform)))
+        score, agreement = float(result.fitness), 1.0
+        if finite:
+            distance = getattr(result, "eval_distance", None) or _spacing(target.nodes[:, :3])
+            score, agreement = colour_fitness(source.nodes, target.nodes, transform, distance)
+        accepted = bool(result.success) and finite and agreement >= self.min_agreement
+        row = {
+            "round": round_index,
+            "source": sorted(source.members),
+            "target": sorted(target.members),
+            "fitness": float(result.fitness),
+            "colour_fitness": score,
+            "colour_agreement": agreement,
+            "inlier_rmse": float(result.inlier_rmse),
+            "success": bool(result.success),
+            "accepted": accepted,
+            "transform": transform.tolist(),
+            "seconds": took,
+        }
+        self.table.append(row)
+        self.cache[key] = (accepted, score, transform, result)
+        return self.cache[key]
+
+    def run(self, rounds: int):
+        for round_index in range(1, rounds + 1):
+            if len(self.groups) == 1:
+                return
+            n = len(self.groups)
+            total = n * (n - 1)
+            done = 0
+            best: dict[int, tuple[float, int, np.ndarray]] = {}
+            for g, source in enumerate(self.groups):
+                for h, target in enumerate(self.groups):
+                    if g == h:
+                        continue
+                    accepted, fitness, transform, _ = self._register(source, target, round_index)
+                    done += 1
+                    _report(self.progress, stage="register", done=done, total=total)
+                    if accepted and (g not in best or fitness > best[g][0]):
+                        best[g] = (fitness, h, transform)
+            if not best:
+                return  # nothing overlaps any more: the remaining groups stay apart
+            # unordered picks: a mutual pick is one merge, kept with the higher fitness
+            picks: dict[frozenset, tuple[float, int, int, np.ndarray]] = {}
+            for g, (fitness, h, transform) in best.items():
+                pair = frozenset((g, h))
+                if pair not in picks or fitness > picks[pair][0]:
+                    picks[pair] = (fitness, g, h, transform)
+            self._merge_round(round_index, list(picks.values()))
+
+    def _merge_round(self, round_index, picks):
+        n = len(self.groups)
+        parent = list(range(n))
+
+        def root(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+
+        for _, g, h, _ in picks:
+            parent[root(g)] = root(h)
+        # refine each pick (source group -> target group, anchor frames) with Colored ICP
+        links: dict[int, list[tuple[int, np.ndarray]]] = {i: [] for i in range(n)}
+        made = []
+        for fitness, g, h, transform in sorted(picks, key=lambda p: -p[0]):
+            icp_fitness = None
+            if self.refine_fn is not None:
+                tick = time.perf_counter()
+                refined = self.refine_fn(self.groups[g].nodes, self.groups[h].nodes, transform)
+                self.seconds_icp += time.perf_counter() - tick
+                candidate = np.asarray(refined.transform, np.float64)
+                # keep the refinement only when it does not lose overlap (ICP can slide off)
+                if np.all(np.isfinite(candidate)):
+                    distance = getattr(refined, "eval_distance", None) or _spacing(
+                        self.groups[h].nodes[:, :3]
+                    )
+                    score, _ = colour_fitness(
+                        self.groups[g].nodes, self.groups[h].nodes, candidate, distance
+                    )
+                    if score >= 0.95 * fitness:
+                        transform = candidate
+                        icp_fitness = score
+            links[g].append((h, np.linalg.inv(transform)))  # h's anchor -> g's anchor
+            links[h].append((g, transform))  # g's anchor -> h's anchor
+            self.trusted.append((self.groups[g].anchor, self.groups[h].anchor, transform))
+            made.append(
+                {
+                    "source": sorted(self.groups[g].members),
+                    "target": sorted(self.groups[h].members),
+                    "fitness": float(fitness),
+                    "icp_fitness": icp_fitness,
+                }
+            )
+        self.merges.append(made)
+        new_groups = []
+        for component in sorted({root(i) for i in range(n)}):
+            members = [i for i in range(n) if root(i) == component]
+            if len(members) == 1:
+                new_groups.append(self.groups[members[0]])
+                continue
+            # the new anchor: the group holding the lowest camera (camera 0 stays the anchor)
+            head = min(members, key=lambda i: min(self.groups[i].members))
+            to_head = {head: np.eye(4)}  # group anchor -> head anchor
+            stack = [head]
+            while stack:  # the picks of one component form a tree: walk it from the head
+                i = stack.pop()
+                for j, j_to_i in links[i]:
+                    if j not in to_head:
+                        to_head[j] = to_head[i] @ j_to_i
+                        stack.append(j)
+            cameras, nodes = {}, []
+            for i in members:
+                for cam, cam_to_anchor in self.groups[i].members.items():
+                    cameras[cam] = to_head[i] @ cam_to_anchor
+                nodes.append(_transform(self.groups[i].nodes, to_head[i]))
+            merged = _Group(
+                anchor=self.groups[head].anchor,
+                members=dict(sorted(cameras.items())),
+                nodes=np.concatenate(nodes).astype(np.float32),
+            )
+            new_groups.append(merged)
+        new_groups.sort(key=lambda group: min(group.members))
+        self.groups = new_groups
+
+    def poses_to_camera0(self) -> list:
+        n_cams = len(self.camera_maps)
+        poses: list = [None] * n_cams
+        for group in self.groups:
+            if 0 in group.members:
+                to_zero = np.linalg.inv(group.members[0])
+                for cam, cam_to_anchor in group.members.items():
+                    poses[cam] = to_zero @ cam_to_anchor
+                poses[0] = np.eye(4)
+        return poses
+
+    def final_groups(self) -> list:
+        return [sorted(group.members) for group in self.groups]
+
+    def pose_graph_edges(self) -> list:
+        """Camera-level constraints ``(source, target, transform, trusted)``.
+
+        The merges (anchor to anchor, after ICP) are trusted; every other accepted registration
+        between two single cameras (round 1) can be pruned by the optimiser.
+        """
+        edges = [(s, t, T, True) for s, t, T in self.trusted]
+        seen = {(s, t) for s, t, _ in self.trusted}
+        for (source_key, target_key), (accepted, _, transform, _) in self.cache.items():
+            if not accepted or len(source_key) != 1 or len(target_key) != 1:
+                continue
+            (s,), (t,) = tuple(source_key), tuple(target_key)
+            if (s, t) in seen:
+                continue
+            if self.refine_fn is not None:
+                tick = time.perf_counter()
+                refined = self.refine_fn(self.camera_maps[s], self.camera_maps[t], transform)
+                self.seconds_icp += time.perf_counter() - tick
+                if np.all(np.isfinite(refined.transform)) and refined.success:
+                    transform = np.asarray(refined.transform, np.float64)
+            edges.append((s, t, transform, False))
+        return [
+            (s, t, T, trusted, self.camera_maps[s], self.camera_maps[t])
+            for s, t, T, trusted in edges
+        ]
+
+
+def colour_fitness(source, target, transform, distance: float, *, tolerance: float = 0.1):
+    """How well a registration agrees in colour as well as in geometry.
+
+    Args:
+      source: f[n, 3 | 6] points or nodes; target: f[m, 3 | 6].
+      transform: f64[4, 4] source -> target.
+      distance: the inlier distance (metres).
+      tolerance: largest RGB distance (Euclidean, colours in [0, 1]) of a colour match.
+
+    Returns:
+      ``(fitness, agreement)``: the fraction of source points with a target point within
+      ``distance`` and within ``tolerance`` in colour, and that count over the geometric inliers
+      (1.0 without colours or inliers).
+    """
+    from scipy.spatial import cKDTree
+
+    source, target = np.asarray(source), np.asarray(target)
+    moved = _transform(source[:, :3], transform)
+    nearest, index = cKDTree(target[:, :3]).query(moved, k=1)
+    inlier = nearest < distance
+    if source.shape[1] < 6 or target.shape[1] < 6:
+        return float(inlier.mean()), 1.0
+    same = np.linalg.norm(source[:, 3:6] - target[index, 3:6], axis=1) < tolerance
+    matched = inlier & same
+    agreement = float(matched.sum() / inlier.sum()) if inlier.any() else 1.0
+    return float(matched.mean()), agreement
+
+
+def refine_dense(clouds, poses, *, distance_factor: float = 1.5, sweeps: int = 1) -> list:
+    """Fine-tune camera poses with Colored ICP of each camera's cloud against all the others.
+
+    Args:
+      clouds: per camera f32[D_c, 6] (or [D_c, 3]) in its own frame, e.g. voxel-averaged.
+      poses: per camera f64[4, 4] camera -> camera 0, or None (left out, and not a target).
+      distance_factor: the ICP correspondence distance in spacings of the clouds.
+      sweeps: passes over the cameras (1 is usually enough after the map-level ICP).
+
+    Returns:
+      The refined poses (camera 0 stays the identity). A refinement that lowers the fitness of
+      a camera against the others is not taken.
+    """
+    from jaxgng.registration import evaluate, refine_colored_icp
+
+    poses = [None if p is None else np.asarray(p, np.float64) for p in poses]
+    placed = [c for c, p in enumerate(poses) if p is not None]
+    if len(placed) < 2 or poses[0] is None:
+        return poses
+    spacing = max(_spacing(np.asarray(clouds[c])[:, :3]) for c in placed)
+    distance = distance_factor * spacing
+    for _ in range(sweeps):
+        for c in placed:
+            if c == 0:
+                continue
+            others = np.concatenate([_transform(clouds[o], poses[o]) for o in placed if o != c])
+            before, _, _ = evaluate(clouds[c], others, poses[c], distance)
+            refined = refine_colored_icp(
+                clouds[c], others, poses[c], distance=distance, scales=(2.0, 1.0)
+            )
+            if np.all(np.isfinite(refined.transform)) and refined.fitness >= before:
+                poses[c] = np.asarray(refined.transform, np.float64)
+    return poses
+
+
+# --- pose graph -----------------------------------------------------------------------------
+
+
+def optimise_pose_graph(poses, edges, *, reference: int = 0, edge_prune_threshold: float = 0.25):
+    """Open3D pose-graph global optimisation (Levenberg-Marquardt with line processes).
+
+    Args:
+      poses: per camera an f64[4, 4] camera -> reference initial pose, or None (left out).
+      edges: ``(source, target, T, trusted, source_points, target_points)``: ``T`` maps source
+        points into the target frame; ``trusted`` edges are never pruned; the points (f[n, >=3],
+        each in its own camera's frame) set the edge's information matrix.
+      reference: the camera whose pose stays the identity.
+      edge_prune_threshold: untrusted edges whose line-process weight falls below this are
+        dropped (Open3D's default 0.25).
+
+    Returns:
+      A list like ``poses``: the optimised camera -> reference poses (None stays None).
+    """
+    from jaxgng._open3d import open3d
+
+    o3d = open3d()
+    reg = o3d.pipelines.registration
+    cams = [c for c, p in enumerate(poses) if p is not None]
+    if len(cams) < 2 or poses[reference] is None:
+        return list(poses)
+    index = {c: i for i, c in enumerate(cams)}
+    graph = reg.PoseGraph()
+    for c in cams:
+        graph.nodes.append(reg.PoseGraphNode(np.asarray(poses[c], np.float64)))
+    distances = []
+    for s, t, transform, trusted, source_points, target_points in edges:
+        if s not in index or t not in index:
+            continue
+        source = o3d.geometry.PointCloud(
+            o3d.utility.Vector3dVector(np.asarray(source_points, np.float64)[:, :3])
+        )
+        target = o3d.geometry.PointCloud(
+            o3d.utility.Vector3dVector(np.asarray(target_points, np.float64)[:, :3])
+        )
+        spacing = _spacing(np.asarray(target_points)[:, :3])
+        distances.append(spacing)
+        information = reg.get_information_matrix_from_point_clouds(
+            source, target, 1.5 * spacing, np.asarray(transform, np.float64)
+        )
+        graph.edges.append(
+            reg.PoseGraphEdge(
+                index[s],
+                index[t],
+                np.asarray(transform, np.float64),
+                information,
+                uncertain=not trusted,
+            )
+        )
+    option = reg.GlobalOptimizationOption(
+        max_correspondence_distance=1.5 * float(np.median(distances)) if distances else 0.05,
+        edge_prune_threshold=edge_prune_threshold,
+        reference_node=index[reference],
+    )
+    reg.global_optimization(
+        graph,
+        reg.GlobalOptimizationLevenbergMarquardt(),
+        reg.GlobalOptimizationConvergenceCriteria(),
+        option,
+    )
+    ref = np.linalg.inv(np.asarray(graph.nodes[index[reference]].pose))
+    out = list(poses)
+    for c in cams:
+        out[c] = ref @ np.asarray(graph.nodes[index[c]].pose)
+    out[reference] = np.eye(4)
+    return out
+
+
+# --- helpers --------------------------------------------------------------------------------
+
+
+def _check_clouds(clouds):
+    if isinstance(clouds, np.ndarray) or not isinstance(clouds, (list, tuple)):
+        raise TypeError(
+            "clouds must be a list of [D_i, 3 | 6] arrays, one per camera; got "
+            f"{type(clouds).__name__}"
+        )
+    if len(clouds) == 0:
+        raise ValueError("clouds is empty: give one [D_i, 3 | 6] array per camera")
+    checked = []
+    for c, cloud in enumerate(clouds):
+        cloud = prepare_points(cloud, GNGConfig(n_starts=1, n_phases=1), name=f"clouds[{c}]")
+        checked.append(cloud)
+    widths = {cloud.shape[1] for cloud in checked}
+    if len(widths) != 1:
+        raise ValueError(
+            "clouds must all be xyz [D, 3] or all xyz + rgb [D, 6]; got widths "
+            f"{[cloud.shape[1] for cloud in checked]}"
+        )
+    return checked
+
+
+def _check_maps(maps, n_cams):
+    if not isinstance(maps, (list, tuple)) or len(maps) != n_cams:
+        raise ValueError(f"maps must be a list of {n_cams} (nodes, edges) pairs, one per cloud")
+    checked = []
+    for c, item in enumerate(maps):
+        if not isinstance(item, (list, tuple)) or len(item) != 2:
+            raise ValueError(f"maps[{c}] must be a (nodes, edges) pair")
+        nodes = np.asarray(item[0], np.float32)
+        edges = np.asarray(item[1]).reshape(-1, 2).astype(np.int32)
+        if nodes.ndim != 2 or nodes.shape[1] not in (3, 6) or len(nodes) < 3:
+            raise ValueError(f"maps[{c}] nodes must be [m >= 3, 3 | 6]; got {nodes.shape}")
+        if len(edges) and (edges.min() < 0 or edges.max() >= len(nodes)):
+            raise ValueError(f"maps[{c}] edges index nodes outside 0..{len(nodes) - 1}")
+        checked.append((nodes, edges))
+    return checked
+
+
+def _voxel(cloud, voxel_size):
+    if voxel_size == 0:
+        return cloud
+    from jaxgng._open3d import open3d
+
+    o3d = open3d()
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud[:, :3].astype(np.float64)))
+    if cloud.shape[1] == 6:
+        pcd.colors = o3d.utility.Vector3dVector(cloud[:, 3:].astype(np.float64))
+    down = pcd.voxel_down_sample(float(voxel_size))
+    xyz = np.asarray(down.points, np.float32)
+    if cloud.shape[1] == 6:
+        return np.concatenate([xyz, np.asarray(down.colors, np.float32).clip(0, 1)], axis=1)
+    return xyz
+
+
+def _fit_maps(dense, raw, cfg, seed):
+    """One map per camera with ``fit_batch`` (one compiled program for all cameras)."""
+    clouds = []
+    for c, (small, full) in enumerate(zip(dense, raw)):
+        # a cloud the voxel grid thinned below the fit's minimum falls back to its raw points
+        cloud = small if len(small) >= cfg.min_points else full
+        clouds.append(prepare_points(cloud, cfg, name=f"clouds[{c}]"))
+    # round the padded length up so runs with similar cloud sizes share one compiled program
+    longest = max(len(c) for c in clouds)
+    length = int(np.ceil(longest / 8192) * 8192)
+    padded, valid = pad_clouds(clouds, length=length)
+    keys = jax.random.split(jax.random.key(int(seed)), len(clouds))
+    state = fit_batch(padded, valid, keys=keys, config=cfg)
+    return [export_graph(select(state, c)) for c in range(len(clouds))]
+
+
+def _default_register(method):
+    from jaxgng.registration import register
+
+    def register_maps(source, target, seed):
+        return register(source, target, seed=int(seed), method=method)
+
+    return register_maps
+
+
+def _default_refine():
+    from jaxgng.registration import node_spacing, refine_colored_icp
+
+    def refine(source, target, init):
+        spacing = max(node_spacing(source), node_spacing(target))
+        return refine_colored_icp(source, target, init, distance=spacing, scales=(2.0, 1.0))
+
+    return refine
+
+
+def _transform(points, transform):
+    points = np.asarray(points)
+    out = points.astype(np.float32).copy()
+    rotation, translation = transform[:3, :3], transform[:3, 3]
+    out[:, :3] = (points[:, :3].astype(np.float64) @ rotation.T + translation).astype(np.float32)
+    return out
+
+
+def _spacing(xyz):
+    from scipy.spatial import cKDTree
+
+    distances, _ = cKDTree(xyz).query(xyz, k=2)
+    return float(np.median(distances[:, 1]))
+
+
+def _merge(dense, maps, poses, voxel_size):
+    clouds, nodes, edges, owner = [], [], [], []
+    offset = 0
+    for c, pose in enumerate(poses):
+        if pose is None:
+            continue
+        clouds.append(_transform(dense[c], pose))
+        map_nodes, map_edges = maps[c]
+        nodes.append(_transform(map_nodes, pose))
+        edges.append(np.asarray(map_edges, np.int32).reshape(-1, 2) + offset)
+        owner.append(np.full(len(map_nodes), c, np.int32))
+        offset += len(map_nodes)
+    cloud = _voxel(np.concatenate(clouds), voxel_size)
+    return cloud, np.concatenate(nodes), np.concatenate(edges), np.concatenate(owner)
+
+
+def _report(progress, **event):
+    if progress is not None:
+        progress(event)
