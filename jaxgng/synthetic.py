@@ -61,27 +61,40 @@ ROOM_SIZE = (5.0, 4.0, 2.6)  # x, y, z extent in metres
 _CELL = 0.04  # mesh grid spacing in metres: the resolution of the per-vertex texture
 
 # Furniture standing on the floor, as axis-aligned boxes (min corner, max corner, rgb, pattern).
+# Laid out without symmetry: a rectangular room and a table alone look the same turned by 180
+# degrees, which would let a geometric registration flip two cameras.
 _FURNITURE = [
-    ((0.9, 2.9, 0.0), (1.5, 3.45, 0.9), (0.20, 0.55, 0.25), "stripes"),  # green cabinet
-    ((3.2, 3.6, 0.0), (4.4, 3.95, 1.8), (0.20, 0.35, 0.75), "shelves"),  # blue bookcase
-    ((1.6, 0.2, 0.0), (3.3, 0.95, 0.45), (0.50, 0.25, 0.55), "checker"),  # purple sofa seat
-    ((1.6, 0.05, 0.0), (3.3, 0.25, 0.9), (0.45, 0.20, 0.50), "checker"),  # sofa back
-    ((3.9, 0.9, 0.0), (4.45, 1.4, 0.5), (0.90, 0.55, 0.15), "stripes"),  # orange box
+    ((4.2, 3.55, 0.0), (4.8, 4.0, 2.6), (0.80, 0.78, 0.74), "plain"),  # pillar on wall y = 4
+    ((0.3, 2.9, 0.0), (0.9, 3.6, 0.9), (0.20, 0.55, 0.25), "stripes"),  # green cabinet
+    ((2.6, 3.62, 0.0), (3.8, 3.97, 1.8), (0.20, 0.35, 0.75), "shelves"),  # blue bookcase
+    ((4.35, 0.6, 0.0), (4.95, 3.2, 0.9), (0.88, 0.88, 0.90), "tiles"),  # kitchen counter
+    ((0.25, 0.9, 0.0), (0.85, 2.5, 0.45), (0.50, 0.25, 0.55), "checker"),  # purple sofa seat
+    ((0.05, 0.9, 0.0), (0.25, 2.5, 0.9), (0.45, 0.20, 0.50), "checker"),  # sofa back
+    ((0.25, 2.3, 0.45), (0.85, 2.5, 0.65), (0.45, 0.20, 0.50), "checker"),  # sofa arm
+    ((3.6, 0.9, 0.0), (4.1, 1.4, 0.5), (0.90, 0.55, 0.15), "stripes"),  # orange box
+    ((3.05, 1.95, 0.0), (3.5, 2.4, 0.45), (0.15, 0.60, 0.65), "plain"),  # teal chair seat
+    ((3.45, 1.95, 0.45), (3.5, 2.4, 0.95), (0.15, 0.60, 0.65), "stripes"),  # chair back
+    ((3.85, 3.0, 0.0), (4.15, 3.3, 0.4), (0.65, 0.35, 0.25), "stripes"),  # plant pot
 ]
-# The table: a top on four legs.
-_TABLE_TOP = ((1.8, 1.6, 0.71), (3.2, 2.4, 0.75), (0.70, 0.20, 0.15), "grain")
+# The table: a top on four legs, and things on it.
+_TABLE_TOP = ((1.6, 1.8, 0.71), (2.9, 2.6, 0.75), (0.70, 0.20, 0.15), "grain")
 _TABLE_LEGS = [
     ((x, y, 0.0), (x + 0.06, y + 0.06, 0.71), (0.30, 0.18, 0.10), "plain")
-    for x in (1.85, 3.09)
-    for y in (1.65, 2.29)
+    for x in (1.65, 2.79)
+    for y in (1.85, 2.49)
+]
+_ON_TABLE = [
+    ((1.9, 2.0, 0.75), (2.3, 2.25, 0.95), (0.95, 0.95, 0.30), "stripes"),  # a box
+    ((2.5, 2.3, 0.75), (2.6, 2.4, 1.05), (0.30, 0.30, 0.35), "plain"),  # a vase
 ]
 # Flat things on the walls, a few cm proud of them (door, window, picture).
 _WALL_THINGS = [
-    ((-0.0, 1.0, 0.0), (0.03, 1.9, 2.05), (0.40, 0.25, 0.12), "grain"),  # door, wall x = 0
-    ((4.97, 1.2, 0.9), (5.0, 2.6, 2.0), (0.75, 0.85, 0.95), "window"),  # window, wall x = 5
-    ((1.2, 3.97, 1.2), (2.4, 4.0, 1.9), (0.85, 0.75, 0.20), "checker"),  # picture, wall y = 4
+    ((0.0, 0.1, 0.0), (0.03, 0.8, 2.05), (0.40, 0.25, 0.12), "grain"),  # door, wall x = 0
+    ((4.97, 1.0, 1.2), (5.0, 2.6, 2.1), (0.75, 0.85, 0.95), "window"),  # window, wall x = 5
+    ((1.0, 3.97, 1.2), (2.2, 4.0, 1.9), (0.85, 0.75, 0.20), "checker"),  # picture, wall y = 4
 ]
-_BALL = ((1.1, 1.5, 0.25), 0.25, (0.95, 0.85, 0.10))  # centre, radius, rgb
+_BALL = ((1.4, 3.3, 0.25), 0.25, (0.95, 0.85, 0.10))  # centre, radius, rgb
+_PLANT = ((4.0, 3.15, 0.7), 0.3, (0.20, 0.60, 0.15))  # foliage over the pot
 
 FLOOR_AREA = ROOM_SIZE[0] * ROOM_SIZE[1]  # m^2
 
@@ -134,6 +147,9 @@ def _pattern(name: str, a: np.ndarray, b: np.ndarray, rng: np.random.Generator) 
         offsets = rng.uniform(-0.08, 0.08, size=int(plank.max()) + 2)
         seam = np.mod(b, 0.2) < 0.012
         return offsets[plank.astype(int)] - 0.2 * seam + 0.03 * np.sin(a / 0.05 + plank)
+    if name == "tiles":
+        grout = (np.mod(a, 0.15) < 0.012) | (np.mod(b, 0.15) < 0.012)
+        return np.where(grout, -0.3, 0.0)
     if name == "wallpaper":
         return 0.07 * (np.mod(a, 0.32) < 0.12) + 0.03 * np.sin(b / 0.11)
     return np.zeros_like(a)
@@ -190,10 +206,12 @@ def _sphere(centre, radius, rgb, rng):
 def room_mesh(seed: int = 0):
     """A furnished room as an Open3D ``TriangleMesh`` with per-vertex colours.
 
-    Floor (planks), four walls (each its own colour, wallpaper stripes) with a door, a window
-    and a picture; a table on legs, a cabinet, a bookcase, a sofa, a box and a ball, each with
-    a distinct colour and texture. The geometry is fixed; ``seed`` varies the texture noise.
-    The mesh is a grid of about 4 cm cells, so the texture has that resolution.
+    Floor (planks), four walls (each its own colour, wallpaper stripes) with a pillar, a door,
+    a window and a picture; a table on legs, a chair, a cabinet, a bookcase, a kitchen counter,
+    a sofa, a box and a ball, each with a distinct colour and texture, laid out without
+    symmetry (so that no view matches another turned around). The geometry is fixed; ``seed``
+    varies the texture noise. The mesh is a grid of about 4 cm cells, so the texture has that
+    resolution.
 
     Args:
       seed: integer seed of the texture noise.
@@ -210,9 +228,16 @@ def room_mesh(seed: int = 0):
         _quad((0, 0, 0), (0, sy, 0), (0, 0, sz), (0.60, 0.72, 0.85), "wallpaper", rng),
         _quad((sx, 0, 0), (0, sy, 0), (0, 0, sz), (0.88, 0.70, 0.65), "wallpaper", rng),
     ]
-    for low, high, rgb, pattern in [*_FURNITURE, _TABLE_TOP, *_TABLE_LEGS, *_WALL_THINGS]:
+    for low, high, rgb, pattern in [
+        *_FURNITURE,
+        _TABLE_TOP,
+        *_TABLE_LEGS,
+        *_ON_TABLE,
+        *_WALL_THINGS,
+    ]:
         parts += _box(low, high, rgb, pattern, rng)
     parts.append(_sphere(*_BALL, rng))
+    parts.append(_sphere(*_PLANT, rng))
     vertices, triangles, colours, offset = [], [], [], 0
     for part_vertices, part_triangles, part_colours in parts:
         vertices.append(part_vertices)
@@ -394,34 +419,35 @@ def look_at(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 
 
 def demo_cameras(n: int = 4, seed: int = 0) -> list[np.ndarray]:
-    """Camera-to-world poses of ``n`` cameras around the room, all looking at its middle.
+    """Camera-to-world poses of ``n`` cameras in the room, with overlapping views of its middle.
 
-    The cameras stand on an ellipse near the walls (1.4 to 1.8 m high), evenly spread in angle
-    starting from a corner, and look down at the table, so neighbouring views overlap on the
-    floor, the furniture and the far walls. ``seed`` jitters positions (up to 0.2 m), targets
-    (up to 0.3 m) and the heights.
+    The cameras stand on an arc of an ellipse near the front and side walls (1.4 to 1.8 m
+    high), up to 40 degrees apart and 140 degrees in all, as cameras mounted around one side
+    of a room would be, and look down at the table and the furniture behind it. Neighbouring
+    views differ by roughly 30 to 60 degrees and overlap on the floor, the furniture and the
+    walls. ``seed`` jitters positions (up to 0.2 m), angles, targets (up to 0.25 m) and heights.
 
     Args:
       n: number of cameras (1 to 12).
       seed: integer seed.
 
     Returns:
-      ``n`` f64[4, 4] camera-to-world matrices (OpenCV camera frame).
+      ``n`` f64[4, 4] camera-to-world matrices (OpenCV camera frame), in order along the arc.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 1 <= n <= 12:
         raise ValueError(f"n must be an int from 1 to 12; got {n!r}")
     rng = np.random.default_rng(seed)
     sx, sy, _ = ROOM_SIZE
     centre = np.array([sx / 2, sy / 2])
+    spread = np.deg2rad(min(140.0, 40.0 * (n - 1)))
+    angles = np.deg2rad(270.0) + spread * (np.linspace(-0.5, 0.5, n) if n > 1 else np.zeros(1))
     poses = []
-    for index in range(n):
-        angle = np.pi * (1.25 + 2 * index / n) + rng.uniform(-0.1, 0.1)
-        ground = centre + np.array([0.42 * sx, 0.40 * sy]) * [np.cos(angle), np.sin(angle)]
-        ground += rng.uniform(-0.2, 0.2, size=2)
-        ground = np.clip(ground, 0.25, [sx - 0.25, sy - 0.25])
+    for angle in angles + rng.uniform(-0.08, 0.08, size=n):
+        ground = centre + np.array([0.42 * sx, 0.45 * sy]) * [np.cos(angle), np.sin(angle)]
+        ground = np.clip(ground + rng.uniform(-0.2, 0.2, size=2), 0.25, [sx - 0.25, sy - 0.25])
         position = np.array([*ground, rng.uniform(1.4, 1.8)])
-        target = np.array([*(centre + rng.uniform(-0.3, 0.3, size=2)), rng.uniform(0.3, 0.7)])
-        poses.append(look_at(position, target))
+        aim = centre + np.array([0.0, 0.5]) + rng.uniform(-0.25, 0.25, size=2)
+        poses.append(look_at(position, [*aim, rng.uniform(0.4, 0.7)]))
     return poses
 
 

@@ -153,8 +153,8 @@ def test_demo_cameras_look_into_the_room():
         assert np.linalg.det(rotation) == pytest.approx(1)
         assert 0 < pose[0, 3] < 5 and 0 < pose[1, 3] < 4 and 1.3 < pose[2, 3] < 1.9
         forward = rotation[:, 2]
-        to_middle = np.array([2.5, 2.0, 0.5]) - pose[:3, 3]
-        assert forward @ to_middle / np.linalg.norm(to_middle) > np.cos(np.deg2rad(15))
+        to_table = np.array([2.5, 2.5, 0.55]) - pose[:3, 3]  # near the table's far edge
+        assert forward @ to_table / np.linalg.norm(to_table) > np.cos(np.deg2rad(12))
         assert rotation[2, 0] == pytest.approx(0, abs=1e-12)  # the camera's x axis is level
         assert rotation[2, 1] < 0  # and its y axis points downwards
     np.testing.assert_array_equal(np.stack(poses), np.stack(demo_cameras(4, seed=0)))
@@ -190,15 +190,16 @@ def test_demo_scene_clouds_overlap_under_their_poses(scene):
         world.append(cloud[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3])
     # in the world, every point lies in the room and close to the mesh's surface
     everything = np.concatenate(world)
-    assert everything.min(0) == pytest.approx([0, 0, 0], abs=0.1)
+    assert np.all(everything.min(0) > [-0.1, -0.1, -0.1])  # depth noise: 1.5 cm at 5 m
     assert np.all(everything.max(0) < [5.1, 4.1, 2.7])
+    assert everything[:, 2].min() < 0.01  # the floor is seen
     clouds = [o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)) for points in world]
     sources = [o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p[::5])) for p in world]
     for i in range(4):
         for j in range(4):
             if i != j:
                 distances = np.asarray(sources[i].compute_point_cloud_distance(clouds[j]))
-                assert (distances < 0.02).mean() > 0.25, (i, j)
+                assert (distances < 0.02).mean() > 0.3, (i, j)
     # read as world-to-camera, the poses do not line the clouds up
     inverse = [np.linalg.inv(pose) for pose in scene["poses"][:2]]
     wrong = [
@@ -214,7 +215,7 @@ def test_demo_scene_points_lie_on_the_mesh(scene):
     o3d = open3d()
     raycasting = o3d.t.geometry.RaycastingScene()
     raycasting.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(room_mesh(0)))
-    exact = demo_scene(1, seed=0, noise=None, intrinsics=SMALL)
+    exact = demo_scene(4, seed=0, noise=None, intrinsics=SMALL)
     cloud, pose = exact["clouds"][0], exact["poses"][0]
     assert np.array_equal(pose, scene["poses"][0])
     world = cloud[:, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
