@@ -1,0 +1,144 @@
+"""Scale: the bucket rule, padding that never changes a map, no recompiles inside a bucket."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import jaxgng
+from jaxgng.scale import (
+    bucket_length,
+    camera_mesh,
+    check_mesh,
+    count_compilations,
+    initialize_distributed,
+    process_cameras,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+# Small enough to compile in seconds, large enough to grow a map over several epochs.
+TINY = jaxgng.GNGConfig(
+    max_nodes=48, n_starts=4, n_phases=2, learnings_per_phase=1, max_epochs=4, chunk_size=128
+)
+
+
+def sheet(seed, n):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-1, 1, (n, 2))
+    xyz = np.c_[a, 0.2 * np.sin(2 * a[:, 0])]
+    rgb = (xyz - xyz.min(0)) / np.ptp(xyz, 0)
+    return np.c_[xyz, rgb].astype(np.float32)
+
+
+def test_bucket_length_is_the_next_quarter_step_of_an_octave():
+    # Independent enumeration of the rule: every 2^k * {1, 1.25, 1.5, 1.75} that is an integer.
+    lengths = sorted({int(q * 2**k) for k in range(2, 24) for q in (1, 1.25, 1.5, 1.75)})
+    lengths = np.array(lengths)
+    for n in list(range(1, 3000)) + [262_143, 262_144, 262_145, 307_200, 1_090_000]:
+        want = int(lengths[np.searchsorted(lengths, n)])
+        assert bucket_length(n) == want, n
+        assert n <= want <= max(4, 1.25 * n)
+    assert bucket_length(307_200) == 327_680  # a full 640 x 480 depth frame
+    with pytest.raises(ValueError, match=">= 1"):
+        bucket_length(0)
+    with pytest.raises(TypeError, match="int"):
+        bucket_length(3.5)
+
+
+@pytest.fixture(scope="module")
+def bucketed_fit():
+    """A cloud of 1100 points, fitted padded to its bucket (1280 rows), and what that compiled."""
+    points = sheet(0, 1100)
+    with count_compilations() as counter:
+        state = jaxgng.fit(points, seed=3, config=TINY)
+        state.weights.block_until_ready()
+    return points, state, counter.count
+
+
+def test_padded_fit_equals_unpadded(bucketed_fit):
+    points, padded, _ = bucketed_fit
+    assert bucket_length(len(points)) == 1280
+    exact = jaxgng.fit(points, seed=3, config=TINY, bucket=False)
+    assert int(exact.n_active()) >= 3 * TINY.n_starts + 10  # it grew well past the 8 starts
+    same = np.array_equal(np.asarray(exact.weights), np.asarray(padded.weights))
+    if same:
+        for a, b in zip(jax.tree_util.tree_leaves(exact), jax.tree_util.tree_leaves(padded)):
+            np.testing.assert_array_equal(a, b)
+    else:  # XLA may sum a padded chunk in another order: same map up to rounding
+        assert int(exact.n_active()) == int(padded.n_active())
+        qe = [jaxgng.quantization_error(points, jaxgng.export_graph(s)[0]) for s in (exact, padded)]
+        assert abs(qe[0] - qe[1]) <= 0.01 * qe[0]
+
+
+def test_fits_of_many_sizes_compile_once_per_bucket(bucketed_fit):
+    _, _, first = bucketed_fit
+    assert first > 0  # the counter sees compilations
+    sizes = [1030, 1200, 1279, 1281, 1500, 1536]  # buckets 1280, 1280, 1280, 1536, 1536, 1536
+    counts = []
+    for n in sizes:
+        with count_compilations() as counter:
+            jaxgng.fit(sheet(n, n), seed=0, config=TINY).weights.block_until_ready()
+        counts.append(counter.count)
+    assert counts[3] > 0, counts  # a new bucket compiles ...
+    assert counts[3] <= first, counts  # ... no more than the first fit did
+    assert counts[:3] + counts[4:] == [0] * 5, counts  # and nothing else does
+
+
+def test_second_batch_in_the_same_bucket_compiles_nothing():
+    first = [sheet(1, 1030), sheet(2, 1200), sheet(3, 1100)]
+    second = [sheet(4, 1250), sheet(5, 1040), sheet(6, 1180)]  # D 1250 vs 1200: both 1280
+    with count_compilations() as cold:
+        one = jaxgng.fit_batch(*jaxgng.pad_clouds(first), seeds=[1, 2, 3], config=TINY)
+    assert cold.count > 0
+    with count_compilations() as warm:
+        two = jaxgng.fit_batch(*jaxgng.pad_clouds(second), seeds=[4, 5, 6], config=TINY)
+        two.weights.block_until_ready()
+    assert warm.count == 0, f"{warm.count} programs compiled for a batch in the same bucket"
+    for batch, clouds in ((one, first), (two, second)):
+        for c, points in enumerate(clouds):
+            nodes = jaxgng.export_graph(jaxgng.select(batch, c))[0]
+            assert len(nodes) > 3 * TINY.n_starts
+            assert jaxgng.quantization_error(points, nodes) < 0.2  # a 2 x 2 sheet is covered
+
+
+def test_mesh_is_checked():
+    with pytest.raises(TypeError, match="Mesh"):
+        check_mesh(jax.devices())
+    two_axes = jax.sharding.Mesh(np.array(jax.devices()[:1]).reshape(1, 1), ("a", "b"))
+    with pytest.raises(ValueError, match="one axis"):
+        jaxgng.fit_batch(sheet(0, 1100)[None], config=TINY, mesh=two_axes)
+    with pytest.raises(ValueError, match="at least one device"):
+        camera_mesh([])
+    assert camera_mesh().axis_names == ("cameras",)
+
+
+@pytest.mark.parametrize("n_cameras", [1, 2, 5, 8, 9])
+@pytest.mark.parametrize("n_processes", [1, 2, 3, 4])
+def test_process_blocks_cover_every_camera_once(n_cameras, n_processes):
+    blocks = [list(process_cameras(n_cameras, p, n_processes)) for p in range(n_processes)]
+    assert sum(blocks, []) == list(range(n_cameras))
+    assert max(len(b) for b in blocks) == -(-n_cameras // n_processes)
+
+
+def test_initialize_distributed_rejects_partial_arguments():
+    with pytest.raises(ValueError, match="together"):
+        initialize_distributed("127.0.0.1:1234")
+    with pytest.raises(ValueError, match="process_id"):
+        initialize_distributed("127.0.0.1:1234", 2, 2)
+
+
+@pytest.mark.parametrize("script", ["bench_scale.py", "gpu_check.py"])
+def test_experiment_runs_in_smoke_mode(script, tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / script), "--smoke", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-4000:]
+    assert "|" in result.stdout  # the markdown table
+    assert list(tmp_path.glob("*.json"))
