@@ -43,7 +43,7 @@ ICP_SCALES = (1.0,)  # Colored ICP correspondence distances, coarse to fine
 EVAL_DISTANCE = 1.0  # the distance at which fitness / RMSE are reported and judged
 MIN_FITNESS = 0.30  # success needs at least this fraction of source nodes matched ...
 MAX_RMSE = 0.70  # ... with an inlier RMSE of at most this many spacings (a sanity bound) ...
-MIN_SUPPORT = 25  # ... and this many feature correspondences consistent with the final pose
+MIN_SUPPORT = 20  # ... and this many distinct target nodes confirmed by feature matches
 MIN_POINTS = 3  # a 3-point RANSAC sample
 LAMBDA_GEOMETRIC = 0.999  # Colored ICP's geometric weight (Open3D's 0.968 drifts on these maps)
 
@@ -533,11 +533,16 @@ def judge(
 
 
 def count_support(source_xyz, target_xyz, pairs, transform, distance: float) -> int:
-    """How many feature correspondences i64[k, 2] the transform maps within ``distance``."""
+    """How many distinct target points the transform confirms through feature correspondences.
+
+    A correspondence i64[k, 2] (source, target) confirms its target when the moved source point
+    lies within ``distance`` of it. Counting distinct targets, not pairs, keeps a "hub" (one
+    target feature that many source features match, as on large planes) from passing for support.
+    """
     pairs = np.asarray(pairs, dtype=np.int64)
     moved = transform_points(np.asarray(source_xyz)[pairs[:, 0], :3], transform)[:, :3]
     gaps = np.linalg.norm(moved - np.asarray(target_xyz, np.float64)[pairs[:, 1], :3], axis=1)
-    return int(np.sum(gaps < distance))
+    return int(len(np.unique(pairs[gaps < distance, 1])))
 
 
 def refine_colored_icp(
