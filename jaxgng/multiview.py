@@ -648,10 +648,8 @@ def _fit_maps(dense, raw, cfg, seed):
         # a cloud the voxel grid thinned below the fit's minimum falls back to its raw points
         cloud = small if len(small) >= cfg.min_points else full
         clouds.append(prepare_points(cloud, cfg, name=f"clouds[{c}]"))
-    # round the padded length up so runs with similar cloud sizes share one compiled program
-    longest = max(len(c) for c in clouds)
-    length = int(np.ceil(longest / 8192) * 8192)
-    padded, valid = pad_clouds(clouds, length=length)
+    # fit_batch pads to a size bucket, so runs with similar cloud sizes share one program
+    padded, valid = pad_clouds(clouds)
     keys = jax.random.split(jax.random.key(int(seed)), len(clouds))
     state = fit_batch(padded, valid, keys=keys, config=cfg)
     return [export_graph(select(state, c)) for c in range(len(clouds))]

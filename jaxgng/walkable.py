@@ -229,59 +229,36 @@ def _subgraph(nodes, edges, mask):
 
 
 def _covered_area(xyz, edges, up):
-    """Floor area (m^2) of the subgraph's triangles and edges widened by half an edge length."""
+    """Floor area (m^2) covered by the subgraph's edges widened by half the median edge length.
+
+    A map's edges join neighbouring nodes (competitive Hebbian learning), so the widened edges
+    cover the triangles between them (a triangle's inradius is below 0.29 of its longest side)
+    and the strip of floor each boundary node stands for, but not a real hole such as the
+    footprint of a box: there no edges cross.
+    """
+    from scipy.ndimage import binary_dilation
+
     if len(edges) == 0:
         return 0.0
     flat = xyz @ _plane_basis(up).T  # [w, 2]
-    lengths = np.linalg.norm(flat[edges[:, 0]] - flat[edges[:, 1]], axis=1)
+    a, b = flat[edges[:, 0]], flat[edges[:, 1]]
+    lengths = np.linalg.norm(b - a, axis=1)
     radius = 0.5 * float(np.median(lengths))
     if radius <= 0:
         return 0.0
-    cell = radius / 2.5
-    low = flat.min(axis=0) - 2 * radius
-    shape = np.ceil((flat.max(axis=0) + 2 * radius - low) / cell).astype(int) + 1
-    covered = np.zeros(shape, bool)
-    centres_x = low[0] + (np.arange(shape[0]) + 0.5) * cell
-    centres_y = low[1] + (np.arange(shape[1]) + 0.5) * cell
-
-    def window(points, pad):
-        lo = np.floor((points.min(axis=0) - pad - low) / cell).astype(int).clip(0)
-        hi = np.ceil((points.max(axis=0) + pad - low) / cell).astype(int).clip(max=shape - 1)
-        gx, gy = np.meshgrid(centres_x[lo[0] : hi[0] + 1], centres_y[lo[1] : hi[1] + 1])
-        return (slice(lo[0], hi[0] + 1), slice(lo[1], hi[1] + 1)), np.stack([gx.T, gy.T], axis=-1)
-
-    # edges widened by the radius: the boundary band, and gaps the triangles miss
-    for a, b in flat[edges]:
-        where, grid = window(np.stack([a, b]), radius)
-        ab = b - a
-        t = np.clip(((grid - a) @ ab) / max(float(ab @ ab), 1e-18), 0.0, 1.0)
-        near = np.linalg.norm(grid - (a + t[..., None] * ab), axis=-1) <= radius
-        covered[where] |= near
-    # triangles of the subgraph (3-cliques): the interior between nodes
-    for tri in _triangles(len(xyz), edges):
-        p = flat[tri]
-        where, grid = window(p, 0.0)
-        covered[where] |= _inside_triangle(grid, p)
-    return float(covered.sum()) * cell * cell
-
-
-def _triangles(n, edges):
-    neighbours = [set() for _ in range(n)]
-    for i, j in edges:
-        neighbours[i].add(j)
-        neighbours[j].add(i)
-    triangles = []
-    for i, j in edges:
-        low, high = (i, j) if i < j else (j, i)
-        for k in neighbours[low] & neighbours[high]:
-            if k > high:
-                triangles.append((low, high, k))
-    return np.asarray(triangles, np.int64).reshape(-1, 3)
-
-
-def _inside_triangle(grid, p):
-    def side(a, b):
-        return (b[0] - a[0]) * (grid[..., 1] - a[1]) - (b[1] - a[1]) * (grid[..., 0] - a[0])
-
-    s0, s1, s2 = side(p[0], p[1]), side(p[1], p[2]), side(p[2], p[0])
-    return ((s0 >= 0) & (s1 >= 0) & (s2 >= 0)) | ((s0 <= 0) & (s1 <= 0) & (s2 <= 0))
+    cell = radius / 4
+    # sample every edge every cell, then mark the cells within the radius of a sample
+    steps = np.ceil(lengths / cell).astype(int) + 1
+    owner = np.repeat(np.arange(len(edges)), steps)
+    t = (np.arange(len(owner)) - np.repeat(np.cumsum(steps) - steps, steps)) / np.repeat(
+        np.maximum(steps - 1, 1), steps
+    )
+    samples = a[owner] + t[:, None] * (b - a)[owner]
+    pad = int(np.ceil(radius / cell)) + 2
+    low = samples.min(axis=0)
+    index = np.floor((samples - low) / cell).astype(int) + pad
+    image = np.zeros(index.max(axis=0) + pad + 1, bool)
+    image[index[:, 0], index[:, 1]] = True
+    span = np.arange(-pad, pad + 1) * cell
+    disc = (span[:, None] ** 2 + span[None, :] ** 2) <= radius**2
+    return float(binary_dilation(image, structure=disc).sum()) * cell * cell

@@ -1,0 +1,339 @@
+"""Table 7: multi-camera calibration (build_map) on 5-view sets, against ground truth.
+
+    python experiments/table7_multicamera.py --seeds 5 --out results/table7
+    python experiments/table7_multicamera.py --smoke --out /tmp/t7   # synthetic, 3 cameras
+
+Sets: the 7-Scenes RedKitchen 5-view set (multiview_set.txt, the frame clouds) and the 5
+slambook views (RGB-D, depth cut at 6 m). For every seed, each view is moved by its own random
+rigid transform G_i (uniform rotation, translation up to 1 m) and the camera order is shuffled,
+so nothing depends on the initial poses or the order. The first camera of the shuffled order is
+the reference; a recovered pose ``X_ref = T X_i`` between the views' own frames is
+``inv(G_ref) @ pose @ G_i``, scored against ``inv(P_ref) @ P_i`` (rotation error after SO(3)
+projection, translation error, ADD = mean distance of the view's points moved by both).
+
+Methods: GNG maps + RANSAC with the paper's greedy merging; the same with the pose-graph
+refinement (one run gives both); GNG maps + FGR (greedy, same maps); voxel-only (the voxel
+clouds themselves, greedy + RANSAC). Times are wall seconds of the whole build_map (fits
+included; the FGR row reuses the maps, so its fit time is added from the GNG run).
+Writes table7.md, table7.json and merged.png (the 7-Scenes pose-graph result of the first seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+import jaxgng
+from jaxgng.multiview import build_map
+
+SET_7SCENES, SET_SLAMBOOK, SET_SYNTHETIC = "7scenes_redkitchen", "slambook", "synthetic"
+
+
+def project_rotation(rotation):
+    u, _, vt = np.linalg.svd(rotation)
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
+def pose_errors(estimate, truth):
+    delta = project_rotation(truth[:3, :3]).T @ project_rotation(estimate[:3, :3])
+    angle = np.degrees(np.arccos(np.clip((np.trace(delta) - 1) / 2, -1.0, 1.0)))
+    return float(angle), float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3]))
+
+
+def add_error(points, estimate, truth):
+    xyz = points[:, :3].astype(np.float64)
+    a = xyz @ estimate[:3, :3].T + estimate[:3, 3]
+    b = xyz @ truth[:3, :3].T + truth[:3, 3]
+    return float(np.linalg.norm(a - b, axis=1).mean())
+
+
+def random_rigid(rng, max_translation=1.0):
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    transform = np.eye(4)
+    transform[:3, :3] = [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ]
+    transform[:3, 3] = rng.uniform(-max_translation, max_translation, 3)
+    return transform
+
+
+def moved(points, transform):
+    out = np.asarray(points, np.float32).copy()
+    out[:, :3] = points[:, :3] @ transform[:3, :3].T + transform[:3, 3]
+    return out
+
+
+def load_sets(args) -> list[dict]:
+    """Each set: name, clouds (own camera frames), poses (camera-to-world), up (world)."""
+    if args.smoke:
+        from jaxgng.synthetic import demo_scene
+
+        scene = demo_scene(n_cameras=3, seed=0)
+        return [
+            {
+                "name": SET_SYNTHETIC,
+                "views": ["0", "1", "2"],
+                "clouds": scene["clouds"],
+                "poses": scene["poses"],
+            }
+        ]
+    from jaxgng.data import require_data_dir
+    from jaxgng.io import (
+        SLAMBOOK_INTRINSICS,
+        read_cloud,
+        read_pose,
+        read_rgbd_frame,
+        read_slambook_poses,
+    )
+
+    data = require_data_dir()
+    sets = []
+    if SET_7SCENES in args.sets:
+        root = data / "7scenes_redkitchen"
+        lines = [
+            ln
+            for ln in (root / "multiview_set.txt").read_text().splitlines()
+            if ln.strip() and not ln.startswith("#")
+        ]
+        frames = [int(v) for v in lines[0].split()]
+        clouds = [
+            read_cloud(data / "clouds" / "7scenes_redkitchen" / f"frame-{f:06d}.ply")
+            for f in frames
+        ]
+        poses = [read_pose(root / "frames" / f"frame-{f:06d}.pose.txt") for f in frames]
+        sets.append(
+            {
+                "name": SET_7SCENES,
+                "views": [str(f) for f in frames],
+                "clouds": clouds,
+                "poses": poses,
+            }
+        )
+    if SET_SLAMBOOK in args.sets:
+        root = data / "slambook_joinmap"
+        clouds = [
+            read_rgbd_frame(
+                root / "color" / f"{i}.png",
+                root / "depth" / f"{i}.pgm",
+                SLAMBOOK_INTRINSICS,
+                depth_scale=1000.0,
+                depth_max=6.0,
+            )
+            for i in range(1, 6)
+        ]
+        poses = read_slambook_poses(root / "pose.txt")
+        sets.append(
+            {
+                "name": SET_SLAMBOOK,
+                "views": [str(i) for i in range(1, 6)],
+                "clouds": clouds,
+                "poses": poses,
+            }
+        )
+    return sets
+
+
+def score(result_poses, order, moves, truths, clouds, seconds):
+    """Per camera errors of one run, in the views' own frames."""
+    ref = order[0]
+    rows = []
+    for k, view in enumerate(order):
+        if k == 0:
+            continue
+        truth = np.linalg.inv(truths[ref]) @ truths[view]
+        pose = result_poses[k]
+        if pose is None:
+            rows.append({"view": int(view), "connected": False})
+            continue
+        estimate = np.linalg.inv(moves[ref]) @ pose @ moves[view]
+        angle, shift = pose_errors(estimate, truth)
+        sample = clouds[view][:: max(1, len(clouds[view]) // 5000)]
+        rows.append(
+            {
+                "view": int(view),
+                "connected": True,
+                "rotation_deg": angle,
+                "translation_m": shift,
+                "add_m": add_error(sample, estimate, truth),
+            }
+        )
+    return {"cameras": rows, "seconds": seconds}
+
+
+def run(args):
+    config = (
+        jaxgng.GNGConfig(max_nodes=400, n_starts=20, n_phases=5)
+        if args.smoke
+        else jaxgng.GNGConfig()
+    )
+    trials = []
+    pictures = {}
+    for data_set in load_sets(args):
+        clouds, truths = data_set["clouds"], data_set["poses"]
+        n = len(clouds)
+        for seed in range(args.seeds):
+            rng = np.random.default_rng([seed, n])
+            moves = [random_rigid(rng) for _ in range(n)]
+            order = [int(i) for i in rng.permutation(n)]
+            inputs = [moved(clouds[i], moves[i]) for i in order]
+            tag = f"{data_set['name']} seed {seed}"
+
+            start = time.perf_counter()
+            gng = build_map(inputs, seed=seed, config=config, refine="posegraph")
+            total = time.perf_counter() - start
+            greedy_seconds = total - gng.seconds.get("posegraph", 0.0)
+            runs = {
+                "GNG + RANSAC, greedy (paper)": score(
+                    gng.greedy_poses, order, moves, truths, clouds, greedy_seconds
+                ),
+                "GNG + RANSAC, pose graph": score(gng.poses, order, moves, truths, clouds, total),
+            }
+            pictures.setdefault(data_set["name"], gng)
+            if not args.skip_baselines:
+                start = time.perf_counter()
+                fgr = build_map(inputs, seed=seed, config=config, method="fgr", maps=gng.maps)
+                runs["GNG + FGR, greedy"] = score(
+                    fgr.poses,
+                    order,
+                    moves,
+                    truths,
+                    clouds,
+                    time.perf_counter() - start + gng.seconds["fit"],
+                )
+                start = time.perf_counter()
+                voxel = build_map(
+                    inputs, seed=seed, representation="voxel", voxel_size=args.baseline_voxel
+                )
+                runs[f"voxel {args.baseline_voxel:g} m + RANSAC, greedy"] = score(
+                    voxel.poses, order, moves, truths, clouds, time.perf_counter() - start
+                )
+            for method, trial in runs.items():
+                trial.update(
+                    {"set": data_set["name"], "seed": seed, "method": method, "order": order}
+                )
+                trials.append(trial)
+                errors = [
+                    (round(c["rotation_deg"], 2), round(100 * c["translation_m"], 1))
+                    if c["connected"]
+                    else None
+                    for c in trial["cameras"]
+                ]
+                print(f"{tag} | {method}: {trial['seconds']:.1f} s, (deg, cm) {errors}", flush=True)
+    return trials, pictures
+
+
+def summarise(trials):
+    table = []
+    keys = []
+    for trial in trials:
+        key = (trial["set"], trial["method"])
+        if key not in keys:
+            keys.append(key)
+    for key in keys:
+        group = [t for t in trials if (t["set"], t["method"]) == key]
+        cams = [c for t in group for c in t["cameras"]]
+        placed = [c for c in cams if c["connected"]]
+        rot = np.array([c["rotation_deg"] for c in placed])
+        tra = np.array([c["translation_m"] for c in placed])
+        add = np.array([c["add_m"] for c in placed])
+
+        def within(deg, metres, rot=rot, tra=tra):
+            return int(np.sum((rot <= deg) & (tra <= metres)))
+
+        table.append(
+            {
+                "set": key[0],
+                "method": key[1],
+                "runs": len(group),
+                "cameras": len(cams),
+                "placed": len(placed),
+                "within_15deg_30cm": within(15, 0.30),
+                "within_5deg_5cm": within(5, 0.05),
+                "median_rotation_deg": float(np.median(rot)) if placed else None,
+                "median_translation_m": float(np.median(tra)) if placed else None,
+                "max_rotation_deg": float(rot.max()) if placed else None,
+                "max_translation_m": float(tra.max()) if placed else None,
+                "mean_add_m": float(add.mean()) if placed else None,
+                "mean_seconds": float(np.mean([t["seconds"] for t in group])),
+                "std_seconds": float(np.std([t["seconds"] for t in group])),
+            }
+        )
+    return table
+
+
+def markdown(table):
+    def f(value, scale=1.0, digits=2):
+        return "-" if value is None else f"{value * scale:.{digits}f}"
+
+    lines = [
+        "| set | method | placed | within 15°/30 cm | within 5°/5 cm | median rot (°) | "
+        "median trans (cm) | max rot (°) | max trans (cm) | mean ADD (cm) | time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in table:
+        lines.append(
+            f"| {row['set']} | {row['method']} | {row['placed']}/{row['cameras']} | "
+            f"{row['within_15deg_30cm']}/{row['cameras']} | "
+            f"{row['within_5deg_5cm']}/{row['cameras']} | {f(row['median_rotation_deg'])} | "
+            f"{f(row['median_translation_m'], 100, 1)} | {f(row['max_rotation_deg'])} | "
+            f"{f(row['max_translation_m'], 100, 1)} | {f(row['mean_add_m'], 100, 1)} | "
+            f"{row['mean_seconds']:.1f} ± {row['std_seconds']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--out", type=Path, default=Path("results/table7"))
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument(
+        "--sets",
+        nargs="+",
+        default=[SET_7SCENES, SET_SLAMBOOK],
+        choices=[SET_7SCENES, SET_SLAMBOOK],
+    )
+    parser.add_argument(
+        "--baseline-voxel",
+        type=float,
+        default=0.03,
+        help="voxel edge of the voxel-only baseline (metres)",
+    )
+    parser.add_argument("--skip-baselines", action="store_true")
+    parser.add_argument("--smoke", action="store_true", help="3 synthetic cameras, 1 seed")
+    args = parser.parse_args(argv)
+    if args.smoke:
+        args.seeds = 1
+        args.baseline_voxel = max(args.baseline_voxel, 0.05)
+    args.out.mkdir(parents=True, exist_ok=True)
+    trials, pictures = run(args)
+    table = summarise(trials)
+    text = markdown(table)
+    print(text)
+    command = "python experiments/table7_multicamera.py " + (
+        "--smoke" if args.smoke else f"--seeds {args.seeds} --sets {' '.join(args.sets)}"
+    )
+    (args.out / "table7.md").write_text(f"{command}\n\n{text}\n")
+    (args.out / "table7.json").write_text(
+        json.dumps({"command": command, "table": table, "trials": trials}, indent=1)
+    )
+    from jaxgng.render import render_clouds
+
+    name, result = next(iter(pictures.items()))
+    clouds = [
+        moved(result.maps[c][0], pose) for c, pose in enumerate(result.poses) if pose is not None
+    ]
+    render_clouds(args.out / "merged.png", clouds, title=f"{name}: merged maps (pose graph)")
+    print(f"wrote {args.out}/table7.md, table7.json, merged.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,178 @@
+"""The jaxgng command line end to end: demo, calibrate, fit, register, and its error messages."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from jaxgng.cli import main
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    return code, out, err
+
+
+def rotation_error_deg(pose, truth):
+    delta = np.linalg.inv(truth) @ pose
+    u, _, vt = np.linalg.svd(delta[:3, :3])
+    return np.degrees(np.arccos(np.clip((np.trace(u @ vt) - 1) / 2, -1, 1)))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    from jaxgng.synthetic import demo_scene
+
+    return demo_scene(n_cameras=4, seed=0)
+
+
+def test_demo_writes_everything_and_refuses_to_overwrite(tmp_path, capsys, scene):
+    out = tmp_path / "demo"
+    code, stdout, _ = run(capsys, "demo", "-o", out, "--json")
+    assert code == 0
+    summary = json.loads(stdout)  # --json: stdout is one JSON object
+    assert summary["connected"] == [True] * 4
+    for row in summary["pose_errors"]:
+        assert row["rotation_deg"] < 2.0 and row["translation_m"] < 0.03, row
+    names = {p.name for p in out.iterdir()}
+    assert names == {
+        "extrinsics.json",
+        "merged_cloud.ply",
+        "merged_cloud.png",
+        "merged_map.npz",
+        "merged_map.ply",
+        "merged_map.png",
+        "walkable.png",
+    }
+    extrinsics = json.loads((out / "extrinsics.json").read_text())
+    truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"]]
+    for camera, want in zip(extrinsics["cameras"], truth):
+        pose = np.array(camera["camera_to_reference"])
+        assert rotation_error_deg(pose, want) < 2.0
+        assert np.linalg.norm(pose[:3, 3] - want[:3, 3]) < 0.03
+    assert 0 < extrinsics["walkable_area_m2"] < scene["free_floor_area"]
+    from jaxgng.io import load_map
+
+    nodes = np.asarray(load_map(out / "merged_map.npz").weights)
+    assert len(nodes) == summary["merged_nodes"]
+
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    code, _, err = run(capsys, "demo", "-o", out)
+    assert code == 1 and "exists; pass --force" in err
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+
+
+def test_calibrate_clouds_recovers_the_cameras(tmp_path, capsys, scene):
+    from jaxgng.io import write_cloud
+
+    views = []
+    for c, cloud in enumerate(scene["clouds"]):
+        views.append(write_cloud(tmp_path / f"view{c}.ply", cloud))
+    out = tmp_path / "calib"
+    code, stdout, _ = run(capsys, "calibrate", *views, "-o", out, "--no-png", "--json")
+    assert code == 0
+    summary = json.loads(stdout)
+    truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"]]
+    for pose, want in zip(summary["poses"], truth):
+        assert rotation_error_deg(np.array(pose), want) < 2.0
+        assert np.linalg.norm(np.array(pose)[:3, 3] - want[:3, 3]) < 0.03
+    assert (out / "extrinsics.json").is_file() and not (out / "merged_map.png").exists()
+
+
+def test_fit_then_register_the_saved_map(tmp_path, capsys):
+    from jaxgng.io import write_cloud
+    from jaxgng.synthetic import room_cloud
+
+    cloud = write_cloud(tmp_path / "room.ply", room_cloud(5000, seed=1))
+    out, png = tmp_path / "room.npz", tmp_path / "room.png"
+    code, stdout, _ = run(
+        capsys, "fit", cloud, "-o", out, "--png", png, "--max-nodes", 150, "--json"
+    )
+    assert code == 0
+    summary = json.loads(stdout)
+    assert 2 < summary["nodes"] <= 150 and out.is_file() and png.is_file()
+    assert summary["quantization_error_m"] > 0
+
+    code, stdout, _ = run(capsys, "register", out, out, "--json")
+    assert code == 0
+    result = json.loads(stdout)
+    assert result["success"] and result["fitness"] > 0.9
+    np.testing.assert_allclose(result["transform"], np.eye(4), atol=1e-3)
+
+    code, stdout, _ = run(capsys, "fit", cloud, "-o", out, "--max-nodes", 150)
+    assert code == 1
+    code, stdout, _ = run(capsys, "fit", cloud, "-o", out, "--max-nodes", 150, "--force")
+    assert code == 0 and "nodes" in stdout
+
+
+@pytest.mark.parametrize(
+    "argv, code, message",
+    [
+        ([], 2, "required"),
+        (["explode"], 2, "invalid choice"),
+        (["fit", "missing.ply", "-o", "m.npz"], 1, "does not exist"),
+        (["fit", "{cloud}", "-o", "m.txt"], 1, "ends in .npz"),
+        (["fit", "{cloud}", "-o", "{existing}"], 1, "exists; pass --force"),
+        (["fit", "{cloud}", "-o", "m.npz", "--seed", "-3"], 2, "seeds are >= 0"),
+        (["fit", "{cloud}", "-o", "m.npz", "--max-nodes", "lots"], 2, "whole number"),
+        (["fit", "{garbage}", "-o", "m.npz"], 1, "cannot read cloud"),
+        (["fit", "{folder}", "-o", "m.npz"], 1, "is a folder"),
+        (["register", "{existing}", "{cloud}"], 1, "cannot read map"),
+        (["calibrate", "{cloud}", "-o", "out"], 1, "at least two"),
+        (["calibrate", "{folder}", "{folder}", "-o", "out", "--rgbd"], 1, "--intrinsics"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "{existing}"], 1, "is a file"),
+        (["demo", "--cameras", "0"], 2, "positive"),
+    ],
+)
+def test_user_mistakes_get_a_message_and_an_exit_code(tmp_path, capsys, argv, code, message):
+    files = {
+        "cloud": tmp_path / "c.ply",
+        "existing": tmp_path / "old.npz",
+        "garbage": tmp_path / "bad.ply",
+        "folder": tmp_path / "dir",
+    }
+    files["cloud"].write_text(
+        "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\n"
+        "property float y\nproperty float z\nend_header\n0 0 0\n"
+    )
+    files["existing"].write_bytes(b"not a map")
+    files["garbage"].write_bytes(b"\x00\x01 nothing")
+    files["folder"].mkdir()
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        got, out, err = run(capsys, *[a.format(**files) for a in argv])
+    finally:
+        os.chdir(cwd)
+    assert got == code, err
+    assert message in err
+    assert files["existing"].read_bytes() == b"not a map"
+    assert not (tmp_path / "m.npz").exists() and not (tmp_path / "out").exists()
+
+
+def test_python_dash_m_jaxgng_runs_as_a_program(tmp_path):
+    ok = subprocess.run(
+        [sys.executable, "-m", "jaxgng", "--help"], capture_output=True, text=True, timeout=120
+    )
+    assert ok.returncode == 0 and "calibrate" in ok.stdout
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jaxgng",
+            "fit",
+            str(tmp_path / "no.ply"),
+            "-o",
+            str(tmp_path / "m.npz"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert bad.returncode == 1
+    assert "does not exist" in bad.stderr and "Traceback" not in bad.stderr

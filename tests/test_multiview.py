@@ -1,0 +1,243 @@
+"""build_map: the greedy bookkeeping (oracle registration), the pose graph, the synthetic room."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from jaxgng.multiview import build_map, colour_fitness, optimise_pose_graph
+
+
+def random_pose(rng, shift=2.0):
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    pose = np.eye(4)
+    pose[:3, :3] = rotation
+    pose[:3, 3] = rng.uniform(-shift, shift, 3)
+    return pose
+
+
+def moved(points, pose):
+    out = points.copy()
+    out[:, :3] = points[:, :3] @ pose[:3, :3].T + pose[:3, 3]
+    return out.astype(np.float32)
+
+
+def pose_error(pose, truth):
+    delta = np.linalg.inv(truth) @ pose
+    angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
+    return angle, np.linalg.norm(pose[:3, 3] - truth[:3, 3])
+
+
+# --- an oracle registration: exact correspondences through point ids coded in the colour ----
+
+N_WORLD = 4000
+
+
+def strip_world(rng):
+    xyz = rng.uniform([0, 0, 0], [10, 1, 1], size=(N_WORLD, 3))
+    ids = np.arange(N_WORLD)
+    rgb = np.stack([ids / N_WORLD, (ids % 7) / 7, np.full(N_WORLD, 0.5)], axis=1)
+    return np.concatenate([xyz, rgb], axis=1)
+
+
+def point_ids(points):
+    return np.round(points[:, 3] * N_WORLD).astype(int)
+
+
+def oracle_register(source, target, seed):
+    """Kabsch on the points both clouds share (same id), fitness = shared / source size."""
+    del seed
+    common, s_index, t_index = np.intersect1d(
+        point_ids(source), point_ids(target), return_indices=True
+    )
+    fitness = len(common) / len(source)
+    if len(common) < 3:
+        return SimpleNamespace(transform=np.eye(4), fitness=0.0, inlier_rmse=0.0, success=False)
+    a, b = source[s_index, :3].astype(np.float64), target[t_index, :3].astype(np.float64)
+    ca, cb = a.mean(0), b.mean(0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rotation = vt.T @ np.diag([1, 1, d]) @ u.T
+    transform = np.eye(4)
+    transform[:3, :3], transform[:3, 3] = rotation, cb - rotation @ ca
+    return SimpleNamespace(
+        transform=transform, fitness=fitness, inlier_rmse=0.0, success=fitness >= 0.1
+    )
+
+
+WINDOWS = [(0, 4), (3, 7), (6, 10), (2, 5.5)]
+
+
+def strip_cameras(seed, order):
+    """Four cameras on overlapping windows of the strip, one seeing other points only."""
+    rng = np.random.default_rng(seed)
+    world = strip_world(rng)
+    views, truths = [], []
+    for low, high in WINDOWS:
+        views.append(world[(world[:, 0] >= low) & (world[:, 0] <= high)])
+    lonely = rng.uniform([20, 0, 0], [22, 1, 1], size=(300, 3))  # ids clash with nothing seen
+    lonely_rgb = np.stack([np.full(300, 0.9999), np.zeros(300), np.ones(300)], axis=1)
+    views.append(np.concatenate([lonely, lonely_rgb], axis=1))
+    clouds = []
+    for view in views:
+        truth = random_pose(rng)  # camera -> world
+        clouds.append(moved(view, np.linalg.inv(truth)))
+        truths.append(truth)
+    clouds = [clouds[i] for i in order]
+    truths = [truths[i] for i in order]
+    return clouds, truths
+
+
+def build_oracle(clouds):
+    return build_map(
+        clouds,
+        maps=[(c, np.zeros((0, 2), np.int32)) for c in clouds],
+        voxel_size=0.0,
+        register_fn=oracle_register,
+        icp=False,
+    )
+
+
+@pytest.mark.parametrize("order", [[0, 1, 2, 3, 4], [4, 2, 0, 3, 1], [3, 4, 1, 2, 0]])
+def test_greedy_connects_overlapping_cameras_and_reports_the_lonely_one(order):
+    clouds, truths = strip_cameras(0, order)
+    result = build_oracle(clouds)
+    lonely = order.index(4)
+    for c, pose in enumerate(result.poses):
+        if c == lonely or lonely == 0:
+            continue
+        angle, shift = pose_error(pose, np.linalg.inv(truths[0]) @ truths[c])
+        assert angle < 1e-4 and shift < 1e-4, (c, angle, shift)
+    if lonely == 0:  # camera 0 itself overlaps nobody: nothing can be placed in its frame
+        assert result.connected == [True, False, False, False, False]
+        assert sorted(map(sorted, result.groups[1:])) == [sorted(set(range(5)) - {0})]
+    else:
+        assert result.poses[lonely] is None
+        assert result.connected == [c != lonely for c in range(5)]
+        assert [lonely] in result.groups
+        others = sorted(set(range(5)) - {lonely})
+        np.testing.assert_array_equal(np.unique(result.node_camera), others)
+
+
+def test_greedy_rounds_follow_fig11_bookkeeping():
+    clouds, _ = strip_cameras(1, [0, 1, 2, 3, 4])
+    result = build_oracle(clouds)
+    # independent reference of round 1: each camera's best accepted match by shared points
+    n = len(clouds)
+    best = {}
+    for g in range(n):
+        scores = {h: oracle_register(clouds[g], clouds[h], 0) for h in range(n) if h != g}
+        ok = {h: r.fitness for h, r in scores.items() if r.success}
+        if ok:
+            best[g] = max(ok, key=ok.get)
+    want = {frozenset((g, h)) for g, h in best.items()}  # mutual picks are one merge
+    got = {frozenset(m["source"] + m["target"]) for m in result.merges[0]}
+    assert got == want
+    assert len(result.merges[0]) == len(want)
+    round1 = [row for row in result.pairs if row["round"] == 1]
+    assert len(round1) == n * (n - 1)  # every map against every other, both directions
+    # later rounds never re-register two groups that did not change
+    seen = [(tuple(r["source"]), tuple(r["target"])) for r in result.pairs]
+    assert len(seen) == len(set(seen))
+    assert len(result.merges) <= n - 1
+    assert result.groups[0] == [0, 1, 2, 3] and result.groups[1:] == [[4]]
+    assert not any(row["accepted"] for row in result.pairs if 4 in row["source"] + row["target"])
+
+
+def test_colour_fitness_counts_only_matching_colours():
+    rng = np.random.default_rng(0)
+    points = np.concatenate([rng.uniform(size=(500, 3)), rng.uniform(size=(500, 3))], 1)
+    same = colour_fitness(points, points, np.eye(4), 1e-6)
+    assert same == (1.0, 1.0)
+    recoloured = points.copy()
+    recoloured[:250, 3:] = 1 - recoloured[:250, 3:]
+    fitness, agreement = colour_fitness(points, recoloured, np.eye(4), 1e-6)
+    far = np.linalg.norm(points[:250, 3:] - recoloured[:250, 3:], axis=1) >= 0.1
+    assert fitness == pytest.approx(1 - far.sum() / 500)
+    assert agreement == pytest.approx(fitness)
+
+
+def test_pose_graph_spreads_a_loop_error_and_keeps_the_reference():
+    rng = np.random.default_rng(3)
+    truths = [np.eye(4)] + [random_pose(rng, 1.0) for _ in range(3)]
+    points = [rng.uniform(-1, 1, size=(400, 3)) for _ in truths]
+    edges = []
+    for s, t in [(1, 0), (2, 1), (3, 2), (0, 3), (2, 0)]:
+        relative = np.linalg.inv(truths[t]) @ truths[s]
+        edges.append((s, t, relative, True, points[s], moved(points[s], relative)))
+    noisy = [truths[0]] + [truths[c] @ random_pose(rng, 0.02) for c in range(1, 4)]
+    noisy = [noisy[0]] + [
+        p if pose_error(p, t)[0] < 5 else t for p, t in zip(noisy[1:], truths[1:])
+    ]
+    optimised = optimise_pose_graph(noisy + [None], edges, reference=0)
+    assert optimised[-1] is None
+    np.testing.assert_allclose(optimised[0], np.eye(4), atol=1e-12)
+    for c in range(1, 4):
+        angle, shift = pose_error(optimised[c], truths[c])
+        assert angle < 0.05 and shift < 1e-3, (c, angle, shift)
+
+
+@pytest.mark.parametrize(
+    "clouds, kwargs, error, match",
+    [
+        ([], {}, ValueError, "empty"),
+        (np.zeros((2, 100, 3), np.float32), {}, TypeError, "list"),
+        ([np.zeros((100, 4), np.float32)], {}, ValueError, r"\[D, 3\]"),
+        ([np.zeros((100, 3), np.float32), np.zeros((100, 6), np.float32)], {}, ValueError, "all"),
+        ([np.zeros((100, 3), np.float32)], {"refine": "best"}, ValueError, "refine"),
+        ([np.zeros((100, 3), np.float32)], {"method": "icp"}, ValueError, "method"),
+        ([np.zeros((100, 3), np.float32)], {"seed": 1.5}, TypeError, "seed"),
+        ([np.zeros((100, 3), np.float32)], {"maps": []}, ValueError, "maps"),
+    ],
+)
+def test_build_map_rejects_bad_input(clouds, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        build_map(clouds, **kwargs)
+
+
+# --- the synthetic room: real fits, real registration ----------------------------------------
+
+
+@pytest.fixture(scope="module")
+def room():
+    from jaxgng.synthetic import demo_scene
+
+    scene = demo_scene(n_cameras=4, seed=0)
+    result = build_map(scene["clouds"], seed=0, refine="posegraph")
+    return scene, result
+
+
+def test_synthetic_room_every_camera_within_2_deg_3_cm(room):
+    scene, result = room
+    assert all(result.connected)
+    truths = scene["poses"]
+    for poses in (result.poses, result.greedy_poses):
+        for c, pose in enumerate(poses):
+            angle, shift = pose_error(pose, np.linalg.inv(truths[0]) @ truths[c])
+            assert angle < 2.0 and shift < 0.03, (c, angle, shift)
+    assert result.merged_cloud.shape[1] == 6 and len(result.merged_cloud) > 1000
+    assert result.merged_edges.max() < len(result.merged_nodes)
+    assert {"fit", "register", "posegraph", "total"} <= set(result.seconds)
+
+
+def test_a_view_without_overlap_is_reported_unconnected(room):
+    scene, result = room
+    rng = np.random.default_rng(7)
+    # a coloured ball seen from outside: nothing like the room
+    direction = rng.normal(size=(1500, 3))
+    ball = 0.4 * direction / np.linalg.norm(direction, axis=1, keepdims=True) + [0, 0, 1.5]
+    ball = np.concatenate([ball, rng.uniform(size=(1500, 3))], axis=1).astype(np.float32)
+    clouds = [*scene["clouds"], ball]
+    maps = [*result.maps, (ball, np.zeros((0, 2), np.int32))]
+    with_ball = build_map(clouds, seed=0, maps=maps)
+    assert with_ball.connected == [True, True, True, True, False]
+    assert with_ball.poses[4] is None
