@@ -106,8 +106,8 @@ def voxel_size_for(points: np.ndarray, n_points: int) -> float:
 def load_scenes(args) -> list[dict]:
     """The pairs to register: dicts with names, voxel clouds (source / target) and GT."""
     if args.smoke:
-        room = room_cloud(8_000, seed=1)
-        other = room_cloud(8_000, seed=2)
+        room = room_cloud(4_000, seed=1)
+        other = room_cloud(4_000, seed=2)
         truth = random_rigid(np.random.default_rng(7), 0.5)
         target = reg.transform_points(other, truth).astype(np.float32)
         centre = np.array([2.0, 1.5, 1.2])  # a sensor inside the room, in the source frame
@@ -174,7 +174,11 @@ class Maps:
 
 
 def run(args) -> list[dict]:
-    config = jaxgng.GNGConfig(max_nodes=300, n_starts=10) if args.smoke else jaxgng.GNGConfig()
+    config = (
+        jaxgng.GNGConfig(max_nodes=300, n_starts=10, max_epochs=4)
+        if args.smoke
+        else jaxgng.GNGConfig()
+    )
     maps = Maps(config, args.outlier_filter)
     methods = [m for m in METHODS if not args.methods or m in args.methods]
     trials = []

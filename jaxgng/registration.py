@@ -20,8 +20,12 @@ Pipeline (``register``), for a source and a target map of xyz + rgb nodes:
    same features).
 4. Colored ICP (Open3D, up to 100 iterations per scale) on the nodes, or on the clouds given in
    ``refine_on``.
-5. A label-free verdict: ``success`` when the fitness (the fraction of source nodes within one
-   spacing of a target node) and the inlier RMSE (in spacings) pass fixed thresholds.
+5. A label-free verdict (``judge``): ``success`` when the fitness (the fraction of source nodes
+   within one spacing of a target node), the inlier RMSE (in spacings) and the support (distinct
+   target nodes confirmed by feature matches under the final pose) pass fixed thresholds.
+
+Open3D runs on one thread during a call by default (``threads=1``): its parallel reductions
+otherwise change the last bits of the result from run to run.
 """
 
 from __future__ import annotations

@@ -48,17 +48,22 @@ def read_gt(path, source, target):
     raise KeyError((source, target))
 
 
+# Every map of this file is fitted to a cloud of FIT_POINTS points with the default config, so
+# the whole file compiles the fit once.
+FIT_POINTS = 50_000
+
+
+def fit_map(cloud, seed):
+    """2000-node GNG map of a random FIT_POINTS-point subset of ``cloud``."""
+    rng = np.random.default_rng(seed)
+    subset = cloud[rng.permutation(len(cloud))[:FIT_POINTS]]
+    return np.asarray(jaxgng.export_graph(jaxgng.fit(subset, seed=seed))[0])
+
+
 @pytest.fixture(scope="module")
 def room_maps():
-    """Two GNG maps of two independent samplings of the synthetic room (one compile)."""
-    config = jaxgng.GNGConfig(max_nodes=1000)
-    maps = []
-    for seed in (1, 2):
-        nodes, _ = jaxgng.export_graph(
-            jaxgng.fit(room_cloud(30_000, seed=seed), seed=seed, config=config)
-        )
-        maps.append(np.asarray(nodes))
-    return maps
+    """Two GNG maps of two independent samplings of the synthetic room."""
+    return [fit_map(room_cloud(FIT_POINTS, seed=seed), seed) for seed in (1, 2)]
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +72,8 @@ def kitchen(data_dir):
     maps = {}
     for frame in (300, 999):
         cloud = read_cloud(data_dir / "clouds" / "7scenes_redkitchen" / f"frame-{frame:06d}.ply")
-        voxel = reg.voxel_downsample(cloud, 0.01)
-        maps[frame] = np.asarray(jaxgng.export_graph(jaxgng.fit(voxel, seed=0))[0])
+        voxel = reg.voxel_downsample(cloud, 0.01)  # 50,247 and 56,716 points
+        maps[frame] = fit_map(voxel, seed=0)
     truth = read_gt(data_dir / "7scenes_redkitchen" / "pairs_gt.log", 300, 999)
     return maps, truth
 
