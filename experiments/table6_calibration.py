@@ -140,6 +140,8 @@ def load_scenes(args) -> list[dict]:
                 kitchen=False,
             )
         )
+    if args.match:
+        scenes = [scene for scene in scenes if args.match in scene["name"]]
     return scenes[: args.pairs] if args.pairs else scenes
 
 
@@ -365,6 +367,7 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=Path("results/table6"))
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--pairs", type=int, default=0, help="only the first N pairs (0: all)")
+    parser.add_argument("--match", default="", help="only pairs whose name holds this text")
     parser.add_argument("--methods", nargs="*", choices=list(METHODS), default=None)
     parser.add_argument("--no-sun3d", action="store_true", help="skip the SUN3D fragment pair")
     parser.add_argument(
@@ -388,12 +391,8 @@ def main(argv=None):
     if args.smoke:
         rows = [("synthetic", lambda t: True)]
     else:
-        rows = [
-            (
-                f"7-Scenes, {6 if not args.pairs else min(args.pairs, 6)} pairs",
-                lambda t: t["kitchen"],
-            )
-        ]
+        kitchen_pairs = len({t["pair"] for t in trials if t["kitchen"]})
+        rows = [(f"7-Scenes, {kitchen_pairs} pairs", lambda t: t["kitchen"])]
         rows += [
             (name, lambda t, n=name: t["pair"] == n)
             for name in dict.fromkeys(t["pair"] for t in trials)

@@ -204,6 +204,23 @@ def test_register_voxel_runs_the_voxel_pipeline():
     assert result.seconds["total"] >= result.seconds["downsample"] > 0
 
 
+def test_refine_on_denser_clouds():
+    cloud = room_cloud(8_000, seed=4)
+    truth = rigid(-35.0, [1, 0, 1], [0.0, 0.2, -0.1])
+    moved = reg.transform_points(cloud, truth).astype(np.float32)
+    viewpoints = dict(
+        source_viewpoint=ROOM_CENTRE,
+        target_viewpoint=reg.transform_points(ROOM_CENTRE[None], truth)[0],
+    )
+    coarse = (reg.voxel_downsample(cloud, 0.15), reg.voxel_downsample(moved, 0.15))
+    dense = (reg.voxel_downsample(cloud, 0.06), reg.voxel_downsample(moved, 0.06))
+    result = register(*coarse, seed=0, refine_on=dense, **viewpoints)
+    rotation_error, translation_error = pose_errors(result.transform, truth)
+    assert rotation_error < 1.0 and translation_error < 0.02
+    with pytest.raises(ValueError, match="refine_on must be a pair"):
+        register(*coarse, refine_on=dense[0], **viewpoints)
+
+
 @pytest.mark.parametrize(
     "source, target, error, message",
     [
