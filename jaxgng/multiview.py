@@ -104,8 +104,9 @@ def build_map(
     method: str = "ransac",
     icp: bool = True,
     max_rounds: int | None = None,
-    min_colour_agreement: float = 0.7,
-    fine_voxel: float = 0.0,
+    min_colour_agreement: float = 0.0,
+    fine_voxel: float = 0.02,
+    final_icp: bool = False,
     progress: Progress | None = None,
     maps=None,
     register_fn=None,
@@ -127,13 +128,15 @@ def build_map(
       method: the global registration: ``"ransac"``, ``"open3d_ransac"`` or ``"fgr"``.
       icp: fine-tune every merge with Colored ICP on the two merged maps.
       max_rounds: stop merging after this many rounds (default: C - 1, the most needed).
-      min_colour_agreement: a registration is accepted only when at least this fraction of its
-        geometric inliers also match in colour (``colour_fitness``); 0 turns the check off.
-        Rooms are nearly symmetric boxes: a view turned by 180 degrees often has a *higher*
-        geometric fitness than the true pose, but puts a wall on a wall of another colour.
-      fine_voxel: after the merging, every connected camera's cloud (voxel-averaged at this
-        size, metres) is fine-tuned with Colored ICP against the others'
-        (``refine_dense``): map nodes lie several cm apart, the clouds one or two. 0 skips it.
+      min_colour_agreement: accept a registration only when at least this fraction of its
+        geometric inliers also match in colour (``colour_fitness``); 0 (default) turns the
+        check off. It rejects 180-degree flips in box-like rooms of distinctly coloured walls,
+        but real views of the same surface often disagree in colour (docs/multiview.md).
+      fine_voxel: the pose graph's pairwise constraints are fine-tuned with Colored ICP on
+        the clouds voxel-averaged at this size (metres), not on the maps, whose nodes lie
+        several cm apart; 0 uses the ``voxel_size`` clouds.
+      final_icp: after everything, Colored ICP of every connected camera's ``fine_voxel`` cloud
+        against all the others' (``refine_dense``), for greedy and pose-graph poses alike.
       progress: called with dicts (``stage``, ``done``, ``total``) while working.
       maps: skip the fits and use these per-camera maps, one ``(nodes f32[m_c, F], edges
         i32[k_c, 2])`` per cloud in its camera's frame (e.g. loaded with ``jaxgng.io.load_map``).
@@ -199,16 +202,19 @@ def build_map(
     greedy = merger.poses_to_camera0()
 
     poses = greedy
+    fine = None
+    if refine == "posegraph" or final_icp:
+        fine = dense if not fine_voxel else [_voxel(cloud, fine_voxel) for cloud in dense]
     if refine == "posegraph":
         tick = time.perf_counter()
-        poses = optimise_pose_graph(greedy, merger.pose_graph_edges(), reference=0)
+        edges = merger.pose_graph_edges(fine)
+        poses = optimise_pose_graph(greedy, edges, reference=0)
         seconds["posegraph"] = time.perf_counter() - tick
-    if fine_voxel and icp and n_cams > 1:
+    if final_icp and n_cams > 1:
         tick = time.perf_counter()
-        fine = [_voxel(cloud, fine_voxel) for cloud in dense]
         greedy = refine_dense(fine, greedy)
         poses = greedy if refine == "greedy" else refine_dense(fine, poses)
-        seconds["fine_icp"] = time.perf_counter() - tick
+        seconds["final_icp"] = time.perf_counter() - tick
 
     tick = time.perf_counter()
     merged_cloud, merged_nodes, merged_edges, node_camera = _merge(dense, maps, poses, voxel_size)
@@ -422,31 +428,45 @@ class _GreedyMerger:
     def final_groups(self) -> list:
         return [sorted(group.members) for group in self.groups]
 
-    def pose_graph_edges(self) -> list:
-        """Camera-level constraints ``(source, target, transform, trusted)``.
+    def pose_graph_edges(self, clouds=None) -> list:
+        """Camera-level constraints ``(source, target, T, trusted, source_points, target_points)``.
 
         The merges (anchor to anchor, after ICP) are trusted; every other accepted registration
-        between two single cameras (round 1) can be pruned by the optimiser.
+        between two single cameras (round 1) can be pruned by the optimiser. With ``clouds``
+        (per camera, own frame), every constraint is fine-tuned by Colored ICP on them and its
+        information matrix is computed from them; a refinement that loses overlap is not kept.
         """
+        from jaxgng.registration import evaluate
+
+        points = clouds if clouds is not None else self.camera_maps
         edges = [(s, t, T, True) for s, t, T in self.trusted]
-        seen = {(s, t) for s, t, _ in self.trusted}
-        for (source_key, target_key), (accepted, _, transform, _) in self.cache.items():
+        seen = {frozenset((s, t)) for s, t, _ in self.trusted}
+        # one constraint per camera pair: the direction with the higher score
+        best: dict[frozenset, tuple[float, int, int, np.ndarray]] = {}
+        for (source_key, target_key), (accepted, score, transform, _) in self.cache.items():
             if not accepted or len(source_key) != 1 or len(target_key) != 1:
                 continue
             (s,), (t,) = tuple(source_key), tuple(target_key)
-            if (s, t) in seen:
-                continue
-            if self.refine_fn is not None:
-                tick = time.perf_counter()
-                refined = self.refine_fn(self.camera_maps[s], self.camera_maps[t], transform)
-                self.seconds_icp += time.perf_counter() - tick
-                if np.all(np.isfinite(refined.transform)) and refined.success:
-                    transform = np.asarray(refined.transform, np.float64)
-            edges.append((s, t, transform, False))
-        return [
-            (s, t, T, trusted, self.camera_maps[s], self.camera_maps[t])
-            for s, t, T, trusted in edges
-        ]
+            pair = frozenset((s, t))
+            if pair not in seen and (pair not in best or score > best[pair][0]):
+                best[pair] = (score, s, t, transform)
+        edges += [(s, t, transform, False) for _, s, t, transform in best.values()]
+        if self.refine_fn is None:
+            return [(s, t, T, ok, points[s], points[t]) for s, t, T, ok in edges]
+        refined_edges = []
+        for s, t, transform, trusted in edges:
+            tick = time.perf_counter()
+            distance = 1.5 * max(_spacing(points[s][:, :3]), _spacing(points[t][:, :3]))
+            before, _, _ = evaluate(points[s], points[t], transform, distance)
+            refined = self.refine_fn(points[s], points[t], transform)
+            candidate = np.asarray(refined.transform, np.float64)
+            if np.all(np.isfinite(candidate)):
+                after, _, _ = evaluate(points[s], points[t], candidate, distance)
+                if after >= before:
+                    transform = candidate
+            self.seconds_icp += time.perf_counter() - tick
+            refined_edges.append((s, t, transform, trusted, points[s], points[t]))
+        return refined_edges
 
 
 def colour_fitness(source, target, transform, distance: float, *, tolerance: float = 0.1):
