@@ -5,14 +5,32 @@ The core (this namespace) imports without Open3D; registration and I/O load it o
 
 from jaxgng.config import GNGConfig
 from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
+from jaxgng.io import Intrinsics, load_map, read_cloud, read_rgbd_frame, save_map
 from jaxgng.learning import Accumulators, grow, growth_count, learn, update
 from jaxgng.nearest import nearest_distances, quantization_error
+from jaxgng.registration import (
+    RegistrationResult,
+    estimate_normals_and_features,
+    refine_colored_icp,
+    register,
+    register_voxel,
+)
 from jaxgng.state import GNGState, export_graph, select
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Accumulators",
+    "Intrinsics",
+    "RegistrationResult",
+    "estimate_normals_and_features",
+    "load_map",
+    "read_cloud",
+    "read_rgbd_frame",
+    "refine_colored_icp",
+    "register",
+    "register_voxel",
+    "save_map",
     "FitInfo",
     "GNGConfig",
     "GNGState",
