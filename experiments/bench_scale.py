@@ -106,6 +106,10 @@ def phase_memory(points, valid, seeds, config, mesh) -> int:
     return int(stats.argument_size_in_bytes + stats.output_size_in_bytes + stats.temp_size_in_bytes)
 
 
+def log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
 def timed(fn):
     start = time.perf_counter()
     state = fn()
@@ -155,6 +159,7 @@ def main():
                 seconds, state = timed(batch_call(c, mode))
             compiled[(c, mode)] = (counter.count, seconds)
             first_states[(c, mode)] = state
+            log(f"first call C={c} {mode}: {seconds:.1f} s, {counter.count} compiled")
     alone_states = []
     for c in range(n_alone):
         with count_compilations() as counter:
@@ -163,12 +168,13 @@ def main():
         alone_states.append(state)
 
     times = {key: [] for key in compiled}
-    for _ in range(args.repeats):
+    for round_ in range(args.repeats):
         for c in sizes:
             for mode in modes:
                 times[(c, mode)].append(timed(batch_call(c, mode))[0])
         for c in range(n_alone):
             times[("alone", c)].append(timed(alone_call(c))[0])
+        log(f"round {round_ + 1}: " + ", ".join(f"{k}: {v[-1]:.2f}" for k, v in times.items()))
     median = {key: statistics.median(v) for key, v in times.items()}
 
     # The maps: a batch camera against the same camera alone; sharded against plain.
