@@ -167,6 +167,20 @@ def score(result_poses, order, moves, truths, clouds, seconds):
     return {"cameras": rows, "seconds": seconds}
 
 
+def write_tables(args, trials, final=False):
+    """table7.md / table7.json from the trials so far (rewritten after every run)."""
+    table = summarise(trials)
+    text = markdown(table)
+    command = "python experiments/table7_multicamera.py " + (
+        "--smoke" if args.smoke else f"--seeds {args.seeds} --sets {' '.join(args.sets)}"
+    )
+    status = "" if final else " (partial: still running)"
+    (args.out / "table7.md").write_text(f"{command}{status}\n\n{text}\n")
+    payload = {"command": command, "final": final, "table": table, "trials": trials}
+    (args.out / "table7.json").write_text(json.dumps(payload, indent=1))
+    return text
+
+
 def run(args):
     config = (
         jaxgng.GNGConfig(max_nodes=400, n_starts=20, n_phases=5)
@@ -226,6 +240,7 @@ def run(args):
                     for c in trial["cameras"]
                 ]
                 print(f"{tag} | {method}: {trial['seconds']:.1f} s, (deg, cm) {errors}", flush=True)
+            write_tables(args, trials)
     return trials, pictures
 
 
@@ -315,16 +330,8 @@ def main(argv=None):
         args.baseline_voxel = max(args.baseline_voxel, 0.05)
     args.out.mkdir(parents=True, exist_ok=True)
     trials, pictures = run(args)
-    table = summarise(trials)
-    text = markdown(table)
+    text = write_tables(args, trials, final=True)
     print(text)
-    command = "python experiments/table7_multicamera.py " + (
-        "--smoke" if args.smoke else f"--seeds {args.seeds} --sets {' '.join(args.sets)}"
-    )
-    (args.out / "table7.md").write_text(f"{command}\n\n{text}\n")
-    (args.out / "table7.json").write_text(
-        json.dumps({"command": command, "table": table, "trials": trials}, indent=1)
-    )
     from jaxgng.render import render_clouds
 
     name, result = next(iter(pictures.items()))
