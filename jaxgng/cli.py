@@ -394,12 +394,15 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
             for c, pose in enumerate(result.poses)
             if pose is not None
         ]
-        render_clouds(outdir / "merged_cloud.png", clouds, title="calibrated views")
+        # draw with the floor's up when one was found (camera 0's -y otherwise)
+        view = {} if walk is None or not walk.mask.any() else {"up": walk.up}
+        render_clouds(outdir / "merged_cloud.png", clouds, title="calibrated views", **view)
         render_map(
             outdir / "merged_map.png",
             result.merged_nodes,
             result.merged_edges,
             title="merged topological map",
+            **view,
         )
         mask = walk.mask if walk is not None else np.zeros(len(result.merged_nodes), bool)
         render_map(
@@ -408,6 +411,7 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
             result.merged_edges,
             highlight=mask,
             title="walkable area",
+            **view,
         )
     return data, walk
 
