@@ -17,16 +17,6 @@ import jaxgng
 from jaxgng.data import require_data_dir
 
 
-def voxel(points, size):
-    from jaxgng._open3d import open3d
-
-    o3d = open3d()
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[:, :3].astype(np.float64)))
-    cloud.colors = o3d.utility.Vector3dVector(points[:, 3:].astype(np.float64))
-    down = cloud.voxel_down_sample(size)
-    return np.c_[np.asarray(down.points), np.asarray(down.colors)].astype(np.float32)
-
-
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("results/beta"))
@@ -41,10 +31,13 @@ def main():
         base = jaxgng.GNGConfig(max_nodes=128, n_starts=8, n_phases=4)
         seeds = 1
     else:
+        from jaxgng.baselines import voxel_downsample
         from jaxgng.io import read_cloud
 
         folder = require_data_dir() / "clouds/7scenes_redkitchen"
-        clouds = {p.stem: voxel(read_cloud(p), 0.01) for p in sorted(folder.glob("*.ply"))}
+        clouds = {
+            p.stem: voxel_downsample(read_cloud(p), 0.01) for p in sorted(folder.glob("*.ply"))
+        }
         base = jaxgng.GNGConfig()
         seeds = args.seeds
     rows = []

@@ -1,0 +1,52 @@
+"""The core's experiment scripts run end to end in smoke mode (seconds, generated data)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.mark.parametrize(
+    "script, outputs",
+    [
+        ("bench_fit.py", ["bench_fit.md", "bench_fit.json"]),
+        ("beta_choice.py", ["beta.md", "beta.json"]),
+    ],
+)
+def test_script_smoke(tmp_path, script, outputs):
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / script), "--smoke", "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    for name in outputs:
+        assert (tmp_path / name).stat().st_size > 0
+    rows = json.loads((tmp_path / outputs[1]).read_text())
+    assert rows and all(r.get("qe", r.get("qe_mean", 0)) > 0 for r in rows)
+
+
+def test_quickstart_writes_a_picture(tmp_path):
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments/quickstart.py"),
+            "--out",
+            str(tmp_path),
+            "--points",
+            "8000",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "2000 nodes" in done.stdout or "nodes" in done.stdout
+    assert (tmp_path / "map.png").stat().st_size > 10_000
