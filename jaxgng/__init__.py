@@ -7,6 +7,7 @@ from jaxgng.config import GNGConfig
 from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
 from jaxgng.io import Intrinsics, load_map, read_cloud, read_rgbd_frame, save_map
 from jaxgng.learning import Accumulators, grow, growth_count, learn, update
+from jaxgng.multiview import MultiViewResult, build_map
 from jaxgng.nearest import nearest_distances, quantization_error
 from jaxgng.registration import (
     RegistrationResult,
@@ -16,12 +17,17 @@ from jaxgng.registration import (
     register_voxel,
 )
 from jaxgng.state import GNGState, export_graph, select
+from jaxgng.walkable import WalkableArea, walkable_area
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Accumulators",
     "Intrinsics",
+    "MultiViewResult",
+    "WalkableArea",
+    "build_map",
+    "walkable_area",
     "RegistrationResult",
     "estimate_normals_and_features",
     "load_map",
