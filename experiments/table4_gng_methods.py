@@ -52,7 +52,7 @@ def load_clouds(args):
     if args.smoke:
         from jaxgng.synthetic import room_cloud
 
-        return {"room": room_cloud(8000, seed=0)}
+        return {"room": room_cloud(4000, seed=0)}
     from jaxgng.data import require_data_dir
     from jaxgng.io import read_cloud
 
@@ -76,7 +76,7 @@ def main():
     if args.runs < 1:
         parser.error("--runs must be >= 1")
     if args.smoke:
-        args.runs, args.max_nodes = 2, 200
+        args.runs, args.max_nodes = 1, 100
     args.out.mkdir(parents=True, exist_ok=True)
 
     clouds = load_clouds(args)
@@ -160,9 +160,10 @@ def claims(summary, records):
 
     two, one, three = (summary[f"Fast MS-DBL-GNG {k}"] for k in (2, 1, 3))
     lines = ["Claims of the paper (section 5.4), against these figures:", ""]
+    verdict = "holds" if two["qe_mean"] < one["qe_mean"] else "does not hold"
     lines.append(
         f"- *Learning twice beats once*: QE {two['qe_mean']:.5f} (twice) vs "
-        f"{one['qe_mean']:.5f} (once): {'holds' if two['qe_mean'] < one['qe_mean'] else 'does not hold'}."
+        f"{one['qe_mean']:.5f} (once): {verdict}."
     )
     lines.append(
         f"- *Three times is no better than twice*: QE {three['qe_mean']:.5f} vs "

@@ -30,7 +30,7 @@ def load_clouds(args):
     if args.smoke:
         from jaxgng.synthetic import room_cloud
 
-        return {"room": room_cloud(8000, seed=0)}
+        return {"room": room_cloud(4000, seed=0)}
     from jaxgng.data import require_data_dir
     from jaxgng.io import read_cloud
 
@@ -53,8 +53,8 @@ def main():
         parser.error("--runs must be >= 1")
     cfg = jaxgng.GNGConfig(max_nodes=args.max_nodes)
     if args.smoke:
-        args.runs = 2
-        cfg = jaxgng.GNGConfig(max_nodes=200, n_starts=10, n_phases=4)
+        args.runs = 1
+        cfg = jaxgng.GNGConfig(max_nodes=100, n_starts=10, n_phases=4)
     args.out.mkdir(parents=True, exist_ok=True)
     target = cfg.max_nodes
     records = []

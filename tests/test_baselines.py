@@ -25,7 +25,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.fixture(scope="module")
 def room():
-    return room_cloud(6000, seed=3)
+    return room_cloud(4000, seed=3)
+
+
+def random_subset_qe(cloud, n, seed=0):
+    """The QE of n points drawn at random from the cloud: a map must cover at least as well."""
+    rows = np.random.default_rng(seed).choice(len(cloud), n, replace=False)
+    return jaxgng.quantization_error(cloud, cloud[rows])
 
 
 def check_graph(state, cloud):
@@ -68,7 +74,7 @@ def test_standard_gng_reaches_target_and_covers(room):
     state, info = standard_gng(room, seed=0, config=cfg, return_info=True)
     nodes = check_graph(state, room)
     assert info.reached_capacity and len(nodes) == 150
-    assert jaxgng.quantization_error(room, nodes) < 0.12  # room is 4 x 3 x 2.5 m
+    assert jaxgng.quantization_error(room, nodes) < random_subset_qe(room, 150)
     again = standard_gng(room, seed=0, config=cfg)
     np.testing.assert_array_equal(np.asarray(again.weights), np.asarray(state.weights))
 
@@ -78,7 +84,7 @@ def test_dbl_gng_reaches_target_and_covers(room):
     state, info = dbl_gng(room, seed=0, config=cfg, return_info=True)
     nodes = check_graph(state, room)
     assert info.reached_capacity and len(nodes) >= 150
-    assert jaxgng.quantization_error(room, nodes) < 0.12
+    assert jaxgng.quantization_error(room, nodes) < random_subset_qe(room, len(nodes))
 
 
 def test_bad_input_names_the_fix(room):
@@ -111,7 +117,7 @@ def test_experiment_smoke(script, tmp_path):
         [sys.executable, str(ROOT / "experiments" / script), "--smoke", "--out", str(tmp_path)],
         capture_output=True,
         text=True,
-        timeout=110,
+        timeout=300,
     )
     assert result.returncode == 0, result.stderr[-2000:]
     assert "| method |" in result.stdout

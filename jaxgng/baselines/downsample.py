@@ -89,7 +89,8 @@ def voxel_to_count(points, target: int = 2000, *, tolerance: float = 0.02, max_t
     diagonal = float(np.linalg.norm(np.ptp(cloud[:, :3], axis=0))) or 1.0
     low, high = np.log(diagonal * 1e-4), np.log(diagonal)
     best = None
-    for tries in range(1, max_tries + 1):
+    tries = 0
+    for tries in range(1, max_tries + 1):  # noqa: B007 (reported in the result)
         size = float(np.exp(0.5 * (low + high)))
         count = len(pcd.voxel_down_sample(size).points)
         if abs(count - target) <= tolerance * target:

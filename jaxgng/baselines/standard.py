@@ -1,4 +1,4 @@
-"""Standard GNG (Fritzke 1995, "A growing neural gas network learns topologies"), one sample at a time.
+"""Standard GNG (Fritzke 1995, "A growing neural gas network learns topologies"), sample by sample.
 
 Each sample is one step of a ``lax.scan``; one epoch (a random permutation of the whole cloud)
 is one jitted program. The steps are Fritzke's, in his order:
