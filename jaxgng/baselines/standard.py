@@ -139,7 +139,7 @@ def gng_step(c: StandardCarry, x: jax.Array, cfg: StandardGNGConfig) -> Standard
     16 MB matrices at every sample, 500x slower). So at most ``EXPIRE_PER_SAMPLE`` edges of s1
     (the oldest) are removed at one sample; an edge's age only grows, so any further expired
     edge goes at the next win of either end. Edges age one by one, so more than one expiring at
-    the same sample needs equal ages, and three never happened in our runs.
+    the same sample needs equal ages (the numpy reference test removes all at once).
     """
     m = c.active.shape[0]
     d = jnp.sum((c.weights[:, :3] - x[None, :3]) ** 2, axis=1)
