@@ -86,33 +86,56 @@ _shuffle_jit = jax.jit(_shuffle)
 _phase_jit = jax.jit(_phase, static_argnames=("phase", "cfg"))
 
 
-# The batched units: vmapped over cameras and, given a mesh, run per device on its own block of
-# cameras (``over_cameras``). The mesh is static: one compiled program per mesh.
+# The batched units. Each applies the one-cloud unit to every camera (``_each_camera``) and,
+# given a mesh, runs per device on its own block of cameras (``over_cameras``). The mesh is
+# static: one compiled program per mesh.
+
+
+def _each_camera(fn, in_axes):
+    """``fn`` over the leading camera axis of the arguments whose ``in_axes`` entry is 0.
+
+    On CPU a ``lax.map``: the cameras run one after the other inside one program, each with the
+    unbatched code of ``fit`` (XLA:CPU gains nothing from vectorising these loops across
+    cameras, and its batched scatters and gathers are slower: ``jax.vmap`` made one camera of a
+    batch cost 1.4-1.9x a ``fit``, see docs/scale.md). On accelerators a ``jax.vmap``, which
+    fills the wide hardware with every camera at once. Decided at trace time.
+    """
+    if jax.default_backend() != "cpu":
+        return jax.vmap(fn, in_axes=in_axes)
+
+    def mapped(*args):
+        mapped_args = tuple(a for a, axis in zip(args, in_axes) if axis == 0)
+
+        def one(xs):
+            xs = iter(xs)
+            return fn(*(next(xs) if axis == 0 else a for a, axis in zip(args, in_axes)))
+
+        return lax.map(one, mapped_args)
+
+    return mapped
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
 def _start_batch(points, valid, keys, cfg, mesh=None):
-    start = jax.vmap(functools.partial(_start, cfg=cfg))
+    start = _each_camera(functools.partial(_start, cfg=cfg), (0, 0, 0))
     return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
 
 
 @functools.partial(jax.jit, static_argnames=("mesh",))
 def _shuffle_batch(labels, keys, epoch, mesh=None):
-    shuffle = jax.vmap(_shuffle, in_axes=(0, 0, None))
+    shuffle = _each_camera(_shuffle, (0, 0, None))
     return over_cameras(shuffle, mesh, (True, True, False))(labels, keys, epoch)
 
 
 @functools.partial(jax.jit, static_argnames=("phase", "cfg", "mesh"))
 def _phase_batch(state, points, order, per_region, keys, epoch, done, phase, cfg, mesh=None):
-    def phase_all(state, points, order, per_region, keys, epoch, done):
-        step = functools.partial(_phase, phase=phase, cfg=cfg)
-        new = jax.vmap(step, in_axes=(0, 0, 0, 0, 0, None))(
-            state, points, order, per_region, keys, epoch
-        )
+    def phase_one(state, points, order, per_region, key, epoch, done):
         # A camera that has finished keeps its map, so it never depends on its batch-mates.
-        keep = lambda a, b: jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
-        return jax.tree_util.tree_map(keep, state, new)
+        step = functools.partial(_phase, phase=phase, cfg=cfg)
+        new = step(state, points, order, per_region, key, epoch)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, new)
 
+    phase_all = _each_camera(phase_one, (0, 0, 0, 0, 0, None, 0))
     batched = (True, True, True, True, True, False, True)
     return over_cameras(phase_all, mesh, batched)(
         state, points, order, per_region, keys, epoch, done
@@ -196,7 +219,7 @@ def fit_batch(
     bucket: bool = True,
     mesh=None,
 ) -> GNGState | tuple[GNGState, FitInfo]:
-    """Learn one map per camera in single compiled calls (``jax.vmap`` of ``fit``'s phases).
+    """Learn one map per camera in single compiled calls (``fit``'s phases over a camera axis).
 
     Args:
       points: f32[C, D, F] clouds padded to a common length ``D``.
