@@ -16,6 +16,13 @@ from jaxgng.registration import (
     register,
     register_voxel,
 )
+from jaxgng.scale import (
+    bucket_length,
+    camera_mesh,
+    count_compilations,
+    fit_batch_distributed,
+    initialize_distributed,
+)
 from jaxgng.state import GNGState, export_graph, select
 from jaxgng.walkable import WalkableArea, walkable_area
 
@@ -26,7 +33,12 @@ __all__ = [
     "Intrinsics",
     "MultiViewResult",
     "WalkableArea",
+    "bucket_length",
     "build_map",
+    "camera_mesh",
+    "count_compilations",
+    "fit_batch_distributed",
+    "initialize_distributed",
     "walkable_area",
     "RegistrationResult",
     "estimate_normals_and_features",
