@@ -49,8 +49,9 @@ class BatchGNGConfig:
       max_age: an edge older than this many mini-batches (counted when an end wins) is removed.
       alpha: error reduction of ``q`` and ``f`` at an insertion.
       decay: factor every error is multiplied by after each mini-batch.
-      silent_factor: Fast MS-BL-GNG only: a point is "silent" when its winner lies farther than
-        this times the mean edge length.
+      silent_factor: Fast MS-BL-GNG only: a point is "silent" (outside every node's receptive
+        field) when its winner lies farther than this times the mean edge length; 0.5 is half
+        an edge, where the Voronoi border between two neighbours lies.
       final_iterations: Fast MS-BL-GNG only: full-batch iterations after the node count reached M.
       max_passes: bound on the passes (MS-BL) or iterations / 2^l (Fast MS-BL) of one scale,
         so a scale whose growth stalls cannot loop forever.
@@ -64,7 +65,7 @@ class BatchGNGConfig:
     max_age: int = 50
     alpha: float = 0.5
     decay: float = 0.5
-    silent_factor: float = 1.0
+    silent_factor: float = 0.5
     final_iterations: int = 3
     max_passes: int = 200
     chunk_size: int = 1024
@@ -222,7 +223,8 @@ def _add_silent(carry: BatchCarry, points, valid, s1, s2, d1, cfg: BatchGNGConfi
     edge = carry.age != NO_EDGE
     pos = carry.weights[:, :3]
     length = jnp.sqrt(jnp.maximum(squared_distances(pos, pos), 0.0))
-    mean_length = jnp.sum(jnp.where(edge, length, 0.0)) / jnp.maximum(jnp.sum(edge), 1)
+    n_ends = jnp.maximum(jnp.sum(edge), 1).astype(jnp.float32)
+    mean_length = jnp.sum(jnp.where(edge, length, 0.0)) / n_ends
     far = jnp.argmax(jnp.where(valid, d1, -1.0))
     a, b = s1[far], s2[far]
     r = jnp.argmin(carry.active)
