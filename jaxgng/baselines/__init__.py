@@ -14,13 +14,21 @@ from jaxgng.baselines.downsample import (
     voxel_downsample,
     voxel_to_count,
 )
+from jaxgng.baselines.fast_ms_bl import fast_ms_bl_gng
+from jaxgng.baselines.fcm_bl import FCMBLGNGConfig, fcm_bl_gng
+from jaxgng.baselines.ms_bl import BatchGNGConfig, ms_bl_gng
 from jaxgng.baselines.standard import StandardGNGConfig, standard_gng
 
 __all__ = [
     "BaselineInfo",
+    "BatchGNGConfig",
     "Downsampled",
+    "FCMBLGNGConfig",
     "StandardGNGConfig",
     "dbl_gng",
+    "fast_ms_bl_gng",
+    "fcm_bl_gng",
+    "ms_bl_gng",
     "octree_downsample",
     "octree_to_count",
     "standard_gng",
