@@ -195,8 +195,12 @@ def learn_batch(carry: BatchCarry, blocks, valid, cfg: BatchGNGConfig, *, add_if
     w = carry.weights
     won_mean = won_sum / jnp.maximum(won_count, 1.0)[:, None]
     near_mean = near_sum / jnp.maximum(near_count, 1.0)[:, None]
-    w = w + jnp.where((won_count > 0)[:, None], cfg.eps_winner * (won_mean - w), 0.0)
-    w = w + jnp.where((near_count > 0)[:, None], cfg.eps_neighbour * (near_mean - w), 0.0)
+    # Both moves from the weights before the batch, as Fritzke's deltas are.
+    w = (
+        w
+        + jnp.where((won_count > 0)[:, None], cfg.eps_winner * (won_mean - w), 0.0)
+        + jnp.where((near_count > 0)[:, None], cfg.eps_neighbour * (near_mean - w), 0.0)
+    )
 
     won = won_count > 0
     age = carry.age
