@@ -5,7 +5,8 @@ python experiments/table4_gng_methods.py --smoke   (seconds, a generated room)
 
 Times are wall-clock seconds of one fit after a warm-up fit of the same cloud (compilation
 excluded), on this machine's CPU. Every method stops when the node count at the end of an epoch
-reaches max_nodes, or at --time-cap seconds (then the table says how many nodes it reached).
+reaches max_nodes, or at --time-cap seconds (then the table says how many nodes it reached:
+FCM-BL-GNG adds one node per pass over the cloud and needs far more than the default cap).
 """
 
 import argparse
@@ -20,7 +21,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import replace_section  # noqa: E402
 
 import jaxgng  # noqa: E402
-from jaxgng.baselines import StandardGNGConfig, dbl_gng, standard_gng, voxel_downsample  # noqa: E402
+from jaxgng.baselines import (  # noqa: E402
+    BatchGNGConfig,
+    FCMBLGNGConfig,
+    StandardGNGConfig,
+    dbl_gng,
+    fast_ms_bl_gng,
+    fcm_bl_gng,
+    ms_bl_gng,
+    standard_gng,
+    voxel_downsample,
+)
 
 HERE = Path(__file__).resolve().parent
 
@@ -32,6 +43,8 @@ def methods(max_nodes, cap, smoke):
     fit_cfg = {k: jaxgng.GNGConfig(learnings_per_phase=k, **base) for k in (1, 2, 3)}
     std_cfg = StandardGNGConfig(max_nodes=max_nodes)
     dbl_cfg = jaxgng.GNGConfig(**base)
+    batch_cfg = BatchGNGConfig(max_nodes=max_nodes, n_scales=4 if smoke else 6)
+    fcm_cfg = FCMBLGNGConfig(max_nodes=max_nodes)
     # warm=True: a run that only compiles (one epoch for the baselines, a whole fit for fit).
     table = {
         "Standard GNG": lambda c, s, warm=False: standard_gng(
@@ -39,6 +52,17 @@ def methods(max_nodes, cap, smoke):
         ),
         "DBL-GNG": lambda c, s, warm=False: dbl_gng(
             c, seed=s, config=dbl_cfg, time_limit_s=0 if warm else cap
+        ),
+        # One epoch compiles FCM-BL-GNG; the multi-scale ones compile one program per scale,
+        # so their warm-up is a whole (capped) run.
+        "FCM-BL-GNG": lambda c, s, warm=False: fcm_bl_gng(
+            c, seed=s, config=fcm_cfg, time_limit_s=0 if warm else cap
+        ),
+        "MS-BL-GNG": lambda c, s, warm=False: ms_bl_gng(
+            c, seed=s, config=batch_cfg, time_limit_s=cap
+        ),
+        "Fast MS-BL-GNG": lambda c, s, warm=False: fast_ms_bl_gng(
+            c, seed=s, config=batch_cfg, time_limit_s=cap
         ),
     }
     for k, cfg in fit_cfg.items():
@@ -169,7 +193,7 @@ def claims(summary, records):
         f"- *Three times is no better than twice*: QE {three['qe_mean']:.5f} vs "
         f"{two['qe_mean']:.5f}, time {three['s_mean']:.2f} s vs {two['s_mean']:.2f} s."
     )
-    for other in ("Standard GNG", "DBL-GNG"):
+    for other in ("Standard GNG", "FCM-BL-GNG", "MS-BL-GNG", "Fast MS-BL-GNG", "DBL-GNG"):
         o = summary[other]
         speed = paired("Fast MS-DBL-GNG 2", other, "seconds")
         lines.append(
