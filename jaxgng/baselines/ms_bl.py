@@ -139,24 +139,36 @@ def _winners(carry: BatchCarry, blocks: jax.Array):
     return s1.reshape(-1), s2.reshape(-1), d1.reshape(-1)
 
 
+def _only_if(ok, *indices, m: int):
+    """The indices where ``ok``, else ``m`` (out of bounds, so a ``mode="drop"`` write is skipped).
+
+    Writing a few entries conditionally this way costs O(1); selecting between two whole
+    networks with ``jnp.where`` would copy the [M, M] age matrix at every mini-batch.
+    """
+    return tuple(jnp.where(ok, i, m) for i in indices)
+
+
 def _insert_between(carry: BatchCarry, cfg: BatchGNGConfig) -> BatchCarry:
     """Fritzke's insertion: a node halfway between ``q`` (highest error) and its worst neighbour."""
-    edge = carry.age != NO_EDGE
     q = jnp.argmax(jnp.where(carry.active, carry.error, -jnp.inf))
-    f = jnp.argmax(jnp.where(edge[q], carry.error, -jnp.inf))
+    edge_q = carry.age[q] != NO_EDGE
+    f = jnp.argmax(jnp.where(edge_q, carry.error, -jnp.inf))
     r = jnp.argmin(carry.active)  # first free slot
-    ok = edge[q].any() & ~carry.active.all()
-    age = carry.age.at[q, f].set(NO_EDGE).at[f, q].set(NO_EDGE)
-    age = age.at[q, r].set(0).at[r, q].set(0).at[f, r].set(0).at[r, f].set(0)
-    error = carry.error.at[q].multiply(cfg.alpha).at[f].multiply(cfg.alpha)
-    error = error.at[r].set(error[q])
-    inserted = BatchCarry(
-        weights=carry.weights.at[r].set(0.5 * (carry.weights[q] + carry.weights[f])),
+    ok = edge_q.any() & ~carry.active.all()
+    qi, fi, ri = _only_if(ok, q, f, r, m=cfg.max_nodes)
+    age = carry.age.at[qi, fi].set(NO_EDGE, mode="drop").at[fi, qi].set(NO_EDGE, mode="drop")
+    for a, b in ((qi, ri), (ri, qi), (fi, ri), (ri, fi)):
+        age = age.at[a, b].set(0, mode="drop")
+    error = carry.error.at[qi].multiply(cfg.alpha, mode="drop")
+    error = error.at[fi].multiply(cfg.alpha, mode="drop")
+    error = error.at[ri].set(error[q], mode="drop")
+    middle = 0.5 * (carry.weights[q] + carry.weights[f])
+    return BatchCarry(
+        weights=carry.weights.at[ri].set(middle, mode="drop"),
         error=error,
-        active=carry.active.at[r].set(True),
+        active=carry.active.at[ri].set(True, mode="drop"),
         age=age,
     )
-    return jax.tree.map(lambda new, old: jnp.where(ok, new, old), inserted, carry)
 
 
 def learn_batch(carry: BatchCarry, blocks, valid, cfg: BatchGNGConfig, *, add_if_silent=False):
@@ -240,14 +252,16 @@ def _add_silent(carry: BatchCarry, points, valid, s1, s2, d1, cfg: BatchGNGConfi
         & carry.active[jnp.minimum(b, m - 1)]
         & ~carry.active.all()
     )
-    b = jnp.minimum(b, m - 1)
-    added = BatchCarry(
-        weights=carry.weights.at[r].set(points[far]),
-        error=carry.error.at[r].set(0.0),
-        active=carry.active.at[r].set(True),
-        age=carry.age.at[r, a].set(0).at[a, r].set(0).at[r, b].set(0).at[b, r].set(0),
+    ri, ai, bi = _only_if(ok, r, a, jnp.minimum(b, m - 1), m=m)
+    age = carry.age
+    for u, v in ((ri, ai), (ai, ri), (ri, bi), (bi, ri)):
+        age = age.at[u, v].set(0, mode="drop")
+    return BatchCarry(
+        weights=carry.weights.at[ri].set(points[far], mode="drop"),
+        error=carry.error.at[ri].set(0.0, mode="drop"),
+        active=carry.active.at[ri].set(True, mode="drop"),
+        age=age,
     )
-    return jax.tree.map(lambda new, old: jnp.where(ok, new, old), added, carry)
 
 
 @functools.partial(jax.jit, static_argnames=("cfg", "add_if_silent"))
