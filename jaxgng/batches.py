@@ -59,7 +59,7 @@ def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
 
     Returns:
       batch: f32[eta * n, F] with ``n = count * (D // eta // 2^L)`` the static slice length.
-      valid: bool[eta * n]; False past this cloud's own slice (when it is padded).
+      valid: bool[eta * n]; the cloud's own points come first, padding (False) last.
     """
     n_points = points.shape[0]
     eta, groups = cfg.n_starts, cfg.group_count
@@ -67,10 +67,12 @@ def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
     static_group = (n_points // eta) // groups
     group = per_region // groups  # this cloud's own group size
     length = count * static_group
-    offset = jnp.arange(length, dtype=jnp.int32)
-    position = (
-        jnp.arange(eta, dtype=jnp.int32)[:, None] * per_region + first * group + offset[None, :]
-    )
-    valid = jnp.broadcast_to(offset[None, :] < count * group, (eta, length))
+    own = count * group  # this cloud's points per region in this phase
+    row = jnp.arange(eta * length, dtype=jnp.int32)
+    # Region after region, this cloud's own points first and all padding at the end, so that
+    # learning can skip chunks that hold no point.
+    region, offset = row // jnp.maximum(own, 1), row % jnp.maximum(own, 1)
+    valid = row < eta * own
+    position = region * per_region + first * group + offset
     index = order[jnp.where(valid, position, 0)]
-    return points[index].reshape(eta * length, -1), valid.reshape(-1)
+    return points[index], valid

@@ -110,8 +110,8 @@ def learn(
     nodes_xyz = state.weights[:slots, :3]
     searched = state.active[:slots]
 
-    def step(carry, xs):
-        sum_x, n_won, error, pairs = carry
+    def accumulate(carry, xs):
+        sum_x, n_won, error = carry
         points, ok = xs
         s1, s2, d1 = two_nearest(points[:, :3], nodes_xyz, searched)
         s2 = jnp.where(s2 == slots, m, s2)
@@ -120,17 +120,27 @@ def learn(
         sum_x = sum_x.at[s1].add(points, mode="drop")
         n_won = n_won.at[s1].add(1.0, mode="drop")
         error = error.at[s1].add(jnp.sqrt(d1 + cfg.error_eps), mode="drop")
-        pairs = pairs.at[s1, s2].set(True, mode="drop")
-        return (sum_x, n_won, error, pairs), None
+        return (sum_x, n_won, error), (s1, s2)
+
+    def skip(carry, xs):
+        none = jnp.full((chunk,), m, jnp.int32)
+        return carry, (none, none)
+
+    def step(carry, xs):
+        # Padding sits at the end of the batch (see batches.phase_batch), so chunks holding no
+        # point are skipped. The winner pairs leave the loop as outputs rather than as an
+        # [M, M] carry, so that under vmap (where this cond becomes a select) the select copies
+        # only the small per-node sums.
+        return lax.cond(jnp.any(xs[1]), accumulate, skip, carry, xs)
 
     init = (
         jnp.zeros((m, n_features), jnp.float32),
         jnp.zeros((m,), jnp.float32),
         jnp.zeros((m,), jnp.float32),
-        jnp.zeros((m, m), bool),
     )
     xs = (batch.reshape(n_chunks, chunk, n_features), valid.reshape(n_chunks, chunk))
-    (sum_x, n_won, error, pairs), _ = lax.scan(step, init, xs)
+    (sum_x, n_won, error), (first, second) = lax.scan(step, init, xs)
+    pairs = jnp.zeros((m, m), bool).at[first.reshape(-1), second.reshape(-1)].set(True, mode="drop")
 
     weights = state.weights
     adjacency = state.edges.astype(jnp.float32)
