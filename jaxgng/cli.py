@@ -14,7 +14,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -107,28 +106,6 @@ def _check_outputs(paths, force: bool):
             raise UserError(f"the folder of output {path} does not exist; create it first")
         if not os.access(parent, os.W_OK):
             raise UserError(f"cannot write into {parent} (check its permissions)")
-
-
-def _atomic(path: Path, write):
-    """``write(temporary)`` then move it over ``path``: an interrupted run leaves no half file."""
-    path = Path(path)
-    handle, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(handle)
-    temporary = Path(name)
-    try:
-        write(temporary)
-        os.replace(temporary, path)
-    finally:
-        if temporary.exists():
-            temporary.unlink()
-    return path
-
-
-def _write_json(path: Path, data: dict):
-    def write(temporary):
-        temporary.write_text(json.dumps(data, indent=2) + "\n")
-
-    return _atomic(path, write)
 
 
 def _config(args):
@@ -345,7 +322,7 @@ def _prepare_outdir(outdir: Path, png: bool, force: bool):
 
 
 def _write_calibration(outdir: Path, result, names, args, extra=None):
-    from jaxgng.io import export_graph_ply, save_map, write_cloud
+    from jaxgng.io import export_graph_ply, save_map, write_cloud, write_json
 
     outdir.mkdir(parents=True, exist_ok=True)
     walk = None
@@ -380,7 +357,7 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
         **(extra or {}),
     }
     data.pop("up", None)
-    _write_json(outdir / "extrinsics.json", data)
+    write_json(outdir / "extrinsics.json", data, overwrite=True)  # checked before the run
     write_cloud(outdir / "merged_cloud.ply", result.merged_cloud, overwrite=True)
     save_map(outdir / "merged_map.npz", (result.merged_nodes, result.merged_edges), overwrite=True)
     export_graph_ply(

@@ -648,17 +648,12 @@ def _check_maps(maps, n_cams):
 def _voxel(cloud, voxel_size):
     if voxel_size == 0:
         return cloud
-    from jaxgng._open3d import open3d
+    from jaxgng.baselines.downsample import voxel_downsample
 
-    o3d = open3d()
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud[:, :3].astype(np.float64)))
-    if cloud.shape[1] == 6:
-        pcd.colors = o3d.utility.Vector3dVector(cloud[:, 3:].astype(np.float64))
-    down = pcd.voxel_down_sample(float(voxel_size))
-    xyz = np.asarray(down.points, np.float32)
-    if cloud.shape[1] == 6:
-        return np.concatenate([xyz, np.asarray(down.colors, np.float32).clip(0, 1)], axis=1)
-    return xyz
+    down = voxel_downsample(cloud, voxel_size)
+    if cloud.shape[1] == 6:  # a mean of colours in [0, 1] can round a hair past 1
+        down[:, 3:] = np.clip(down[:, 3:], 0.0, 1.0)
+    return down
 
 
 def _fit_maps(dense, raw, cfg, seed):

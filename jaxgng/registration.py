@@ -218,14 +218,13 @@ def transform_points(points, transform) -> np.ndarray:
 
 
 def voxel_downsample(points, voxel_size: float = 0.01) -> np.ndarray:
-    """f32[k, 6]: Open3D ``voxel_down_sample`` of an xyz + rgb cloud (the paper's 0.01 m)."""
-    if not (isinstance(voxel_size, (int, float)) and voxel_size > 0 and math.isfinite(voxel_size)):
-        raise ValueError(f"voxel_size must be a positive number of metres; got {voxel_size!r}")
-    cloud = to_point_cloud(check_cloud(points, "points"))
-    down = cloud.voxel_down_sample(float(voxel_size))
-    return np.concatenate([np.asarray(down.points), np.asarray(down.colors)], axis=1).astype(
-        np.float32
-    )
+    """f32[k, 6]: the voxel means of an xyz + rgb cloud (the paper's 0.01 m).
+
+    ``jaxgng.baselines.voxel_downsample`` after the colour and finiteness checks of this module.
+    """
+    from jaxgng.baselines.downsample import voxel_downsample as downsample
+
+    return downsample(check_cloud(points, "points"), voxel_size)
 
 
 def remove_outliers(points, *, neighbours: int = 20, std_ratio: float = 2.0) -> np.ndarray:

@@ -69,8 +69,12 @@ class _NoMinimum:
 def voxel_downsample(points, voxel_size: float) -> np.ndarray:
     """f32[n, F]: Open3D ``voxel_down_sample`` (the mean of the points in each voxel)."""
     cloud = prepare_points(points, _NoMinimum(), name="points")
-    if not float(voxel_size) > 0:
-        raise ValueError(f"voxel_size must be > 0 metres; got {voxel_size!r}")
+    if not (
+        isinstance(voxel_size, (int, float, np.floating))
+        and np.isfinite(voxel_size)
+        and voxel_size > 0
+    ):
+        raise ValueError(f"voxel_size must be a positive number of metres; got {voxel_size!r}")
     return _as_array(_cloud(cloud).voxel_down_sample(float(voxel_size)), cloud.shape[1])
 
 
