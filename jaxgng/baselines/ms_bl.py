@@ -217,7 +217,7 @@ def learn_batch(carry: BatchCarry, blocks, valid, cfg: BatchGNGConfig, *, add_if
     won = won_count > 0
     age = carry.age
     age = jnp.where((age != NO_EDGE) & (won[:, None] | won[None, :]), age + 1, age)
-    pair = jnp.zeros((m + 1, m + 1), bool).at[s1, jnp.where(has_second, s2, m)].set(True)[:m, :m]
+    pair = jnp.zeros((m, m), bool).at[s1, jnp.where(has_second, s2, m)].set(True, mode="drop")
     pair = pair | pair.T
     age = jnp.where(pair, 0, age)
     age = jnp.where(age > cfg.max_age, NO_EDGE, age)
