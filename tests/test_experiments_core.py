@@ -1,4 +1,4 @@
-"""The core's experiment scripts run end to end in smoke mode (seconds, generated data)."""
+"""Experiment scripts run end to end in smoke mode (seconds, generated data)."""
 
 import json
 import subprocess
@@ -30,6 +30,25 @@ def test_script_smoke(tmp_path, script, outputs):
         assert (tmp_path / name).stat().st_size > 0
     rows = json.loads((tmp_path / outputs[1]).read_text())
     assert rows and all(r.get("qe", r.get("qe_mean", 0)) > 0 for r in rows)
+
+
+def test_table7_smoke(tmp_path):
+    done = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments/table7_multicamera.py"),
+            "--smoke",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (tmp_path / "table7.md").stat().st_size > 0
+    assert json.loads((tmp_path / "table7.json").read_text())
 
 
 def test_quickstart_writes_a_picture(tmp_path):
