@@ -1,6 +1,10 @@
-"""Shared by the table scripts: write one section of experiments/RESULTS.md between markers."""
+"""Shared by the table scripts: markdown tables, JSON written atomically, resumable records,
+one section of experiments/RESULTS.md between markers, a QE-vs-time plot."""
 
+import json
 from pathlib import Path
+
+import numpy as np
 
 
 def replace_section(path: Path, name: str, text: str) -> None:
@@ -13,6 +17,88 @@ def replace_section(path: Path, name: str, text: str) -> None:
         new = head + block + rest.split(end, 1)[1].lstrip("\n")
     else:
         new = old.rstrip("\n") + "\n\n" + block
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(new)
-    tmp.replace(path)  # never leave a half-written file
+    write_text_atomic(path, new)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write via a temporary file and a rename, so a crash never leaves half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    """A GitHub markdown table (no trailing blank line)."""
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(cell) for cell in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def load_records(path: Path, resume: bool, settings: dict) -> list[dict]:
+    """The records of an earlier run of the same settings (``resume``), else an empty list.
+
+    Raises:
+      ValueError: ``resume`` and the file was written with other settings (mixing them would
+        make a table of two different experiments).
+    """
+    if not resume or not path.exists():
+        return []
+    saved = json.loads(path.read_text())
+    if saved.get("settings") != settings:
+        raise ValueError(
+            f"--resume: {path} was written with settings {saved.get('settings')}, not "
+            f"{settings}; give the same options, or another --out, or drop --resume"
+        )
+    return list(saved["records"])
+
+
+def save_records(path: Path, settings: dict, records: list[dict], **extra) -> None:
+    """Write ``{settings, records, **extra}`` as JSON, atomically (called after every cloud)."""
+    write_text_atomic(path, json.dumps(dict(settings=settings, records=records, **extra), indent=1))
+
+
+def summarise(records: list[dict], methods) -> dict:
+    """Per method: mean and std of ``qe`` and ``seconds``, fewest ``nodes``, run count."""
+    out = {}
+    for method in methods:
+        rows = [r for r in records if r["method"] == method]
+        if not rows:
+            continue
+        qe = np.array([r["qe"] for r in rows])
+        sec = np.array([r["seconds"] for r in rows])
+        out[method] = dict(
+            qe_mean=float(qe.mean()),
+            qe_std=float(qe.std()),
+            s_mean=float(sec.mean()),
+            s_std=float(sec.std()),
+            nodes_min=int(min(r["nodes"] for r in rows)),
+            n=len(rows),
+        )
+    return out
+
+
+def plot_qe_time(summary: dict, path: Path, xlabel: str = "time (s)") -> None:
+    """Mean QE against mean time (log axis), one point with std bars per method, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for method, s in summary.items():
+        ax.errorbar(
+            max(s["s_mean"], 1e-4),
+            s["qe_mean"],
+            xerr=s["s_std"],
+            yerr=s["qe_std"],
+            fmt="o",
+            capsize=2,
+            label=method,
+        )
+    ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("quantization error (m)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

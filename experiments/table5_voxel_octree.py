@@ -1,44 +1,109 @@
 """Table 5: Fast MS-DBL-GNG on full clouds (no voxel step) against voxel and octree at 2000 points.
 
-python experiments/table5_voxel_octree.py --runs 5 --out results/table5
+python experiments/table5_voxel_octree.py --runs 5 --out results/table5 [--resume]
 python experiments/table5_voxel_octree.py --smoke   (seconds, a generated room)
 
 The voxel size and the octree (depth, size_expand) are searched per cloud so that each keeps
 2000 +- 2 % points; the time is one downsampling at the found parameter (the search is in the
 JSON). Fast MS-DBL-GNG is timed after a warm-up fit of the same cloud (compilation excluded).
-The quantization error is over every point of the full cloud.
+The quantization error is over every point of the full cloud. The JSON is rewritten after every
+cloud; ``--resume`` skips the clouds it already holds (same settings only).
 """
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import replace_section  # noqa: E402
+from _results import (  # noqa: E402
+    load_records,
+    markdown_table,
+    plot_qe_time,
+    replace_section,
+    save_records,
+    summarise,
+    write_text_atomic,
+)
 
 import jaxgng  # noqa: E402
-from jaxgng.baselines import octree_to_count, voxel_to_count  # noqa: E402
+from jaxgng.baselines import (  # noqa: E402
+    octree_downsample,
+    octree_to_count,
+    voxel_downsample,
+    voxel_to_count,
+)
 
 HERE = Path(__file__).resolve().parent
+METHODS = ("Voxel", "Octree", "Fast MS-DBL-GNG")
 
 
-def load_clouds(args):
-    if args.smoke:
-        from jaxgng.synthetic import room_cloud
-
-        return {"room": room_cloud(4000, seed=0)}
+def cloud_paths(smoke: bool) -> dict:
+    if smoke:
+        return {"room": None}
     from jaxgng.data import require_data_dir
-    from jaxgng.io import read_cloud
 
     root = require_data_dir() / "clouds"
     paths = sorted((root / "7scenes_redkitchen").glob("frame-*.ply"))
     paths += sorted((root / "sun3d_studyroom").glob("fragment-*.ply"))
     paths.append(root / "7scenes_redkitchen_fused_world.ply")
-    return {p.stem: read_cloud(p) for p in paths}
+    return {p.stem: p for p in paths}
+
+
+def read(path):
+    if path is None:
+        from jaxgng.synthetic import room_cloud
+
+        return room_cloud(4000, seed=0)
+    from jaxgng.io import read_cloud
+
+    return read_cloud(path)
+
+
+def run_cloud(name, cloud, cfg, runs):
+    """The records of one cloud: ``runs`` seeded fits, and ``runs`` timings of each downsampler."""
+    records = []
+    jaxgng.fit(cloud, seed=10_000, config=cfg)  # compile for this size, untimed
+    for seed in range(runs):
+        start = time.perf_counter()
+        nodes, _ = jaxgng.export_graph(jaxgng.fit(cloud, seed=seed, config=cfg))
+        seconds = time.perf_counter() - start
+        records.append(
+            dict(
+                cloud=name,
+                points=len(cloud),
+                method="Fast MS-DBL-GNG",
+                seed=seed,
+                seconds=seconds,
+                qe=jaxgng.quantization_error(cloud, nodes),
+                nodes=len(nodes),
+            )
+        )
+    for method, search, downsample in (
+        ("Voxel", voxel_to_count, voxel_downsample),
+        ("Octree", octree_to_count, octree_downsample),
+    ):
+        found = search(cloud, cfg.max_nodes)
+        qe = jaxgng.quantization_error(cloud, found.points)
+        parameter = found.parameter if method == "Octree" else (found.parameter,)
+        for seed in range(runs):  # deterministic: the runs repeat the timing only
+            start = time.perf_counter()
+            downsample(cloud, *parameter)
+            seconds = time.perf_counter() - start
+            records.append(
+                dict(
+                    cloud=name,
+                    points=len(cloud),
+                    method=method,
+                    seed=seed,
+                    seconds=seconds,
+                    qe=qe,
+                    nodes=len(found.points),
+                    parameter=str(found.parameter),
+                    search_seconds=found.search_seconds,
+                )
+            )
+    return records
 
 
 def main():
@@ -46,6 +111,7 @@ def main():
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--out", type=Path, default=HERE.parent / "results" / "table5")
     parser.add_argument("--max-nodes", type=int, default=2000)
+    parser.add_argument("--resume", action="store_true", help="skip clouds in the JSON")
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--results-md", type=Path, default=HERE / "RESULTS.md")
     args = parser.parse_args()
@@ -56,109 +122,60 @@ def main():
         args.runs = 1
         cfg = jaxgng.GNGConfig(max_nodes=100, n_starts=10, n_phases=4)
     args.out.mkdir(parents=True, exist_ok=True)
-    target = cfg.max_nodes
-    records = []
-    for name, cloud in load_clouds(args).items():
-        jaxgng.fit(cloud, seed=10_000, config=cfg)  # compile for this size, untimed
-        for seed in range(args.runs):
-            start = time.perf_counter()
-            nodes, _ = jaxgng.export_graph(jaxgng.fit(cloud, seed=seed, config=cfg))
-            seconds = time.perf_counter() - start
-            records.append(
-                dict(
-                    cloud=name,
-                    method="Fast MS-DBL-GNG",
-                    seed=seed,
-                    seconds=seconds,
-                    qe=jaxgng.quantization_error(cloud, nodes),
-                    nodes=len(nodes),
-                )
-            )
-        for method, search in (("Voxel", voxel_to_count), ("Octree", octree_to_count)):
-            found = search(cloud, target)
-            qe = jaxgng.quantization_error(cloud, found.points)
-            for seed in range(args.runs):  # deterministic: the runs repeat the timing only
-                again = search.__name__ == "voxel_to_count"
-                start = time.perf_counter()
-                if again:
-                    from jaxgng.baselines import voxel_downsample
-
-                    voxel_downsample(cloud, found.parameter)
-                else:
-                    from jaxgng.baselines import octree_downsample
-
-                    octree_downsample(cloud, *found.parameter)
-                seconds = time.perf_counter() - start
-                records.append(
-                    dict(
-                        cloud=name,
-                        method=method,
-                        seed=seed,
-                        seconds=seconds,
-                        qe=qe,
-                        nodes=len(found.points),
-                        parameter=str(found.parameter),
-                        search_seconds=found.search_seconds,
-                    )
-                )
-        for r in records[-3 * args.runs :: args.runs]:
+    json_path = args.out / "table5.json"
+    settings = dict(runs=args.runs, max_nodes=cfg.max_nodes, smoke=args.smoke)
+    try:
+        records = load_records(json_path, args.resume, settings)
+    except ValueError as err:
+        parser.error(str(err))
+    paths = cloud_paths(args.smoke)
+    for name, path in paths.items():
+        if any(r["cloud"] == name for r in records):
+            print(f"{name}: in {json_path}, skipped (--resume)", flush=True)
+            continue
+        new = run_cloud(name, read(path), cfg, args.runs)
+        records += new
+        save_records(json_path, settings, records)
+        for r in new[:: args.runs]:
             print(
                 f"{name} {r['method']}: qe {r['qe']:.5f} {r['seconds']:.3f} s {r['nodes']} points",
                 flush=True,
             )
-    summary = {}
-    for method in ("Voxel", "Octree", "Fast MS-DBL-GNG"):
-        rows = [r for r in records if r["method"] == method]
-        qe, sec = np.array([r["qe"] for r in rows]), np.array([r["seconds"] for r in rows])
-        summary[method] = dict(
-            qe_mean=qe.mean(), qe_std=qe.std(), s_mean=sec.mean(), s_std=sec.std()
-        )
-    clouds = sorted({r["cloud"] for r in records})
-    lines = [
-        f"## Table 5: full clouds, no voxel step ({len(clouds)} clouds, {args.runs} runs; "
-        f"{target} points / nodes)",
-        "",
-        "| method | quantization error (m) | time (s) |",
-        "|---|---|---|",
+    summary = summarise(records, METHODS)
+    rows = [
+        [m, f"{s['qe_mean']:.5f} +- {s['qe_std']:.5f}", f"{s['s_mean']:.3f} +- {s['s_std']:.3f}"]
+        for m, s in summary.items()
     ]
-    for method, s in summary.items():
-        lines.append(
-            f"| {method} | {s['qe_mean']:.5f} +- {s['qe_std']:.5f} | "
-            f"{s['s_mean']:.3f} +- {s['s_std']:.3f} |"
-        )
-    md = "\n".join(lines) + "\n"
+    md = (
+        f"## Table 5: full clouds, no voxel step ({len(paths)} clouds, {args.runs} runs; "
+        f"{cfg.max_nodes} points / nodes)\n\n"
+        + markdown_table(["method", "quantization error (m)", "time (s)"], rows)
+        + "\n"
+    )
     gng = summary["Fast MS-DBL-GNG"]
     claim = "\n".join(
-        f"- *Lower QE than {m}*: {gng['qe_mean']:.5f} vs {summary[m]['qe_mean']:.5f}: "
+        f"- *Lower QE than {m}*: {gng['qe_mean']:.5f} vs {summary[m]['qe_mean']:.5f} "
+        f"(lower on {lower_count(records, m)} of {len(paths)} clouds): "
         f"{'holds' if gng['qe_mean'] < summary[m]['qe_mean'] else 'does not hold'}."
         for m in ("Voxel", "Octree")
     )
     print(md)
-    (args.out / "table5.json").write_text(
-        json.dumps(dict(records=records, summary=summary), indent=1)
-    )
-    (args.out / "table5.md").write_text(md)
-    plot(summary, args.out / "table5_qe_time.png")
+    save_records(json_path, settings, records, summary=summary)
+    write_text_atomic(args.out / "table5.md", md)
+    plot_qe_time(summary, args.out / "table5_qe_time.png")
     if not args.smoke:
         replace_section(args.results_md, "table5", md + "\n" + claim + "\n")
 
 
-def plot(summary, path):
-    import matplotlib
+def lower_count(records, other):
+    """Clouds where the mean QE of Fast MS-DBL-GNG is below ``other``'s."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def mean(cloud, method):
+        qe = [r["qe"] for r in records if r["cloud"] == cloud and r["method"] == method]
+        return sum(qe) / len(qe)
 
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for method, s in summary.items():
-        ax.errorbar(max(s["s_mean"], 1e-4), s["qe_mean"], yerr=s["qe_std"], fmt="o", label=method)
-    ax.set_xscale("log")
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("quantization error (m)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    clouds = {r["cloud"] for r in records}
+    return sum(mean(c, "Fast MS-DBL-GNG") < mean(c, other) for c in clouds)
 
 
 if __name__ == "__main__":
