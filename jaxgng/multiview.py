@@ -9,12 +9,23 @@ successful pairwise registration (the greedy poses as the start, the greedy merg
 edges, the others prunable), which uses all the overlap rather than one best match per round.
 
 Cameras no successful registration reaches are reported with ``pose=None`` and
-``connected=False``: a camera is never placed at a guessed pose.
+``connected=False``: a camera is never placed at a guessed pose. Poses are given in the frame of
+a reference camera: camera 0, any chosen camera, or (``reference="largest"``) the lowest camera of
+the largest connected group.
+
+The pairwise registrations of a round run concurrently (``workers``, a thread or process pool).
+Each pair's seed comes from the pair's identity (``pair_seed``), and results are collected in a
+fixed pair order, so the maps, poses and tables do not depend on the worker count or on which
+pair finishes first (docs/scale.md, "Registration at scale").
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import multiprocessing
+import os
+import pickle
 import time
 from collections.abc import Callable
 
@@ -28,6 +39,7 @@ from jaxgng.state import export_graph, select
 REFINES = ("greedy", "posegraph")
 REPRESENTATIONS = ("gng", "voxel")
 METHODS = ("ransac", "open3d_ransac", "fgr")
+POOLS = ("thread", "process")
 Progress = Callable[[dict], None]
 
 
@@ -36,23 +48,33 @@ class MultiViewResult:
     """A merged multi-camera map.
 
     Attributes:
-      poses: one f64[4, 4] per camera, mapping that camera's points into camera 0's frame
-        (``X_0 = pose @ X_c``), or None for a camera that could not be connected to camera 0.
+      poses: one f64[4, 4] per camera, mapping that camera's points into the reference
+        camera's frame (``X_ref = pose @ X_c``), or None for a camera that could not be
+        connected to the reference camera.
       connected: bool per camera: whether it has a pose.
-      merged_cloud: f32[N, 6 | 3] every connected camera's cloud in camera 0's frame,
+      reference: the index of the reference camera (its pose is the identity).
+      merged_cloud: f32[N, 6 | 3] every connected camera's cloud in the reference frame,
         voxel-averaged at ``voxel_size``.
-      merged_nodes: f32[m, F] the connected cameras' map nodes in camera 0's frame.
+      merged_nodes: f32[m, F] the connected cameras' map nodes in the reference frame.
       merged_edges: i32[k, 2] their edges, indices into ``merged_nodes`` (the maps side by side).
       node_camera: i32[m] the camera each merged node came from.
       seconds: wall time per stage (``downsample``, ``fit``, ``register``, ``icp``,
-        ``posegraph``, ``merge``) and ``total``.
+        ``posegraph``, ``merge``) and ``total``; ``register`` is the registration stage's wall
+        time, all rounds, with its pairs run concurrently.
+      registration: the cost of the pairwise registrations: ``pairs`` (registrations run;
+        cached pairs are not run again), ``pair_seconds`` (their per-pair seconds summed),
+        ``seconds_per_pair`` (the mean), ``wall_seconds`` (the stage's wall time),
+        ``concurrency`` (``pair_seconds / wall_seconds``: how many pairs were in flight on
+        average; the speed-up over ``workers=1`` only if a pair runs as fast alongside others as
+        alone, so measure that with ``experiments/bench_scale.py``), ``workers``, ``pool``,
+        ``rounds`` (registrations per round).
       pairs: the pairwise registration table, one dict per registration tried (``round``,
         ``source`` and ``target`` as lists of cameras, ``fitness``, ``inlier_rmse``, ``success``,
         ``accepted``, ``transform`` as nested lists, ``seconds``).
       merges: one list per round of the merges made: dicts (``source``, ``target`` camera
         lists, ``fitness``, ``icp_fitness``).
-      groups: the camera groups at the end (camera 0's first); more than one when some cameras
-        could not be connected.
+      groups: the camera groups at the end (the reference camera's first, then by lowest
+        camera); more than one when some cameras could not be connected.
       greedy_poses: the greedy strategy's poses (equal to ``poses`` for ``refine="greedy"``),
         so that one run compares both.
       refine: ``"greedy"`` or ``"posegraph"``.
@@ -62,11 +84,13 @@ class MultiViewResult:
 
     poses: list
     connected: list
+    reference: int
     merged_cloud: np.ndarray
     merged_nodes: np.ndarray
     merged_edges: np.ndarray
     node_camera: np.ndarray
     seconds: dict
+    registration: dict
     pairs: list
     merges: list
     groups: list
@@ -75,9 +99,10 @@ class MultiViewResult:
     maps: list
 
     def summary(self) -> dict:
-        """A JSON-ready dict: poses, connectivity, groups, timings, merges."""
+        """A JSON-ready dict: poses, connectivity, reference, groups, timings, merges."""
         return {
             "cameras": len(self.poses),
+            "reference": int(self.reference),
             "connected": [bool(c) for c in self.connected],
             "poses": [None if p is None else np.asarray(p).tolist() for p in self.poses],
             "greedy_poses": [
@@ -86,6 +111,7 @@ class MultiViewResult:
             "groups": [list(map(int, g)) for g in self.groups],
             "refine": self.refine,
             "seconds": dict(self.seconds),
+            "registration": dict(self.registration),
             "merges": self.merges,
             "merged_nodes": int(len(self.merged_nodes)),
             "merged_edges": int(len(self.merged_edges)),
@@ -111,13 +137,17 @@ def build_map(
     maps=None,
     register_fn=None,
     refine_fn=None,
+    reference: int | str = 0,
+    workers: int | None = None,
+    pool: str = "thread",
 ) -> MultiViewResult:
     """Calibrate several cameras from their clouds and merge them into one map.
 
     Args:
       clouds: a list of C >= 1 arrays f32[D_i, 3 | 6] (xyz in metres, rgb in [0, 1]), each in its
-        own camera's frame, in no particular order. Camera 0 is the reference frame.
-      seed: integer seed of the map fits and the registrations.
+        own camera's frame, in no particular order.
+      seed: integer seed of the map fits and the registrations (each pair's seed is
+        ``pair_seed(seed, source cameras, target cameras)``).
       config: the ``GNGConfig`` of the per-camera maps (default ``GNGConfig()``).
       refine: ``"greedy"`` (the paper's strategy) or ``"posegraph"`` (greedy, then a pose graph
         over all successful pairs; the greedy poses stay in ``greedy_poses``).
@@ -145,6 +175,16 @@ def build_map(
         ``success``. Default: ``jaxgng.registration.register`` with ``method``.
       refine_fn: replaces the Colored ICP fine-tune: ``f(source, target, init) -> object`` like
         ``register_fn``'s, or None to use the default.
+      reference: the camera whose frame the poses are given in: a camera index (default 0), or
+        ``"largest"``: the lowest camera of the largest connected group (ties: the group with
+        the lowest camera), so that an isolated camera 0 does not leave the others unplaced.
+      workers: pairwise registrations run at once (default ``min(os.cpu_count(), C * (C - 1))``;
+        1 runs them one after the other). Results do not depend on it.
+      pool: ``"thread"`` (default: no start-up cost, any ``register_fn``; Open3D's feature
+        computation holds Python's lock, the rest overlaps) or ``"process"`` (spawned worker
+        processes: a few seconds to start and import, then full parallelism; ``register_fn``
+        must be picklable, e.g. a module-level function, and a script calling it needs the
+        ``if __name__ == "__main__":`` guard).
 
     Returns:
       A ``MultiViewResult``.
@@ -168,6 +208,10 @@ def build_map(
         raise ValueError(f"voxel_size must be a number >= 0 (0: no averaging); got {voxel_size!r}")
     clouds = _check_clouds(clouds)
     n_cams = len(clouds)
+    _check_reference(reference, n_cams)
+    workers = _check_workers(workers, pool, n_cams)
+    if pool == "process" and workers > 1 and register_fn is not None:
+        _check_picklable(register_fn)  # before the fits, not after
     rounds = n_cams - 1 if max_rounds is None else int(max_rounds)
     seconds = {}
 
@@ -186,7 +230,7 @@ def build_map(
     _report(progress, stage="fit", done=n_cams, total=n_cams)
     seconds["fit"] = time.perf_counter() - tick
 
-    register_fn = register_fn or _default_register(method)
+    register_fn = register_fn or _DefaultRegister(method)
     refine_fn = refine_fn or _default_refine()
     merger = _GreedyMerger(
         [nodes for nodes, _ in maps],
@@ -195,11 +239,17 @@ def build_map(
         seed,
         progress,
         min_colour_agreement,
+        workers=workers,
+        pool=pool,
     )
-    merger.run(rounds)
+    try:
+        merger.run(rounds)
+    finally:
+        merger.close()
     seconds["register"] = merger.seconds_register
     seconds["icp"] = merger.seconds_icp
-    greedy = merger.poses_to_camera0()
+    ref = merger.reference_camera(reference)
+    greedy = merger.poses_to(ref)
 
     poses = greedy
     fine = None
@@ -208,12 +258,12 @@ def build_map(
     if refine == "posegraph":
         tick = time.perf_counter()
         edges = merger.pose_graph_edges(fine)
-        poses = optimise_pose_graph(greedy, edges, reference=0)
+        poses = optimise_pose_graph(greedy, edges, reference=ref)
         seconds["posegraph"] = time.perf_counter() - tick
     if final_icp and n_cams > 1:
         tick = time.perf_counter()
-        greedy = refine_dense(fine, greedy)
-        poses = greedy if refine == "greedy" else refine_dense(fine, poses)
+        greedy = refine_dense(fine, greedy, reference=ref)
+        poses = greedy if refine == "greedy" else refine_dense(fine, poses, reference=ref)
         seconds["final_icp"] = time.perf_counter() - tick
 
     tick = time.perf_counter()
@@ -223,14 +273,16 @@ def build_map(
     return MultiViewResult(
         poses=poses,
         connected=[p is not None for p in poses],
+        reference=ref,
         merged_cloud=merged_cloud,
         merged_nodes=merged_nodes,
         merged_edges=merged_edges,
         node_camera=node_camera,
         seconds=seconds,
+        registration=merger.registration_cost(),
         pairs=merger.table,
         merges=merger.merges,
-        groups=merger.final_groups(),
+        groups=merger.final_groups(ref),
         greedy_poses=greedy,
         refine=refine,
         maps=maps,
@@ -262,10 +314,22 @@ class _GreedyMerger:
     join into one group. Pair results between groups that did not change are reused.
     """
 
-    def __init__(self, maps, register_fn, refine_fn, seed, progress, min_agreement):
+    def __init__(
+        self,
+        maps,
+        register_fn,
+        refine_fn,
+        seed,
+        progress,
+        min_agreement,
+        *,
+        workers: int = 1,
+        pool: str = "thread",
+    ):
         self.register_fn, self.refine_fn = register_fn, refine_fn
         self.min_agreement = float(min_agreement)
         self.seed, self.progress = int(seed), progress
+        self.workers, self.pool = int(workers), pool
         self.camera_maps = [np.asarray(m, np.float32) for m in maps]
         self.groups = [
             _Group(anchor=c, members={c: np.eye(4)}, nodes=m)
@@ -275,60 +339,134 @@ class _GreedyMerger:
         self.merges: list[list[dict]] = []
         self.cache: dict = {}
         self.trusted: list[tuple[int, int, np.ndarray]] = []  # merge edges, camera level
-        self.seconds_register = 0.0
+        self.seconds_register = 0.0  # wall time of the registration stage
         self.seconds_icp = 0.0
-        self.calls = 0
+        self.pairs_per_round: list[int] = []
 
-    def _register(self, source: _Group, target: _Group, round_index: int):
-        key = (source.key, target.key)
-        if key in self.cache:
-            return self.cache[key]
+    def _register_round(self, jobs: list, round_index: int) -> None:
+        """Register the round's new (source group, target group) pairs, concurrently.
+
+        Results go into the cache and the table in the order of ``jobs`` (the fixed pair
+        order), whatever order the pool finishes them in.
+        """
         tick = time.perf_counter()
-        result = self.register_fn(source.nodes, target.nodes, self.seed + self.calls)
-        self.calls += 1
-        took = time.perf_counter() - tick
-        self.seconds_register += took
-        transform = np.asarray(result.transform, np.float64)
-        finite = bool(np.all(np.isfinite(transform)))
-        score, agreement = float(result.fitness), 1.0
-        if finite:
-            distance = getattr(result, "eval_distance", None) or _spacing(target.nodes[:, :3])
-            score, agreement = colour_fitness(source.nodes, target.nodes, transform, distance)
-        accepted = bool(result.success) and finite and agreement >= self.min_agreement
-        row = {
-            "round": round_index,
-            "source": sorted(source.members),
-            "target": sorted(target.members),
-            "fitness": float(result.fitness),
-            "colour_fitness": score,
-            "colour_agreement": agreement,
-            "inlier_rmse": float(result.inlier_rmse),
-            "success": bool(result.success),
-            "accepted": accepted,
-            "transform": transform.tolist(),
-            "seconds": took,
+        tasks = [
+            (
+                self.register_fn,
+                source.nodes,
+                target.nodes,
+                pair_seed(self.seed, source.members, target.members),
+            )
+            for source, target in jobs
+        ]
+        total = len(tasks)
+        if self.workers == 1 or total < 2:
+            outcomes = []
+            for done, task in enumerate(tasks, start=1):
+                outcomes.append(_register_pair(*task))
+                _report(self.progress, stage="register", done=done, total=total)
+        else:
+            executor = self._executor(total)
+            futures = [executor.submit(_register_pair, *task) for task in tasks]
+            for done, _ in enumerate(concurrent.futures.as_completed(futures), start=1):
+                _report(self.progress, stage="register", done=done, total=total)
+            outcomes = [future.result() for future in futures]  # the fixed order
+        for (source, target), outcome in zip(jobs, outcomes):
+            accepted = (
+                outcome["success"]
+                and outcome["finite"]
+                and outcome["colour_agreement"] >= self.min_agreement
+            )
+            transform = np.asarray(outcome["transform"], np.float64)
+            self.table.append(
+                {
+                    "round": round_index,
+                    "source": sorted(source.members),
+                    "target": sorted(target.members),
+                    "seed": outcome["seed"],
+                    "fitness": outcome["fitness"],
+                    "colour_fitness": outcome["colour_fitness"],
+                    "colour_agreement": outcome["colour_agreement"],
+                    "inlier_rmse": outcome["inlier_rmse"],
+                    "success": outcome["success"],
+                    "accepted": accepted,
+                    "transform": transform.tolist(),
+                    "seconds": outcome["seconds"],
+                }
+            )
+            self.cache[(source.key, target.key)] = (
+                accepted,
+                outcome["colour_fitness"],
+                transform,
+            )
+        self.pairs_per_round.append(total)
+        self.seconds_register += time.perf_counter() - tick
+
+    def _executor(self, round_pairs: int):
+        """The pool, started on first use and kept for later rounds (closed by ``close``)."""
+        if getattr(self, "_pool", None) is None:
+            size = min(self.workers, round_pairs)
+            if self.pool == "thread":
+                self._pool = concurrent.futures.ThreadPoolExecutor(size)
+            else:
+                # spawn, not fork: forking a process that runs JAX's threads can deadlock
+                self._pool = concurrent.futures.ProcessPoolExecutor(
+                    size, mp_context=multiprocessing.get_context("spawn")
+                )
+        return self._pool
+
+    def close(self) -> None:
+        if getattr(self, "_pool", None) is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def registration_cost(self) -> dict:
+        pair_seconds = float(sum(row["seconds"] for row in self.table))
+        count = len(self.table)
+        wall = float(self.seconds_register)
+        return {
+            "pairs": count,
+            "pair_seconds": pair_seconds,
+            "seconds_per_pair": pair_seconds / count if count else 0.0,
+            "wall_seconds": wall,
+            "concurrency": pair_seconds / wall if wall > 0 else 1.0,
+            "workers": self.workers,
+            "pool": self.pool,
+            "rounds": list(self.pairs_per_round),
         }
-        self.table.append(row)
-        self.cache[key] = (accepted, score, transform, result)
-        return self.cache[key]
 
     def run(self, rounds: int):
+        if self.pool == "thread" and self.workers > 1:
+            # Open3D's thread limit is process-wide and each registration sets and restores it
+            # (``open3d_threads``): interleaved restores from concurrent pairs would let a pair
+            # run multi-threaded (last-bit differences) and leave the limit changed. Holding it
+            # at 1 for the whole stage makes every nested set/restore a no-op.
+            from jaxgng.registration import open3d_threads
+
+            with open3d_threads(1):
+                self._run(rounds)
+        else:
+            self._run(rounds)
+
+    def _run(self, rounds: int):
         for round_index in range(1, rounds + 1):
             if len(self.groups) == 1:
                 return
-            n = len(self.groups)
-            total = n * (n - 1)
-            done = 0
+            ordered = [
+                (g, h) for g in range(len(self.groups)) for h in range(len(self.groups)) if g != h
+            ]
+            jobs, queued = [], set()
+            for g, h in ordered:
+                key = (self.groups[g].key, self.groups[h].key)
+                if key not in self.cache and key not in queued:
+                    queued.add(key)
+                    jobs.append((self.groups[g], self.groups[h]))
+            self._register_round(jobs, round_index)
             best: dict[int, tuple[float, int, np.ndarray]] = {}
-            for g, source in enumerate(self.groups):
-                for h, target in enumerate(self.groups):
-                    if g == h:
-                        continue
-                    accepted, fitness, transform, _ = self._register(source, target, round_index)
-                    done += 1
-                    _report(self.progress, stage="register", done=done, total=total)
-                    if accepted and (g not in best or fitness > best[g][0]):
-                        best[g] = (fitness, h, transform)
+            for g, h in ordered:
+                accepted, fitness, transform = self.cache[(self.groups[g].key, self.groups[h].key)]
+                if accepted and (g not in best or fitness > best[g][0]):
+                    best[g] = (fitness, h, transform)
             if not best:
                 return  # nothing overlaps any more: the remaining groups stay apart
             # unordered picks: a mutual pick is one merge, kept with the higher fitness
@@ -414,19 +552,28 @@ class _GreedyMerger:
         new_groups.sort(key=lambda group: min(group.members))
         self.groups = new_groups
 
-    def poses_to_camera0(self) -> list:
+    def reference_camera(self, reference) -> int:
+        """The reference camera: ``reference`` itself, or the lowest camera of the largest group."""
+        if reference != "largest":
+            return int(reference)
+        largest = max(self.groups, key=lambda group: (len(group.members), -min(group.members)))
+        return min(largest.members)
+
+    def poses_to(self, reference: int) -> list:
+        """Per camera the f64[4, 4] camera -> reference pose, None outside the reference's group."""
         n_cams = len(self.camera_maps)
         poses: list = [None] * n_cams
         for group in self.groups:
-            if 0 in group.members:
-                to_zero = np.linalg.inv(group.members[0])
+            if reference in group.members:
+                to_reference = np.linalg.inv(group.members[reference])
                 for cam, cam_to_anchor in group.members.items():
-                    poses[cam] = to_zero @ cam_to_anchor
-                poses[0] = np.eye(4)
+                    poses[cam] = to_reference @ cam_to_anchor
+                poses[reference] = np.eye(4)
         return poses
 
-    def final_groups(self) -> list:
-        return [sorted(group.members) for group in self.groups]
+    def final_groups(self, reference: int = 0) -> list:
+        groups = [sorted(group.members) for group in self.groups]
+        return sorted(groups, key=lambda members: (reference not in members, members[0]))
 
     def pose_graph_edges(self, clouds=None) -> list:
         """Camera-level constraints ``(source, target, T, trusted, source_points, target_points)``.
@@ -443,7 +590,7 @@ class _GreedyMerger:
         seen = {frozenset((s, t)) for s, t, _ in self.trusted}
         # one constraint per camera pair: the direction with the higher score
         best: dict[frozenset, tuple[float, int, int, np.ndarray]] = {}
-        for (source_key, target_key), (accepted, score, transform, _) in self.cache.items():
+        for (source_key, target_key), (accepted, score, transform) in self.cache.items():
             if not accepted or len(source_key) != 1 or len(target_key) != 1:
                 continue
             (s,), (t,) = tuple(source_key), tuple(target_key)
@@ -497,30 +644,33 @@ def colour_fitness(source, target, transform, distance: float, *, tolerance: flo
     return float(matched.mean()), agreement
 
 
-def refine_dense(clouds, poses, *, distance_factor: float = 1.5, sweeps: int = 1) -> list:
+def refine_dense(
+    clouds, poses, *, distance_factor: float = 1.5, sweeps: int = 1, reference: int = 0
+) -> list:
     """Fine-tune camera poses with Colored ICP of each camera's cloud against all the others.
 
     Args:
       clouds: per camera f32[D_c, 6] (or [D_c, 3]) in its own frame, e.g. voxel-averaged.
-      poses: per camera f64[4, 4] camera -> camera 0, or None (left out, and not a target).
+      poses: per camera f64[4, 4] camera -> reference, or None (left out, and not a target).
       distance_factor: the ICP correspondence distance in spacings of the clouds.
       sweeps: passes over the cameras (1 is usually enough after the map-level ICP).
+      reference: the camera whose pose stays the identity.
 
     Returns:
-      The refined poses (camera 0 stays the identity). A refinement that lowers the fitness of
-      a camera against the others is not taken.
+      The refined poses (the reference camera stays the identity). A refinement that lowers
+      the fitness of a camera against the others is not taken.
     """
     from jaxgng.registration import evaluate, refine_colored_icp
 
     poses = [None if p is None else np.asarray(p, np.float64) for p in poses]
     placed = [c for c, p in enumerate(poses) if p is not None]
-    if len(placed) < 2 or poses[0] is None:
+    if len(placed) < 2 or poses[reference] is None:
         return poses
     spacing = max(_spacing(np.asarray(clouds[c])[:, :3]) for c in placed)
     distance = distance_factor * spacing
     for _ in range(sweeps):
         for c in placed:
-            if c == 0:
+            if c == reference:
                 continue
             others = np.concatenate([_transform(clouds[o], poses[o]) for o in placed if o != c])
             before, _, _ = evaluate(clouds[c], others, poses[c], distance)
@@ -670,13 +820,104 @@ def _fit_maps(dense, raw, cfg, seed):
     return [export_graph(select(state, c)) for c in range(len(clouds))]
 
 
-def _default_register(method):
-    from jaxgng.registration import register
+@dataclasses.dataclass(frozen=True)
+class _DefaultRegister:
+    """``jaxgng.registration.register`` with ``method``: a class, so worker processes can unpickle
+    it."""
 
-    def register_maps(source, target, seed):
-        return register(source, target, seed=int(seed), method=method)
+    method: str
 
-    return register_maps
+    def __call__(self, source, target, seed):
+        from jaxgng.registration import register
+
+        return register(source, target, seed=int(seed), method=self.method)
+
+
+def pair_seed(seed: int, source_cameras, target_cameras) -> int:
+    """The seed of one pairwise registration, from the pair's identity alone.
+
+    The rule: the first 32-bit word of ``numpy.random.SeedSequence([seed mod 2**64, len(S),
+    *S, len(T), *T])``, shifted right by one bit (so that it fits a signed 32-bit int), where
+    ``S`` and ``T`` are the sorted camera indices of the source and target groups. It does not
+    depend on the round, the order the pairs are run in, or the number of workers, and the two
+    directions of a pair get different seeds.
+
+    Args:
+      seed: the run's integer seed.
+      source_cameras, target_cameras: iterables of camera indices of the two groups.
+
+    Returns:
+      An int in [0, 2**31).
+    """
+    source, target = sorted(map(int, source_cameras)), sorted(map(int, target_cameras))
+    entropy = [int(seed) % 2**64, len(source), *source, len(target), *target]
+    word = np.random.SeedSequence(entropy).generate_state(1, dtype=np.uint32)[0]
+    return int(word) >> 1
+
+
+def _register_pair(register_fn, source_nodes, target_nodes, seed) -> dict:
+    """One registration and its colour check; module-level so that process pools can run it."""
+    tick = time.perf_counter()
+    result = register_fn(source_nodes, target_nodes, seed)
+    took = time.perf_counter() - tick
+    transform = np.asarray(result.transform, np.float64)
+    finite = bool(np.all(np.isfinite(transform)))
+    score, agreement = float(result.fitness), 1.0
+    if finite:
+        distance = getattr(result, "eval_distance", None) or _spacing(target_nodes[:, :3])
+        score, agreement = colour_fitness(source_nodes, target_nodes, transform, distance)
+    return {
+        "seed": int(seed),
+        "transform": transform,
+        "finite": finite,
+        "fitness": float(result.fitness),
+        "colour_fitness": score,
+        "colour_agreement": agreement,
+        "inlier_rmse": float(result.inlier_rmse),
+        "success": bool(result.success),
+        "seconds": took,
+    }
+
+
+def _check_reference(reference, n_cams) -> None:
+    if isinstance(reference, str):
+        if reference != "largest":
+            raise ValueError(f'reference must be a camera index or "largest"; got {reference!r}')
+        return
+    if not isinstance(reference, (int, np.integer)) or isinstance(reference, bool):
+        raise TypeError(
+            f'reference must be a camera index (int) or "largest"; got {type(reference).__name__}'
+        )
+    if not 0 <= reference < n_cams:
+        raise ValueError(
+            f"reference must be a camera index in 0..{n_cams - 1} for {n_cams} clouds; "
+            f"got {reference}"
+        )
+
+
+def _check_workers(workers, pool, n_cams) -> int:
+    if pool not in POOLS:
+        raise ValueError(f"pool must be one of {POOLS}; got {pool!r}")
+    if workers is None:
+        return max(1, min(os.cpu_count() or 1, n_cams * (n_cams - 1)))
+    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool):
+        raise TypeError(
+            f"workers must be a positive int (1: one pair at a time) or None; got "
+            f"{type(workers).__name__}"
+        )
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1 (1: one pair at a time); got {workers}")
+    return int(workers)
+
+
+def _check_picklable(register_fn) -> None:
+    try:
+        pickle.dumps(register_fn)
+    except Exception as error:  # pickle raises several types (PicklingError, AttributeError)
+        raise TypeError(
+            'pool="process" sends register_fn to worker processes, but it cannot be pickled '
+            f'({error}); use a module-level function, or pool="thread"'
+        ) from None
 
 
 def _default_refine():

@@ -1,11 +1,13 @@
 """build_map: the greedy bookkeeping (oracle registration), the pose graph, the synthetic room."""
 
+import threading
+import time
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from jaxgng.multiview import build_map, colour_fitness, optimise_pose_graph
+from jaxgng.multiview import build_map, colour_fitness, optimise_pose_graph, pair_seed
 
 
 def random_pose(rng, shift=2.0):
@@ -97,13 +99,14 @@ def strip_cameras(seed, order):
     return clouds, truths
 
 
-def build_oracle(clouds):
+def build_oracle(clouds, register_fn=oracle_register, **options):
     return build_map(
         clouds,
         maps=[(c, np.zeros((0, 2), np.int32)) for c in clouds],
         voxel_size=0.0,
-        register_fn=oracle_register,
+        register_fn=register_fn,
         icp=False,
+        **options,
     )
 
 
@@ -197,6 +200,18 @@ def test_pose_graph_spreads_a_loop_error_and_keeps_the_reference():
         ([np.zeros((100, 3), np.float32)], {"method": "icp"}, ValueError, "method"),
         ([np.zeros((100, 3), np.float32)], {"seed": 1.5}, TypeError, "seed"),
         ([np.zeros((100, 3), np.float32)], {"maps": []}, ValueError, "maps"),
+        ([np.zeros((100, 3), np.float32)], {"reference": "biggest"}, ValueError, "largest"),
+        ([np.zeros((100, 3), np.float32)], {"reference": 1}, ValueError, r"0\.\.0"),
+        ([np.zeros((100, 3), np.float32)], {"reference": True}, TypeError, "index"),
+        ([np.zeros((100, 3), np.float32)], {"workers": 0}, ValueError, "workers"),
+        ([np.zeros((100, 3), np.float32)], {"workers": 1.5}, TypeError, "workers"),
+        ([np.zeros((100, 3), np.float32)], {"pool": "fork"}, ValueError, "pool"),
+        (
+            [np.zeros((100, 3), np.float32)],
+            {"pool": "process", "workers": 2, "register_fn": lambda s, t, seed: None},
+            TypeError,
+            "module-level",
+        ),
     ],
 )
 def test_build_map_rejects_bad_input(clouds, kwargs, error, match):
@@ -212,7 +227,7 @@ def room():
     from jaxgng.synthetic import demo_scene
 
     scene = demo_scene(n_cameras=4, seed=0)
-    result = build_map(scene["clouds"], seed=0, refine="posegraph")
+    result = build_map(scene["clouds"], seed=0, refine="posegraph", workers=2)  # 2 threads
     return scene, result
 
 
@@ -241,3 +256,88 @@ def test_a_view_without_overlap_is_reported_unconnected(room):
     with_ball = build_map(clouds, seed=0, maps=maps)
     assert with_ball.connected == [True, True, True, True, False]
     assert with_ball.poses[4] is None
+
+
+def test_room_poses_do_not_depend_on_workers_or_pool(room):
+    scene, threads = room
+    for options in ({"workers": 1}, {"workers": 2, "pool": "process"}):
+        result = build_map(scene["clouds"], seed=0, maps=threads.maps, **options)
+        assert result.registration["workers"] == options["workers"]
+        for a, b in zip(result.poses, threads.greedy_poses):
+            np.testing.assert_array_equal(a, b)
+        assert [row["transform"] for row in result.pairs] == [
+            row["transform"] for row in threads.pairs
+        ]
+    assert threads.registration["pairs"] == len(threads.pairs) >= 12
+
+
+def test_room_reference_largest_with_an_isolated_camera_0(room):
+    scene, result = room
+    rng = np.random.default_rng(8)
+    direction = rng.normal(size=(1500, 3))
+    ball = 0.4 * direction / np.linalg.norm(direction, axis=1, keepdims=True) + [0, 0, 1.5]
+    ball = np.concatenate([ball, rng.uniform(size=(1500, 3))], axis=1).astype(np.float32)
+    maps = [(ball, np.zeros((0, 2), np.int32)), *result.maps]
+    largest = build_map([ball, *scene["clouds"]], seed=0, maps=maps, reference="largest")
+    assert largest.reference == 1 and largest.connected == [False, True, True, True, True]
+    truths = scene["poses"]  # camera c + 1 of this run is camera c of the scene
+    for c, pose in enumerate(largest.poses[1:]):
+        angle, shift = pose_error(pose, np.linalg.inv(truths[0]) @ truths[c])
+        assert angle < 2.0 and shift < 0.03, (c, angle, shift)
+
+
+# --- concurrency: results independent of workers and completion order; reference camera ------
+
+
+def test_pair_seed_is_the_documented_rule_of_the_pair_alone():
+    want = int(np.random.SeedSequence([7, 2, 1, 3, 1, 0]).generate_state(1, np.uint32)[0]) >> 1
+    assert pair_seed(7, [3, 1], {0}) == want == pair_seed(7, (1, 3), [0])
+    assert pair_seed(7, [0], [1, 3]) != want  # the other direction
+    assert pair_seed(8, [1, 3], [0]) != want
+    assert 0 <= pair_seed(-1, [0], [1]) < 2**31
+
+
+def seeded_oracle(source, target, seed):
+    """The oracle, nudged by the seed (so a changed seed changes the pose), finishing in a random
+    order (a per-thread random sleep)."""
+    time.sleep(
+        np.random.default_rng(threading.get_ident() + time.perf_counter_ns()).uniform(0, 0.01)
+    )
+    result = oracle_register(source, target, seed)
+    nudge = np.eye(4)
+    nudge[:3, 3] = 1e-9 * (seed % 1000)
+    return SimpleNamespace(**{**vars(result), "transform": nudge @ result.transform})
+
+
+def test_pairs_run_concurrently_give_the_sequential_result():
+    clouds, _ = strip_cameras(2, [0, 1, 2, 3, 4])
+    one = build_oracle(clouds, seeded_oracle, workers=1)
+    four = build_oracle(clouds, seeded_oracle, workers=4)
+    assert one.registration["workers"] == 1 and four.registration["workers"] == 4
+    for a, b in zip(one.poses, four.poses):
+        assert (a is None and b is None) or np.array_equal(a, b)
+    strip = lambda table: [{k: v for k, v in row.items() if k != "seconds"} for row in table]  # noqa: E731
+    assert strip(one.pairs) == strip(four.pairs)
+    for row in four.pairs:
+        assert row["seed"] == pair_seed(0, row["source"], row["target"])
+    cost = four.registration
+    assert cost["pairs"] == len(four.pairs) == sum(cost["rounds"])
+    assert cost["rounds"][0] == 5 * 4
+    assert cost["pair_seconds"] == pytest.approx(sum(row["seconds"] for row in four.pairs))
+    assert cost["wall_seconds"] == four.seconds["register"] > 0
+    assert four.summary()["registration"] == cost
+
+
+def test_reference_largest_places_the_others_when_camera_0_is_isolated():
+    clouds, truths = strip_cameras(0, [4, 0, 1, 2, 3])  # camera 0 overlaps nobody
+    default = build_oracle(clouds)
+    assert default.reference == 0 and default.connected == [True, False, False, False, False]
+    for reference, want in (("largest", 1), (2, 2)):
+        result = build_oracle(clouds, reference=reference)
+        assert result.reference == want and result.summary()["reference"] == want
+        assert result.connected == [False, True, True, True, True]
+        assert result.poses[0] is None and result.groups[0] == [1, 2, 3, 4]
+        np.testing.assert_array_equal(result.poses[want], np.eye(4))
+        for c in range(1, 5):
+            angle, shift = pose_error(result.poses[c], np.linalg.inv(truths[want]) @ truths[c])
+            assert angle < 1e-4 and shift < 1e-4, (reference, c, angle, shift)
