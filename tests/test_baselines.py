@@ -277,14 +277,52 @@ def test_batch_baselines_bad_input_names_the_fix(room6000):
         ms_bl_gng(room6000, seed=1, key=jax.random.key(1))
 
 
-@pytest.mark.parametrize("script", ["table4_gng_methods.py", "table5_voxel_octree.py"])
-def test_experiment_smoke(script, tmp_path):
-    result = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / script), "--smoke", "--out", str(tmp_path)],
+def run_script(script, *args):
+    return subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / script), "--smoke", *map(str, args)],
         capture_output=True,
         text=True,
         timeout=300,
     )
+
+
+@pytest.mark.parametrize("script", ["table4_gng_methods.py", "table5_voxel_octree.py"])
+def test_experiment_smoke(script, tmp_path):
+    result = run_script(script, "--out", tmp_path)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "| method |" in result.stdout
     assert list(tmp_path.glob("*.json")) and list(tmp_path.glob("*.png"))
+    # --resume keeps every record of the finished run: nothing is fitted again, same table.
+    again = run_script(script, "--out", tmp_path, "--resume")
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert " qe " not in again.stdout.replace("skipped", "")
+    table = [line for line in result.stdout.splitlines() if line.startswith("| ")]
+    assert table == [line for line in again.stdout.splitlines() if line.startswith("| ")]
+    # ... but not the records of other settings.
+    other = run_script(script, "--out", tmp_path, "--resume", "--max-nodes", 50)
+    assert other.returncode != 0 and "settings" in other.stderr
+
+
+def test_qe_diagnosis_traces_are_the_library_runs(tmp_path):
+    """The diagnosis measures standard_gng and fit themselves, not look-alikes."""
+    import json
+
+    result = run_script("qe_diagnosis.py", "--out", tmp_path)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "first reaching M nodes" in result.stdout
+    records = json.loads((tmp_path / "qe_diagnosis.json").read_text())["records"]
+    standard, ours = records
+    cloud = room_cloud(4000, seed=0)
+    state = standard_gng(cloud, seed=0, config=StandardGNGConfig(max_nodes=100))
+    qe = jaxgng.quantization_error(cloud, jaxgng.export_graph(state)[0])
+    assert standard["end"]["qe"] == pytest.approx(qe, rel=1e-4)
+    assert standard["first_full"]["samples"] <= standard["end"]["samples"]
+    assert standard["samples_at_full_size"] == (
+        standard["end"]["samples"] - standard["first_full"]["samples"]
+    )
+    cfg = jaxgng.GNGConfig(max_nodes=100, n_starts=10, n_phases=4)
+    fitted = jaxgng.export_graph(jaxgng.fit(cloud, seed=0, config=cfg))[0]
+    at_stop = [p for p in ours["phases"] if not p["after_stop"]][-1]
+    assert at_stop["qe"] == pytest.approx(jaxgng.quantization_error(cloud, fitted), rel=1e-4)
+    assert at_stop["nodes"] == len(fitted)
+    assert any(p["after_stop"] for p in ours["phases"])  # the extra epoch ran
