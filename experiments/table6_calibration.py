@@ -221,6 +221,7 @@ def run(args) -> list[dict]:
                     method=global_method,
                     source_viewpoint=viewpoint,
                     target_viewpoint=target_viewpoint,
+                    refinement=args.refinement,
                 )
                 estimate = result.transform @ move
                 rotation_error, translation_error = pose_errors(estimate, truth)
@@ -232,6 +233,7 @@ def run(args) -> list[dict]:
                     distance=result.spacing * reg.ICP_SCALES[-1],
                     source_viewpoint=camera,
                     target_viewpoint=target_viewpoint,
+                    refinement=args.refinement,
                 )
                 trials.append(
                     dict(
@@ -379,6 +381,12 @@ def main(argv=None):
         default=1,
         help="seeds for the slow 0.01 m voxel-only baseline (about 1-2 min per trial here)",
     )
+    parser.add_argument(
+        "--refinement",
+        choices=list(reg.REFINEMENTS),
+        default=reg.REFINEMENT,
+        help="the local stage after the global one, for every method (and the GT floor)",
+    )
     parser.add_argument("--smoke", action="store_true", help="a synthetic pair, 1 seed, seconds")
     args = parser.parse_args(argv)
     if args.smoke:
@@ -407,6 +415,7 @@ def main(argv=None):
             command="python experiments/table6_calibration.py "
             + ("--smoke" if args.smoke else f"--seeds {args.seeds}"),
             outlier_filter=args.outlier_filter,
+            refinement=args.refinement,
             seconds=time.perf_counter() - start,
             summary=table,
             trials=trials,

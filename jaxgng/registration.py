@@ -1,4 +1,4 @@
-"""Registration of two coloured maps (section 4.1): normals, FPFH + colour, RANSAC, Colored ICP.
+"""Registration of two coloured maps (section 4.1): normals, FPFH + colour, RANSAC, ICP.
 
 The one module of the registration layer that uses Open3D (loaded lazily, through
 ``jaxgng._open3d.open3d()``, so ``import jaxgng`` never needs it).
@@ -18,8 +18,10 @@ Pipeline (``register``), for a source and a target map of xyz + rgb nodes:
    thread count), ``"open3d_ransac"`` (Open3D's RANSAC, run on one thread with Open3D's random
    seed set, which makes it reproducible) or ``"fgr"`` (Open3D's Fast Global Registration on the
    same features).
-4. Colored ICP (Open3D, up to 100 iterations per scale) on the nodes, or on the clouds given in
-   ``refine_on``.
+4. Refinement on the nodes (or on the clouds given in ``refine_on``), up to 100 iterations per
+   stage and scale: by default Generalized ICP, whose result hardly depends on where the global
+   stage landed, then the paper's Colored ICP from that pose (``refinement=``; measured in
+   docs/registration.md).
 5. A label-free verdict (``judge``): ``success`` when the fitness (the fraction of source nodes
    within one spacing of a target node), the inlier RMSE (in spacings) and the support (distinct
    target nodes confirmed by feature matches under the final pose) pass fixed thresholds.
@@ -40,6 +42,16 @@ import numpy as np
 from jaxgng._open3d import open3d
 
 METHODS = ("ransac", "open3d_ransac", "fgr")
+# Local refinements (Open3D): Generalized ICP then Colored ICP (the default of ``register``),
+# Colored ICP alone (the paper), Generalized ICP alone, point-to-plane ICP.
+REFINEMENTS = ("gicp_colored_icp", "colored_icp", "gicp", "point_to_plane")
+REFINEMENT = "gicp_colored_icp"  # register's default (docs/registration.md: measurements)
+_STAGES = {
+    "gicp_colored_icp": ("gicp", "colored_icp"),
+    "colored_icp": ("colored_icp",),
+    "gicp": ("gicp",),
+    "point_to_plane": ("point_to_plane",),
+}
 
 # Thresholds in units of the node spacing (docs/registration.md gives the measurements).
 RANSAC_DISTANCE = 1.5  # inlier distance of a correspondence in RANSAC / FGR
@@ -479,22 +491,54 @@ def _fgr(source_cloud, target_cloud, source_features, target_features, *, distan
 # refinement and verdict
 
 
-def _colored_icp(source_cloud, target_cloud, init, distances, max_iterations, lambda_geometric):
+def _check_refinement(refinement):
+    if refinement not in REFINEMENTS:
+        raise ValueError(f"refinement must be one of {REFINEMENTS}; got {refinement!r}")
+
+
+def _refine_icp(
+    source_cloud,
+    target_cloud,
+    init,
+    distances,
+    max_iterations,
+    lambda_geometric,
+    refinement="colored_icp",
+):
+    """The ``refinement`` ICP stages of two Open3D clouds (with normals), at each distance."""
     o3d = open3d()
     reg = o3d.pipelines.registration
+    criteria = reg.ICPConvergenceCriteria(
+        relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=int(max_iterations)
+    )
     transform = np.asarray(init, np.float64)
-    for distance in distances:
+    for distance, stage in [(d, stage) for d in distances for stage in _STAGES[refinement]]:
         try:
-            result = reg.registration_colored_icp(
-                source_cloud,
-                target_cloud,
-                float(distance),
-                transform,
-                reg.TransformationEstimationForColoredICP(lambda_geometric=float(lambda_geometric)),
-                reg.ICPConvergenceCriteria(
-                    relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=int(max_iterations)
-                ),
-            )
+            if stage == "colored_icp":
+                estimation = reg.TransformationEstimationForColoredICP(
+                    lambda_geometric=float(lambda_geometric)
+                )
+                result = reg.registration_colored_icp(
+                    source_cloud, target_cloud, float(distance), transform, estimation, criteria
+                )
+            elif stage == "gicp":
+                result = reg.registration_generalized_icp(
+                    source_cloud,
+                    target_cloud,
+                    float(distance),
+                    transform,
+                    reg.TransformationEstimationForGeneralizedICP(),
+                    criteria,
+                )
+            else:
+                result = reg.registration_icp(
+                    source_cloud,
+                    target_cloud,
+                    float(distance),
+                    transform,
+                    reg.TransformationEstimationPointToPlane(),
+                    criteria,
+                )
         except RuntimeError:  # Open3D raises when no pair lies within `distance`: keep `init`
             continue
         candidate = np.asarray(result.transformation)
@@ -561,6 +605,7 @@ def refine_colored_icp(
     source_viewpoint=None,
     target_viewpoint=None,
     threads: int | None = 1,
+    refinement: str = "colored_icp",
 ) -> RegistrationResult:
     """Colored ICP (Park et al. 2017, Open3D) of two coloured clouds or maps from ``init``.
 
@@ -577,6 +622,9 @@ def refine_colored_icp(
       source_viewpoint, target_viewpoint: f[3] sensor positions the normals face.
       lambda_geometric: Colored ICP's weight of the geometric term (1 - weight of colour).
       threads: Open3D threads while it runs (1: bit-identical results; None: Open3D's default).
+      refinement: ``"colored_icp"`` (default here), ``"gicp_colored_icp"`` (Generalized ICP,
+        then Colored ICP from its pose; ``register``'s default), ``"gicp"`` (Generalized ICP, no
+        colour) or ``"point_to_plane"``; docs/registration.md gives what each measured.
 
     Returns:
       A ``RegistrationResult`` (``method="icp"``); ``spacing`` is the larger median nearest-point
@@ -585,6 +633,7 @@ def refine_colored_icp(
     o3d = open3d()
     source, target = _check_pair(source, target)
     init = _check_transform(init)
+    _check_refinement(refinement)
     if not (isinstance(distance, (int, float)) and math.isfinite(distance) and distance > 0):
         raise ValueError(f"distance must be a positive number; got {distance!r}")
     with open3d_threads(threads):
@@ -598,8 +647,13 @@ def refine_colored_icp(
             cloud.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(int(normal_neighbours)))
             cloud.orient_normals_towards_camera_location(_viewpoint(viewpoint, name))
             clouds.append(cloud)
-        transform = _colored_icp(
-            *clouds, init, [distance * s for s in scales], max_iterations, lambda_geometric
+        transform = _refine_icp(
+            *clouds,
+            init,
+            [distance * s for s in scales],
+            max_iterations,
+            lambda_geometric,
+            refinement,
         )
         refined = time.perf_counter()
         spacing = max(node_spacing(source), node_spacing(target))
@@ -640,6 +694,7 @@ def register(
     icp_iterations: int = 100,
     lambda_geometric: float = LAMBDA_GEOMETRIC,
     refine: bool = True,
+    refinement: str = REFINEMENT,
     refine_on=None,
     source_viewpoint=None,
     target_viewpoint=None,
@@ -661,7 +716,11 @@ def register(
       ransac_distance: RANSAC / FGR inlier distance, in spacings.
       icp_scales: Colored ICP correspondence distances in spacings, coarse to fine.
       icp_iterations: Colored ICP iterations per scale (100, the paper).
-      refine: run Colored ICP (False returns the global estimate, judged the same way).
+      refine: run the refinement (False returns the global estimate, judged the same way).
+      refinement: the local stage. ``"gicp_colored_icp"`` (default): Generalized ICP on the
+        node geometry, which lands on the same pose from any start within a few cm, then the
+        paper's Colored ICP from there. ``"colored_icp"`` (the paper's alone), ``"gicp"`` or
+        ``"point_to_plane"``. Every stage runs at each of ``icp_scales``.
       refine_on: optional ``(source_cloud f32[N, 6], target_cloud f32[M, 6])`` in the same frames
         as the maps (e.g. the voxel clouds the maps were fitted to): Colored ICP then runs on
         them, with distances scaled by *their* spacing; the verdict stays on the nodes.
@@ -679,6 +738,7 @@ def register(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}; got {method!r}")
+    _check_refinement(refinement)
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
         raise TypeError(f"seed must be an integer; got {seed!r}")
     if not (isinstance(max_iterations, (int, np.integer)) and max_iterations >= 1):
@@ -760,13 +820,14 @@ def register(
                 icp_spacing = max(node_spacing(dense_source), node_spacing(dense_target))
                 icp_source = _cloud_with_normals(dense_source, normal_neighbours, source_viewpoint)
                 icp_target = _cloud_with_normals(dense_target, normal_neighbours, target_viewpoint)
-            transform = _colored_icp(
+            transform = _refine_icp(
                 icp_source,
                 icp_target,
                 global_transform,
                 [s * icp_spacing for s in icp_scales],
                 icp_iterations,
                 lambda_geometric,
+                refinement,
             )
         after_refine = time.perf_counter()
         times["refine"] = after_refine - after_global

@@ -170,7 +170,8 @@ def test_normals_face_the_viewpoint_and_features_carry_colour():
     np.testing.assert_allclose(flipped[:, 2], 1.0, atol=1e-6)
 
 
-def test_refine_colored_icp_pulls_a_perturbed_pose_in(room_maps):
+@pytest.mark.parametrize("refinement", reg.REFINEMENTS)
+def test_refine_colored_icp_pulls_a_perturbed_pose_in(room_maps, refinement):
     source, target = room_maps
     start = rigid(2.0, [0, 0, 1], [0.03, -0.02, 0.0])
     spacing = reg.node_spacing(source)
@@ -181,10 +182,13 @@ def test_refine_colored_icp_pulls_a_perturbed_pose_in(room_maps):
         distance=spacing,
         source_viewpoint=ROOM_CENTRE,
         target_viewpoint=ROOM_CENTRE,
+        refinement=refinement,
     )
     rotation_error, translation_error = pose_errors(result.transform, np.eye(4))
-    assert rotation_error < 0.5 and translation_error < 0.01
+    assert rotation_error < 0.5 and translation_error < 0.01, (refinement, rotation_error)
     assert result.success and result.method == "icp"
+    # the start was 3.6 cm off: the refinement must have moved it
+    assert pose_errors(start, np.eye(4))[1] - translation_error > 0.02
 
 
 def test_register_voxel_runs_the_voxel_pipeline():
@@ -250,6 +254,10 @@ def test_bad_options_raise_clear_errors():
         register(points, points, threads=0)
     with pytest.raises(ValueError, match="4x4"):
         reg.refine_colored_icp(points, points, np.eye(3), distance=0.1)
+    with pytest.raises(ValueError, match="refinement must be one of"):
+        register(points, points, refinement="icp")
+    with pytest.raises(ValueError, match="refinement must be one of"):
+        reg.refine_colored_icp(points, points, np.eye(4), distance=0.1, refinement="colour")
     with pytest.raises(ValueError, match="voxel_size"):
         reg.voxel_downsample(points, 0.0)
     pcd = reg.to_point_cloud(points)
