@@ -2,6 +2,7 @@
 one section of experiments/RESULTS.md between markers, a QE-vs-time plot."""
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,8 @@ def replace_section(path: Path, name: str, text: str) -> None:
     old = path.read_text() if path.exists() else "# Results\n\n"
     if start in old and end in old:
         head, rest = old.split(start, 1)
-        new = head + block + rest.split(end, 1)[1].lstrip("\n")
+        tail = rest.split(end, 1)[1].lstrip("\n")
+        new = head + block + ("\n" + tail if tail else "")
     else:
         new = old.rstrip("\n") + "\n\n" + block
     write_text_atomic(path, new)
@@ -75,6 +77,39 @@ def summarise(records: list[dict], methods) -> dict:
             n=len(rows),
         )
     return out
+
+
+def downsample_records(cloud_name, cloud, method, search, downsample, target, seeds) -> list:
+    """Records of a deterministic downsampler at ``target`` points: one parameter search, the
+    QE of its points over ``cloud``, and per seed the time of one downsampling at the parameter
+    (the runs repeat the timing only).
+
+    ``search(cloud, target)`` returns a ``jaxgng.baselines.Downsampled``; ``downsample(cloud,
+    *parameter)`` is the downsampler it searched (a scalar parameter is one argument).
+    """
+    import jaxgng
+
+    found = search(cloud, target)
+    qe = jaxgng.quantization_error(cloud, found.points)
+    parameter = found.parameter if isinstance(found.parameter, tuple) else (found.parameter,)
+    records = []
+    for seed in seeds:
+        start = time.perf_counter()
+        downsample(cloud, *parameter)
+        records.append(
+            dict(
+                cloud=cloud_name,
+                points=len(cloud),
+                method=method,
+                seed=seed,
+                seconds=time.perf_counter() - start,
+                qe=qe,
+                nodes=len(found.points),
+                parameter=str(found.parameter),
+                search_seconds=found.search_seconds,
+            )
+        )
+    return records
 
 
 def plot_qe_time(summary: dict, path: Path, xlabel: str = "time (s)") -> None:

@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import (  # noqa: E402
+    downsample_records,
     load_records,
     markdown_table,
     plot_qe_time,
@@ -175,27 +176,10 @@ def run_method(name, cloud_name, cloud, fit, warm_up, seeds):
 
 
 def run_voxel(cloud_name, cloud, target, seeds):
-    """Deterministic: one search; the seeds only repeat the timing of one downsampling."""
-    found = voxel_to_count(cloud, target)
-    qe = jaxgng.quantization_error(cloud, found.points)
-    records = []
-    for seed in seeds:
-        start = time.perf_counter()
-        voxel_downsample(cloud, found.parameter)
-        records.append(
-            dict(
-                cloud=cloud_name,
-                points=len(cloud),
-                method=VOXEL,
-                seed=seed,
-                qe=qe,
-                seconds=time.perf_counter() - start,
-                nodes=len(found.points),
-                edges=0,
-                parameter=found.parameter,
-            )
-        )
-    print(f"{cloud_name} {VOXEL}: qe {qe:.5f} {len(found.points)} points", flush=True)
+    records = downsample_records(
+        cloud_name, cloud, VOXEL, voxel_to_count, voxel_downsample, target, seeds
+    )
+    print(f"{cloud_name} {VOXEL}: qe {records[0]['qe']:.5f} {records[0]['nodes']} points")
     return records
 
 
@@ -231,6 +215,9 @@ def main():
     parser.add_argument("--max-nodes", type=int, default=2000)
     parser.add_argument("--frames-only", action="store_true", help="the 7-Scenes frames only")
     parser.add_argument("--resume", action="store_true", help="keep the (cloud, method)s done")
+    parser.add_argument(
+        "--report-only", action="store_true", help="no fits: the tables from the JSON (--resume)"
+    )
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--results-md", type=Path, default=HERE / "RESULTS.md")
     args = parser.parse_args()
@@ -249,15 +236,18 @@ def main():
         smoke=args.smoke,
     )
     try:
-        records = load_records(json_path, args.resume, settings)
+        records = load_records(json_path, args.resume or args.report_only, settings)
     except ValueError as err:
         parser.error(str(err))
 
     paths = cloud_paths(args)
     table = methods(args.max_nodes, caps, args.smoke)
+    names = [*table, VOXEL]
     for cloud_name, path in paths.items():
+        if args.report_only:
+            break
         cloud = None  # read only if some method of this cloud is still to run
-        for name in [*table, VOXEL]:
+        for name in names:
             if any(r["cloud"] == cloud_name and r["method"] == name for r in records):
                 continue
             cloud = read(path) if cloud is None else cloud
@@ -268,11 +258,23 @@ def main():
                 records += run_method(name, cloud_name, cloud, *table[name], seeds)
             save_records(json_path, settings, records)
 
-    summary = summarise(records, [*table, VOXEL])
-    md = markdown(summary, args, caps, len(paths))
-    text = md + "\n" + claims(summary, records, args.max_nodes)
+    # Only clouds that every method has run: a table of unequal clouds would compare nothing.
+    done = [
+        c
+        for c in paths
+        if all(any(r["cloud"] == c and r["method"] == m for r in records) for m in names)
+    ]
+    if not done:
+        parser.error(f"no cloud has every method in {json_path} yet")
+    shown = [r for r in records if r["cloud"] in done]
+    summary = summarise(shown, names)
+    md = markdown(summary, args, caps, len(done))
+    missing = [c for c in paths if c not in done]
+    if missing:
+        md += f"\n(Not run to the end, left out: {', '.join(missing)}.)\n"
+    text = md + "\n" + claims(summary, shown, args.max_nodes)
     print(text)
-    save_records(json_path, settings, records, summary=summary)
+    save_records(json_path, settings, records, summary=summary)  # every record, shown or not
     write_text_atomic(args.out / "table4.md", text)
     plot_qe_time(summary, args.out / "table4_qe_time.png", xlabel="fit time (s)")
     if not args.smoke:

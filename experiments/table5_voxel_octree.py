@@ -17,6 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import (  # noqa: E402
+    downsample_records,
     load_records,
     markdown_table,
     plot_qe_time,
@@ -83,26 +84,9 @@ def run_cloud(name, cloud, cfg, runs):
         ("Voxel", voxel_to_count, voxel_downsample),
         ("Octree", octree_to_count, octree_downsample),
     ):
-        found = search(cloud, cfg.max_nodes)
-        qe = jaxgng.quantization_error(cloud, found.points)
-        parameter = found.parameter if method == "Octree" else (found.parameter,)
-        for seed in range(runs):  # deterministic: the runs repeat the timing only
-            start = time.perf_counter()
-            downsample(cloud, *parameter)
-            seconds = time.perf_counter() - start
-            records.append(
-                dict(
-                    cloud=name,
-                    points=len(cloud),
-                    method=method,
-                    seed=seed,
-                    seconds=seconds,
-                    qe=qe,
-                    nodes=len(found.points),
-                    parameter=str(found.parameter),
-                    search_seconds=found.search_seconds,
-                )
-            )
+        records += downsample_records(
+            name, cloud, method, search, downsample, cfg.max_nodes, range(runs)
+        )
     return records
 
 

@@ -277,9 +277,14 @@ def test_batch_baselines_bad_input_names_the_fix(room6000):
         ms_bl_gng(room6000, seed=1, key=jax.random.key(1))
 
 
-def run_script(script, *args):
+def run_script(script, *args, smoke=True):
     return subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / script), "--smoke", *map(str, args)],
+        [
+            sys.executable,
+            str(ROOT / "experiments" / script),
+            *(["--smoke"] if smoke else []),
+            *map(str, args),
+        ],
         capture_output=True,
         text=True,
         timeout=300,
@@ -298,8 +303,12 @@ def test_experiment_smoke(script, tmp_path):
     assert " qe " not in again.stdout.replace("skipped", "")
     table = [line for line in result.stdout.splitlines() if line.startswith("| ")]
     assert table == [line for line in again.stdout.splitlines() if line.startswith("| ")]
+    if script.startswith("table4"):  # the tables again from the JSON alone
+        report = run_script(script, "--out", tmp_path, "--report-only")
+        assert report.returncode == 0, report.stderr[-2000:]
+        assert table == [line for line in report.stdout.splitlines() if line.startswith("| ")]
     # ... but not the records of other settings.
-    other = run_script(script, "--out", tmp_path, "--resume", "--max-nodes", 50)
+    other = run_script(script, "--out", tmp_path, "--resume", smoke=False)
     assert other.returncode != 0 and "settings" in other.stderr
 
 
