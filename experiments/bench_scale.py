@@ -1,6 +1,7 @@
 """Many cameras in one compiled call: fit_batch of 1, 2, 4, 8 real frames against fit of each alone.
 
 python experiments/bench_scale.py --out results/bench_scale     (--smoke: tiny frames, seconds)
+python experiments/bench_scale.py --parts register --out results/bench_scale   (registration only)
 
 The clouds are the raw 7-Scenes RedKitchen frames (clouds/7scenes_redkitchen/*.ply, about 300k
 points each), padded to one bucket. For each batch size C, in one process and interleaved round
@@ -11,6 +12,16 @@ excluded (it is reported apart, with the number of XLA programs compiled). Memor
 figure for the largest compiled phase program (arguments + outputs + temporaries), and the
 process's peak RSS at the end. ``x one camera`` is the batch time over the mean time of fitting
 one of its cameras alone: the bar is <= 4.5 at C = 4.
+
+Second part, registration at scale (``--parts register``): ``build_map`` on the first C of 8
+virtual cameras of the synthetic room (``jaxgng.synthetic.demo_scene``; maps fitted once, then
+reused), for C in ``--reg-cameras`` (2, 4, 8), with ``workers=1`` (one pair at a time), 2 threads
+and 2 processes, interleaved round by round (map-level ICP of the merges on, as in
+``build_map``'s default; it runs between the rounds and is not part of the registration stage).
+Per run: pair registrations (first round C(C-1), later rounds only the pairs of new groups), mean
+seconds per pair, their sum, the registration stage's wall time (a process pool's start-up
+included), the speed-up over ``workers=1`` (wall over wall, medians), and whether the poses are
+bit-identical to ``workers=1``.
 """
 
 from __future__ import annotations
@@ -126,7 +137,125 @@ def main():
     parser.add_argument("--devices", type=int, default=_DEVICES, help="forced CPU devices")
     parser.add_argument("--no-sharded", action="store_true")
     parser.add_argument("--smoke", action="store_true", help="tiny frames and config, seconds")
+    parser.add_argument("--parts", default="fit,register", help="fit (fit_batch), register")
+    parser.add_argument("--reg-cameras", default="2,4,8", help="cameras of the registration part")
+    parser.add_argument("--reg-repeats", type=int, default=3)
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
+    if not parts <= {"fit", "register"}:
+        parser.error(f"--parts takes fit and/or register; got {args.parts!r}")
+    registration = bench_registration(args) if "register" in parts else None
+    if "fit" in parts:
+        bench_fit_batch(args, registration)
+    else:
+        write_result(args, {"smoke": args.smoke, "registration": registration})
+
+
+def write_result(args, result: dict) -> None:
+    result["command"] = " ".join(sys.argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / "bench_scale.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=2, default=str))
+    tmp.replace(path)
+    print(f"wrote {path}")
+
+
+REG_SETTINGS = (
+    ("workers=1", 1, "thread"),
+    ("2 threads", 2, "thread"),
+    ("2 processes", 2, "process"),
+)
+
+
+def bench_registration(args) -> dict:
+    """All-pairs registration of build_map: pair counts, s/pair, wall with 1 and 2 workers."""
+    from jaxgng.multiview import build_map
+    from jaxgng.synthetic import demo_scene
+
+    sizes = [int(c) for c in args.reg_cameras.split(",")]
+    repeats = args.reg_repeats
+    settings = REG_SETTINGS
+    options = {}
+    if args.smoke:
+        # two cameras, their voxel clouds as the maps (no fits), threads only: seconds
+        sizes, repeats, settings = [2], 1, REG_SETTINGS[:2]
+        options = {"representation": "voxel", "voxel_size": 0.05}
+    scene = demo_scene(n_cameras=max(sizes), seed=0)
+    tick = time.perf_counter()
+    maps = build_map(scene["clouds"], seed=0, max_rounds=0, **options).maps
+    log(f"registration part: {max(sizes)} maps in {time.perf_counter() - tick:.1f} s")
+    runs = {(c, name): [] for c in sizes for name, _, _ in settings}
+    for round_ in range(repeats):
+        for c in sizes:
+            for name, workers, pool in settings:
+                result = build_map(
+                    scene["clouds"][:c],
+                    seed=0,
+                    maps=maps[:c],
+                    workers=workers,
+                    pool=pool,
+                    **options,
+                )
+                runs[(c, name)].append(result)
+                cost = result.registration
+                log(
+                    f"round {round_ + 1} C={c} {name}: {cost['pairs']} pairs, "
+                    f"wall {cost['wall_seconds']:.2f} s, {cost['seconds_per_pair']:.3f} s/pair"
+                )
+    rows = []
+    for c in sizes:
+        base = runs[(c, settings[0][0])]
+        base_wall = statistics.median(r.registration["wall_seconds"] for r in base)
+        for name, workers, pool in settings:
+            results = runs[(c, name)]
+            costs = [r.registration for r in results]
+            wall = statistics.median(cost["wall_seconds"] for cost in costs)
+            identical = all(
+                (a is None and b is None)
+                or (a is not None and b is not None and np.array_equal(a, b))
+                for r in results
+                for a, b in zip(r.poses, base[0].poses)
+            )
+            rows.append(
+                {
+                    "cameras": c,
+                    "setting": name,
+                    "workers": workers,
+                    "pool": pool,
+                    "pairs": costs[0]["pairs"],
+                    "pairs_per_round": costs[0]["rounds"],
+                    "seconds_per_pair": statistics.median(x["seconds_per_pair"] for x in costs),
+                    "pair_seconds": statistics.median(x["pair_seconds"] for x in costs),
+                    "wall_seconds": wall,
+                    "wall_seconds_all": [x["wall_seconds"] for x in costs],
+                    "start_seconds": statistics.median(x["start_seconds"] for x in costs),
+                    "speedup": base_wall / wall if wall > 0 else None,
+                    "concurrency": statistics.median(x["concurrency"] for x in costs),
+                    "identical_to_workers_1": identical,
+                    "placed": int(sum(results[0].connected)),
+                }
+            )
+    print(f"## all-pairs registration ({os.cpu_count()} CPU cores, {repeats} rounds, medians)\n")
+    print(
+        "| cameras | setting | pairs (per round) | s/pair | sum of pair s | wall s | of it start s "
+        "| speed-up | pairs in flight | = workers=1 | placed |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(
+            f"| {r['cameras']} | {r['setting']} | {r['pairs']} "
+            f"({'+'.join(map(str, r['pairs_per_round']))}) | {r['seconds_per_pair']:.3f} "
+            f"| {r['pair_seconds']:.2f} | {r['wall_seconds']:.2f} | {r['start_seconds']:.2f} "
+            f"| {r['speedup']:.2f} "
+            f"| {r['concurrency']:.2f} | {'yes' if r['identical_to_workers_1'] else 'NO'} "
+            f"| {r['placed']}/{r['cameras']} |"
+        )
+    print(f"\nload average at the end: {os.getloadavg()[0]:.1f}\n")
+    return {"repeats": repeats, "cpu_count": os.cpu_count(), "rows": rows}
+
+
+def bench_fit_batch(args, registration) -> None:
     sizes = [int(c) for c in args.cameras.split(",")]
     if args.smoke:
         # One bucket for everything, so the smoke run compiles three program sets only.
@@ -267,9 +396,9 @@ def main():
         )
     print(f"\npeak RSS {peak_rss_mib:.0f} MiB")
 
-    args.out.mkdir(parents=True, exist_ok=True)
     result = {
         "smoke": args.smoke,
+        "registration": registration,
         "devices": jax.device_count(),
         "repeats": args.repeats,
         "config": vars(config) if hasattr(config, "__dict__") else str(config),
@@ -279,13 +408,8 @@ def main():
         "agreement": agreement,
         "all_times": {str(k): v for k, v in times.items()},
         "peak_rss_mib": peak_rss_mib,
-        "command": " ".join(sys.argv),
     }
-    path = args.out / "bench_scale.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2, default=str))
-    tmp.replace(path)
-    print(f"wrote {path}")
+    write_result(args, result)
 
 
 if __name__ == "__main__":

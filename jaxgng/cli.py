@@ -348,7 +348,8 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
             }
             for c, pose in enumerate(result.poses)
         ],
-        "reference": names[0],
+        "reference": names[result.reference],
+        "reference_index": int(result.reference),
         "convention": "X_reference = camera_to_reference @ X_camera (metres)",
         "refine": result.refine,
         "groups": result.groups,
@@ -404,6 +405,11 @@ def command_calibrate(args) -> int:
 
     if len(args.views) < 2:
         raise UserError("calibrate needs at least two views")
+    if isinstance(args.reference, int) and args.reference >= len(args.views):
+        raise UserError(
+            f"--reference {args.reference}: there are only {len(args.views)} views "
+            f"(0..{len(args.views) - 1}), or pass --reference largest"
+        )
     outdir = Path(args.output)
     outputs = _prepare_outdir(outdir, not args.no_png, args.force)
     if args.rgbd:
@@ -416,7 +422,13 @@ def command_calibrate(args) -> int:
     bar = Progress(not args.json)
     try:
         result = build_map(
-            clouds, seed=args.seed, config=_config(args), refine=args.refine, progress=bar
+            clouds,
+            seed=args.seed,
+            config=_config(args),
+            refine=args.refine,
+            progress=bar,
+            reference=args.reference,
+            workers=args.workers,
         )
     finally:
         bar.close()
@@ -458,7 +470,12 @@ def command_demo(args) -> int:
     bar = Progress(not args.json)
     try:
         result = build_map(
-            scene["clouds"], seed=args.seed, config=_config(args), refine=args.refine, progress=bar
+            scene["clouds"],
+            seed=args.seed,
+            config=_config(args),
+            refine=args.refine,
+            progress=bar,
+            workers=args.workers,
         )
     finally:
         bar.close()
@@ -559,6 +576,20 @@ def _positive_float(text):
     return value
 
 
+def _reference(text):
+    if text == "largest":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a view index or 'largest', got {text!r}"
+        ) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"view indices are >= 0, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``jaxgng`` argument parser (sub-commands fit, register, calibrate, demo)."""
     parser = argparse.ArgumentParser(
@@ -567,6 +598,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
+
+    def workers(p):
+        p.add_argument(
+            "--workers",
+            type=_positive_int,
+            default=None,
+            help="pairwise registrations run at once (default: one per CPU core; 1: in turn)",
+        )
 
     def common(p, outputs=True):
         p.add_argument("--seed", type=_seed, default=0, help="integer seed (default 0)")
@@ -618,7 +657,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cal.add_argument("--gravity", help="a text file with the gravity direction (reference frame)")
     cal.add_argument("--refine", choices=("greedy", "posegraph"), default="greedy")
+    cal.add_argument(
+        "--reference",
+        type=_reference,
+        default=0,
+        help="the view whose frame the poses are in: an index (default 0, the first view), or "
+        "'largest': the first view of the largest connected group",
+    )
     cal.add_argument("--no-png", action="store_true", help="skip the pictures")
+    workers(cal)
     common(cal)
     cal.set_defaults(handler=command_calibrate)
 
@@ -632,6 +679,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--cameras", type=_positive_int, default=4, help="virtual cameras (4)")
     demo.add_argument("--refine", choices=("greedy", "posegraph"), default="posegraph")
     demo.add_argument("--no-png", action="store_true", help="skip the pictures")
+    workers(demo)
     common(demo)
     demo.set_defaults(handler=command_demo)
     return parser

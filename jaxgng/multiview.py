@@ -64,6 +64,7 @@ class MultiViewResult:
       registration: the cost of the pairwise registrations: ``pairs`` (registrations run;
         cached pairs are not run again), ``pair_seconds`` (their per-pair seconds summed),
         ``seconds_per_pair`` (the mean), ``wall_seconds`` (the stage's wall time),
+        ``start_seconds`` (of it, a process pool's start-up: spawning, imports),
         ``concurrency`` (``pair_seconds / wall_seconds``: how many pairs were in flight on
         average; the speed-up over ``workers=1`` only if a pair runs as fast alongside others as
         alone, so measure that with ``experiments/bench_scale.py``), ``workers``, ``pool``,
@@ -178,8 +179,8 @@ def build_map(
       reference: the camera whose frame the poses are given in: a camera index (default 0), or
         ``"largest"``: the lowest camera of the largest connected group (ties: the group with
         the lowest camera), so that an isolated camera 0 does not leave the others unplaced.
-      workers: pairwise registrations run at once (default ``min(os.cpu_count(), C * (C - 1))``;
-        1 runs them one after the other). Results do not depend on it.
+      workers: pairwise registrations run at once (default: the CPU cores this process may use,
+        at most C * (C - 1); 1 runs them one after the other). Results do not depend on it.
       pool: ``"thread"`` (default: no start-up cost, any ``register_fn``; Open3D's feature
         computation holds Python's lock, the rest overlaps) or ``"process"`` (spawned worker
         processes: a few seconds to start and import, then full parallelism; ``register_fn``
@@ -342,6 +343,7 @@ class _GreedyMerger:
         self.seconds_register = 0.0  # wall time of the registration stage
         self.seconds_icp = 0.0
         self.pairs_per_round: list[int] = []
+        self.seconds_start = 0.0  # a process pool's start-up
 
     def _register_round(self, jobs: list, round_index: int) -> None:
         """Register the round's new (source group, target group) pairs, concurrently.
@@ -410,9 +412,16 @@ class _GreedyMerger:
                 self._pool = concurrent.futures.ThreadPoolExecutor(size)
             else:
                 # spawn, not fork: forking a process that runs JAX's threads can deadlock
+                tick = time.perf_counter()
                 self._pool = concurrent.futures.ProcessPoolExecutor(
-                    size, mp_context=multiprocessing.get_context("spawn")
+                    size,
+                    mp_context=multiprocessing.get_context("spawn"),
+                    initializer=_start_worker,
                 )
+                # wait for the workers (imports included), so that the pairs' seconds are the
+                # registrations' own and the start-up is reported apart
+                concurrent.futures.wait([self._pool.submit(_start_worker) for _ in range(size)])
+                self.seconds_start = time.perf_counter() - tick
         return self._pool
 
     def close(self) -> None:
@@ -429,6 +438,7 @@ class _GreedyMerger:
             "pair_seconds": pair_seconds,
             "seconds_per_pair": pair_seconds / count if count else 0.0,
             "wall_seconds": wall,
+            "start_seconds": float(self.seconds_start),
             "concurrency": pair_seconds / wall if wall > 0 else 1.0,
             "workers": self.workers,
             "pool": self.pool,
@@ -855,6 +865,13 @@ def pair_seed(seed: int, source_cameras, target_cameras) -> int:
     return int(word) >> 1
 
 
+def _start_worker() -> None:
+    """A worker process's start: load Open3D once, before its first pair is timed."""
+    from jaxgng._open3d import open3d
+
+    open3d()
+
+
 def _register_pair(register_fn, source_nodes, target_nodes, seed) -> dict:
     """One registration and its colour check; module-level so that process pools can run it."""
     tick = time.perf_counter()
@@ -899,7 +916,7 @@ def _check_workers(workers, pool, n_cams) -> int:
     if pool not in POOLS:
         raise ValueError(f"pool must be one of {POOLS}; got {pool!r}")
     if workers is None:
-        return max(1, min(os.cpu_count() or 1, n_cams * (n_cams - 1)))
+        return max(1, min(_cpu_count(), n_cams * (n_cams - 1)))
     if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool):
         raise TypeError(
             f"workers must be a positive int (1: one pair at a time) or None; got "
@@ -908,6 +925,13 @@ def _check_workers(workers, pool, n_cams) -> int:
     if workers < 1:
         raise ValueError(f"workers must be >= 1 (1: one pair at a time); got {workers}")
     return int(workers)
+
+
+def _cpu_count() -> int:
+    """The cores this process may run on (its affinity mask where the OS has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
 
 
 def _check_picklable(register_fn) -> None:

@@ -74,10 +74,25 @@ def test_calibrate_clouds_recovers_the_cameras(tmp_path, capsys, scene):
     for c, cloud in enumerate(scene["clouds"]):
         views.append(write_cloud(tmp_path / f"view{c}.ply", cloud))
     out = tmp_path / "calib"
-    code, stdout, _ = run(capsys, "calibrate", *views, "-o", out, "--no-png", "--json")
+    code, stdout, _ = run(
+        capsys,
+        "calibrate",
+        *views,
+        "-o",
+        out,
+        "--no-png",
+        "--json",
+        "--reference",
+        1,
+        "--workers",
+        1,
+    )
     assert code == 0
     summary = json.loads(stdout)
-    truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"]]
+    assert summary["reference"] == 1 and summary["registration"]["workers"] == 1
+    extrinsics = json.loads((out / "extrinsics.json").read_text())
+    assert extrinsics["reference"] == str(views[1]) and extrinsics["reference_index"] == 1
+    truth = [np.linalg.inv(scene["poses"][1]) @ p for p in scene["poses"]]  # in view 1's frame
     for pose, want in zip(summary["poses"], truth):
         assert rotation_error_deg(np.array(pose), want) < 2.0
         assert np.linalg.norm(np.array(pose)[:3, 3] - want[:3, 3]) < 0.03
@@ -127,6 +142,9 @@ def test_fit_then_register_the_saved_map(tmp_path, capsys):
         (["calibrate", "{folder}", "{folder}", "-o", "out", "--rgbd"], 1, "--intrinsics"),
         (["calibrate", "{cloud}", "{cloud}", "-o", "{existing}"], 1, "is a file"),
         (["demo", "--cameras", "0"], 2, "positive"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--reference", "2"], 1, "only 2 views"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--reference", "big"], 2, "'largest'"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--workers", "0"], 2, "positive"),
     ],
 )
 def test_user_mistakes_get_a_message_and_an_exit_code(tmp_path, capsys, argv, code, message):

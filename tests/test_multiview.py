@@ -262,7 +262,10 @@ def test_room_poses_do_not_depend_on_workers_or_pool(room):
     scene, threads = room
     for options in ({"workers": 1}, {"workers": 2, "pool": "process"}):
         result = build_map(scene["clouds"], seed=0, maps=threads.maps, **options)
-        assert result.registration["workers"] == options["workers"]
+        cost = result.registration
+        assert cost["workers"] == options["workers"]
+        assert (cost["start_seconds"] > 0) == (options.get("pool") == "process")
+        assert cost["start_seconds"] < cost["wall_seconds"] == result.seconds["register"]
         for a, b in zip(result.poses, threads.greedy_poses):
             np.testing.assert_array_equal(a, b)
         assert [row["transform"] for row in result.pairs] == [
