@@ -1,19 +1,22 @@
 """Table 5: Fast MS-DBL-GNG on full clouds (no voxel step) against voxel and octree at 2000 points.
 
-python experiments/table5_voxel_octree.py --runs 5 --out results/table5 [--resume]
+python experiments/table5_voxel_octree.py --runs 5 --out results/table5 [--resume | --report-only]
 python experiments/table5_voxel_octree.py --smoke   (seconds, a generated room)
 
 The voxel size and the octree (depth, size_expand) are searched per cloud so that each keeps
 2000 +- 2 % points; the time is one downsampling at the found parameter (the search is in the
 JSON). Fast MS-DBL-GNG is timed after a warm-up fit of the same cloud (compilation excluded).
 The quantization error is over every point of the full cloud. The JSON is rewritten after every
-cloud; ``--resume`` skips the clouds it already holds (same settings only).
+cloud; ``--resume`` skips the clouds it already holds (same settings only), ``--report-only``
+rebuilds the tables from it without fitting.
 """
 
 import argparse
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import (  # noqa: E402
@@ -96,6 +99,9 @@ def main():
     parser.add_argument("--out", type=Path, default=HERE.parent / "results" / "table5")
     parser.add_argument("--max-nodes", type=int, default=2000)
     parser.add_argument("--resume", action="store_true", help="skip clouds in the JSON")
+    parser.add_argument(
+        "--report-only", action="store_true", help="no fits: the tables from the JSON"
+    )
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--results-md", type=Path, default=HERE / "RESULTS.md")
     args = parser.parse_args()
@@ -109,11 +115,13 @@ def main():
     json_path = args.out / "table5.json"
     settings = dict(runs=args.runs, max_nodes=cfg.max_nodes, smoke=args.smoke)
     try:
-        records = load_records(json_path, args.resume, settings)
+        records = load_records(json_path, args.resume or args.report_only, settings)
     except ValueError as err:
         parser.error(str(err))
     paths = cloud_paths(args.smoke)
     for name, path in paths.items():
+        if args.report_only:
+            break
         if any(r["cloud"] == name for r in records):
             print(f"{name}: in {json_path}, skipped (--resume)", flush=True)
             continue
@@ -125,21 +133,26 @@ def main():
                 f"{name} {r['method']}: qe {r['qe']:.5f} {r['seconds']:.3f} s {r['nodes']} points",
                 flush=True,
             )
+    clouds = [c for c in paths if any(r["cloud"] == c for r in records)]
+    if not clouds:
+        parser.error(f"no records in {json_path}")
     summary = summarise(records, METHODS)
     rows = [
         [m, f"{s['qe_mean']:.5f} +- {s['qe_std']:.5f}", f"{s['s_mean']:.3f} +- {s['s_std']:.3f}"]
         for m, s in summary.items()
     ]
     md = (
-        f"## Table 5: full clouds, no voxel step ({len(paths)} clouds, {args.runs} runs; "
+        f"## Table 5: full clouds, no voxel step ({len(clouds)} clouds, {args.runs} runs; "
         f"{cfg.max_nodes} points / nodes)\n\n"
         + markdown_table(["method", "quantization error (m)", "time (s)"], rows)
+        + "\n\nPer cloud (mean over the runs):\n\n"
+        + per_cloud(records, clouds)
         + "\n"
     )
     gng = summary["Fast MS-DBL-GNG"]
     claim = "\n".join(
         f"- *Lower QE than {m}*: {gng['qe_mean']:.5f} vs {summary[m]['qe_mean']:.5f} "
-        f"(lower on {lower_count(records, m)} of {len(paths)} clouds): "
+        f"(lower on {lower_count(records, m)} of {len(clouds)} clouds): "
         f"{'holds' if gng['qe_mean'] < summary[m]['qe_mean'] else 'does not hold'}."
         for m in ("Voxel", "Octree")
     )
@@ -149,6 +162,20 @@ def main():
     plot_qe_time(summary, args.out / "table5_qe_time.png")
     if not args.smoke:
         replace_section(args.results_md, "table5", md + "\n" + claim + "\n")
+
+
+def per_cloud(records, clouds):
+    def mean(cloud, method, key):
+        return np.mean([r[key] for r in records if r["cloud"] == cloud and r["method"] == method])
+
+    rows = [
+        [c, next(r["points"] for r in records if r["cloud"] == c)]
+        + [f"{mean(c, m, 'qe'):.5f}" for m in METHODS]
+        + [f"{mean(c, m, 'seconds'):.3f}" for m in METHODS]
+        for c in clouds
+    ]
+    header = ["cloud", "points", *(f"QE {m}" for m in METHODS), *(f"s {m}" for m in METHODS)]
+    return markdown_table(header, rows)
 
 
 def lower_count(records, other):
