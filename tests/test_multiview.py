@@ -281,12 +281,17 @@ def test_room_reference_largest_with_an_isolated_camera_0(room):
     ball = 0.4 * direction / np.linalg.norm(direction, axis=1, keepdims=True) + [0, 0, 1.5]
     ball = np.concatenate([ball, rng.uniform(size=(1500, 3))], axis=1).astype(np.float32)
     maps = [(ball, np.zeros((0, 2), np.int32)), *result.maps]
-    largest = build_map([ball, *scene["clouds"]], seed=0, maps=maps, reference="largest")
+    largest = build_map(
+        [ball, *scene["clouds"]], seed=0, maps=maps, reference="largest", refine="posegraph"
+    )
     assert largest.reference == 1 and largest.connected == [False, True, True, True, True]
     truths = scene["poses"]  # camera c + 1 of this run is camera c of the scene
-    for c, pose in enumerate(largest.poses[1:]):
-        angle, shift = pose_error(pose, np.linalg.inv(truths[0]) @ truths[c])
-        assert angle < 2.0 and shift < 0.03, (c, angle, shift)
+    for poses in (largest.poses, largest.greedy_poses):  # the pose graph keeps camera 1 fixed
+        assert poses[0] is None
+        np.testing.assert_allclose(poses[1], np.eye(4), atol=1e-12)
+        for c, pose in enumerate(poses[1:]):
+            angle, shift = pose_error(pose, np.linalg.inv(truths[0]) @ truths[c])
+            assert angle < 2.0 and shift < 0.03, (c, angle, shift)
 
 
 # --- concurrency: results independent of workers and completion order; reference camera ------
