@@ -168,6 +168,24 @@ REG_SETTINGS = (
 )
 
 
+def free_core_check(tasks: int = 16, megabytes: int = 16) -> float:
+    """Speed-up of 2 threads over 1 on work that releases the GIL (SHA-256 of large buffers):
+    how much parallelism the machine offers right now (about 2 with a free second core)."""
+    import concurrent.futures
+    import hashlib
+
+    buffer = np.random.default_rng(0).bytes(megabytes * 2**20)
+    work = lambda _: hashlib.sha256(buffer).digest()  # noqa: E731
+    tick = time.perf_counter()
+    list(map(work, range(tasks)))
+    alone = time.perf_counter() - tick
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        tick = time.perf_counter()
+        list(pool.map(work, range(tasks)))
+        both = time.perf_counter() - tick
+    return alone / both
+
+
 def bench_registration(args) -> dict:
     """All-pairs registration of build_map: pair counts, s/pair, wall with 1 and 2 workers."""
     from jaxgng.multiview import build_map
@@ -186,7 +204,9 @@ def bench_registration(args) -> dict:
     maps = build_map(scene["clouds"], seed=0, max_rounds=0, **options).maps
     log(f"registration part: {max(sizes)} maps in {time.perf_counter() - tick:.1f} s")
     runs = {(c, name): [] for c in sizes for name, _, _ in settings}
+    free_cores = []
     for round_ in range(repeats):
+        free_cores.append(free_core_check(4 if args.smoke else 16))
         for c in sizes:
             for name, workers, pool in settings:
                 result = build_map(
@@ -251,8 +271,16 @@ def bench_registration(args) -> dict:
             f"| {r['concurrency']:.2f} | {'yes' if r['identical_to_workers_1'] else 'NO'} "
             f"| {r['placed']}/{r['cameras']} |"
         )
-    print(f"\nload average at the end: {os.getloadavg()[0]:.1f}\n")
-    return {"repeats": repeats, "cpu_count": os.cpu_count(), "rows": rows}
+    print(
+        f"\nload average at the end: {os.getloadavg()[0]:.1f}; 2 threads on GIL-free work "
+        f"(SHA-256, before each round): {', '.join(f'{x:.2f}x' for x in free_cores)}\n"
+    )
+    return {
+        "repeats": repeats,
+        "cpu_count": os.cpu_count(),
+        "free_core_speedup": free_cores,
+        "rows": rows,
+    }
 
 
 def bench_fit_batch(args, registration) -> None:
