@@ -173,7 +173,8 @@ def build_map(
         i32[k_c, 2])`` per cloud in its camera's frame (e.g. loaded with ``jaxgng.io.load_map``).
       register_fn: replaces the pairwise registration: ``f(source f32[n, F], target f32[m, F],
         seed) -> object`` with ``transform`` (source -> target), ``fitness``, ``inlier_rmse``,
-        ``success``. Default: ``jaxgng.registration.register`` with ``method``.
+        ``success``. Default: ``jaxgng.registration.register`` with ``method``. It is called
+        from ``workers`` threads at once (``workers=1`` for one that is not thread-safe).
       refine_fn: replaces the Colored ICP fine-tune: ``f(source, target, init) -> object`` like
         ``register_fn``'s, or None to use the default.
       reference: the camera whose frame the poses are given in: a camera index (default 0), or
