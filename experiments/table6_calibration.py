@@ -5,7 +5,9 @@
 
 For every pair (the six 7-Scenes pairs of pairs_gt.log and the SUN3D fragment pair) and seed,
 the source is first moved by a random rigid transform P (uniform rotation, translation up to
-1 m), so nothing depends on the initial pose. Errors are those of ``estimate @ P`` against the
+1 m), so nothing depends on the initial pose. Single depth frames (the 7-Scenes clouds) first go
+through Open3D's statistical outlier removal, which drops their flying pixels (``--outlier-filter``;
+the fused SUN3D fragments are left as they are). Errors are those of ``estimate @ P`` against the
 ground truth, i.e. in the source camera's own frame (3DMatch convention). ADD is the mean distance
 between the source voxel points moved by the estimate and by the ground truth. "GT floor" is the
 ADD of the same refinement started at the ground truth: the part of ADD that the imperfect
@@ -127,6 +129,7 @@ def load_scenes(args) -> list[dict]:
                 target=clouds / "7scenes_redkitchen" / f"frame-{b:06d}.ply",
                 truth=truth,
                 kitchen=True,
+                single_frame=True,  # one raw depth frame: flying pixels at depth edges
             )
         )
     if not args.no_sun3d:
@@ -145,30 +148,39 @@ def load_scenes(args) -> list[dict]:
     return scenes[: args.pairs] if args.pairs else scenes
 
 
+def filters_outliers(scene: dict, mode: str) -> bool:
+    """Whether ``--outlier-filter mode`` cleans this scene's clouds before the voxel grid.
+
+    ``"frames"`` (the default) cleans single raw depth frames (7-Scenes), whose depth edges
+    leave flying pixels; fused fragments (SUN3D, TSDF-averaged) are left as they are.
+    """
+    return mode == "all" or (mode == "frames" and scene.get("single_frame", False))
+
+
 class Maps:
     """Voxel clouds and GNG maps, each frame downsampled once and fitted once per seed."""
 
-    def __init__(self, config, outlier_filter: bool):
+    def __init__(self, config):
         self.config = config
-        self.outlier_filter = outlier_filter
         self.voxels: dict = {}
         self.maps: dict = {}
         self.fit_seconds: dict = {}
 
-    def voxel(self, source) -> np.ndarray:
-        key = str(source)
+    def voxel(self, source, clean: bool = False) -> np.ndarray:
+        """The 0.01 m voxel cloud, after Open3D's statistical outlier removal when ``clean``."""
+        key = (str(source), clean)
         if key not in self.voxels:
             cloud = read_cloud(source) if isinstance(source, Path) else np.asarray(source)
-            if self.outlier_filter:
+            if clean:
                 cloud = reg.remove_outliers(cloud)
             self.voxels[key] = reg.voxel_downsample(cloud, 0.01)
         return self.voxels[key]
 
-    def nodes(self, source, seed: int) -> np.ndarray:
-        key = (str(source), seed)
+    def nodes(self, source, seed: int, clean: bool = False) -> np.ndarray:
+        key = (str(source), seed, clean)
         if key not in self.maps:
             start = time.perf_counter()
-            state = jaxgng.fit(self.voxel(source), seed=seed, config=self.config)
+            state = jaxgng.fit(self.voxel(source, clean), seed=seed, config=self.config)
             nodes, _ = jaxgng.export_graph(state)
             self.fit_seconds[key] = time.perf_counter() - start
             self.maps[key] = np.asarray(nodes)
@@ -181,7 +193,7 @@ def run(args) -> list[dict]:
         if args.smoke
         else jaxgng.GNGConfig()
     )
-    maps = Maps(config, args.outlier_filter)
+    maps = Maps(config)
     methods = [m for m in METHODS if not args.methods or m in args.methods]
     trials = []
     for scene in load_scenes(args):
@@ -193,10 +205,11 @@ def run(args) -> list[dict]:
             target_viewpoint = reg.transform_points(camera[None], scene["truth"])[0]
             if "viewpoint" not in scene:
                 target_viewpoint = np.zeros(3)
-            voxel_source = maps.voxel(scene["source"])
-            voxel_target = maps.voxel(scene["target"])
-            gng_source = maps.nodes(scene["source"], seed)
-            gng_target = maps.nodes(scene["target"], seed)
+            clean = filters_outliers(scene, args.outlier_filter)
+            voxel_source = maps.voxel(scene["source"], clean)
+            voxel_target = maps.voxel(scene["target"], clean)
+            gng_source = maps.nodes(scene["source"], seed, clean)
+            gng_target = maps.nodes(scene["target"], seed, clean)
             truth = scene["truth"]
             for method in methods:
                 kind, global_method = METHODS[method]
@@ -239,6 +252,7 @@ def run(args) -> list[dict]:
                     dict(
                         pair=scene["name"],
                         kitchen=scene.get("kitchen", False),
+                        outliers_removed=clean,
                         method=method,
                         seed=seed,
                         points=[len(source), len(target)],
@@ -373,7 +387,11 @@ def main(argv=None):
     parser.add_argument("--methods", nargs="*", choices=list(METHODS), default=None)
     parser.add_argument("--no-sun3d", action="store_true", help="skip the SUN3D fragment pair")
     parser.add_argument(
-        "--outlier-filter", action="store_true", help="statistical outlier removal before mapping"
+        "--outlier-filter",
+        choices=["frames", "none", "all"],
+        default="frames",
+        help="statistical outlier removal (20 neighbours, 2 sigma) before the voxel grid and the "
+        "map: on single depth frames (7-Scenes; default), on no cloud, or on all (SUN3D too)",
     )
     parser.add_argument(
         "--voxel-seeds",

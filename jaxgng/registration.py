@@ -81,7 +81,7 @@ class RegistrationResult:
       eval_distance: the distance fitness / RMSE were measured at.
       method: the global method used (``"ransac"``, ``"open3d_ransac"``, ``"fgr"``, or ``"icp"``
         for ``refine_colored_icp``).
-      global_transform: f64[4, 4] the global estimate before Colored ICP.
+      global_transform: f64[4, 4] the global estimate before the refinement.
       global_inliers: feature correspondences consistent with the global estimate.
       support: feature correspondences (nearest features, source -> target) that the final
         transform maps within the RANSAC distance; None for ``refine_colored_icp``.
@@ -714,15 +714,15 @@ def register(
       mutual: keep only mutually nearest feature matches.
       max_iterations, confidence: RANSAC stopping rule (100,000 and 0.999).
       ransac_distance: RANSAC / FGR inlier distance, in spacings.
-      icp_scales: Colored ICP correspondence distances in spacings, coarse to fine.
-      icp_iterations: Colored ICP iterations per scale (100, the paper).
+      icp_scales: ICP correspondence distances in spacings, coarse to fine.
+      icp_iterations: ICP iterations per stage and scale (100, the paper).
       refine: run the refinement (False returns the global estimate, judged the same way).
       refinement: the local stage. ``"gicp_colored_icp"`` (default): Generalized ICP on the
         node geometry, which lands on the same pose from any start within a few cm, then the
         paper's Colored ICP from there. ``"colored_icp"`` (the paper's alone), ``"gicp"`` or
         ``"point_to_plane"``. Every stage runs at each of ``icp_scales``.
       refine_on: optional ``(source_cloud f32[N, 6], target_cloud f32[M, 6])`` in the same frames
-        as the maps (e.g. the voxel clouds the maps were fitted to): Colored ICP then runs on
+        as the maps (e.g. the voxel clouds the maps were fitted to): the refinement then runs on
         them, with distances scaled by *their* spacing; the verdict stays on the nodes.
       source_viewpoint, target_viewpoint: f[3] sensor positions the normals face (default the
         origin: the camera centre of a map in its camera's frame).

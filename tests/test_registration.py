@@ -191,6 +191,21 @@ def test_refine_colored_icp_pulls_a_perturbed_pose_in(room_maps, refinement):
     assert pose_errors(start, np.eye(4))[1] - translation_error > 0.02
 
 
+def test_remove_outliers_drops_flying_pixels_and_keeps_the_surface():
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(np.linspace(0, 1, 60), np.linspace(0, 1, 60)), -1).reshape(-1, 2)
+    surface = np.concatenate([grid, np.full((len(grid), 1), 2.0)], axis=1)
+    flying = rng.uniform([0, 0, 2.3], [1, 1, 3.5], (40, 3))  # isolated points behind the edge
+    points = np.concatenate([surface, flying])
+    cloud = np.concatenate([points, rng.uniform(0, 1, (len(points), 3))], axis=1)
+    kept = reg.remove_outliers(cloud)
+    assert kept.dtype == np.float32 and kept.shape[1] == 6
+    kept_flying = np.sum(kept[:, 2] > 2.2)
+    kept_surface = np.sum(np.abs(kept[:, 2] - 2.0) < 1e-6)
+    assert kept_flying == 0, kept_flying
+    assert kept_surface >= 0.95 * len(surface), kept_surface
+
+
 def test_register_voxel_runs_the_voxel_pipeline():
     cloud = room_cloud(8_000, seed=3)
     truth = rigid(20.0, [0, 1, 0], [0.1, 0.0, 0.2])
