@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgng.registration import REFINEMENT, REFINEMENTS
+
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
 MAP_SUFFIXES = (".npz",)
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
@@ -236,12 +238,15 @@ def command_register(args) -> int:
     target, _, _ = _map_or_cloud(target_path, args, bar)
     if source.shape[1] != target.shape[1]:
         raise UserError("source and target must both have colours or both have none")
-    result = register(source, target, seed=args.seed, method=args.method)
+    result = register(
+        source, target, seed=args.seed, method=args.method, refinement=args.refinement
+    )
     summary = {
         "command": "register",
         "source": str(source_path),
         "target": str(target_path),
         "method": args.method,
+        "refinement": args.refinement,
         "transform": np.asarray(result.transform).tolist(),
         "fitness": float(result.fitness),
         "inlier_rmse": float(result.inlier_rmse),
@@ -631,6 +636,12 @@ def build_parser() -> argparse.ArgumentParser:
     reg.add_argument("source", help="a cloud (.ply, ...) or a saved map (.npz)")
     reg.add_argument("target", help="a cloud (.ply, ...) or a saved map (.npz)")
     reg.add_argument("--method", choices=("ransac", "open3d_ransac", "fgr"), default="ransac")
+    reg.add_argument(
+        "--refinement",
+        choices=REFINEMENTS,
+        default=REFINEMENT,
+        help=f"the local stage after the global one (default {REFINEMENT})",
+    )
     common(reg, outputs=False)
     reg.set_defaults(handler=command_register)
 

@@ -118,6 +118,10 @@ def test_fit_then_register_the_saved_map(tmp_path, capsys):
     result = json.loads(stdout)
     assert result["success"] and result["fitness"] > 0.9
     np.testing.assert_allclose(result["transform"], np.eye(4), atol=1e-3)
+    code, stdout, _ = run(capsys, "register", out, out, "--refinement", "colored_icp", "--json")
+    assert code == 0 and json.loads(stdout)["refinement"] == "colored_icp"
+    code, _, stderr = run(capsys, "register", out, out, "--refinement", "icp")
+    assert code == 2 and "--refinement" in stderr
 
     code, stdout, _ = run(capsys, "fit", cloud, "-o", out, "--max-nodes", 150)
     assert code == 1
