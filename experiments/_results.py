@@ -60,7 +60,7 @@ def save_records(path: Path, settings: dict, records: list[dict], **extra) -> No
 
 
 def summarise(records: list[dict], methods) -> dict:
-    """Per method: mean and std of ``qe`` and ``seconds``, fewest ``nodes``, run count."""
+    """Per method: mean and std of ``qe`` and ``seconds``, fewest and most ``nodes``, run count."""
     out = {}
     for method in methods:
         rows = [r for r in records if r["method"] == method]
@@ -74,6 +74,7 @@ def summarise(records: list[dict], methods) -> dict:
             s_mean=float(sec.mean()),
             s_std=float(sec.std()),
             nodes_min=int(min(r["nodes"] for r in rows)),
+            nodes_max=int(max(r["nodes"] for r in rows)),
             n=len(rows),
         )
     return out

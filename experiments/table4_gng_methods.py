@@ -352,8 +352,8 @@ def claims(summary, records, max_nodes):
         accuracy = (
             f"more accurate {'holds' if two['qe_mean'] < o['qe_mean'] else 'does not hold'}"
             if full
-            else f"more accurate not comparable ({other} stopped by its time cap at "
-            f"{o['nodes_min']}+ nodes, so its QE is that of a smaller map)"
+            else f"more accurate not comparable ({other} stopped by its time cap with "
+            f"{o['nodes_min']}-{o['nodes_max']} nodes, so its QE is that of a smaller map)"
         )
         lines.append(
             f"- *Fast MS-DBL-GNG (twice) faster and more accurate than {other}*: "
@@ -361,6 +361,15 @@ def claims(summary, records, max_nodes):
             f"{speed.min():.1f}-{speed.max():.1f}x{'' if full else '; a lower bound, capped'}); "
             f"QE {two['qe_mean']:.5f} vs {o['qe_mean']:.5f}: faster "
             f"{'holds' if speed.min() > 1 else 'does not hold'}, {accuracy}."
+        )
+    if "Standard GNG" in summary:  # not a claim of the paper: what three learnings buy
+        std = summary["Standard GNG"]
+        speed = paired(records, "Fast MS-DBL-GNG 3", "Standard GNG", "seconds")
+        lines.append(
+            f"- (Not a claim of the paper.) Fast MS-DBL-GNG *three times* against Standard GNG: "
+            f"QE {three['qe_mean']:.5f} vs {std['qe_mean']:.5f} "
+            f"({100 * (three['qe_mean'] / std['qe_mean'] - 1):+.1f} %), {np.median(speed):.1f}x "
+            f"faster (median of {len(speed)} paired runs)."
         )
     return "\n".join(lines) + "\n\n" + bar(records) + "\n"
 
@@ -401,8 +410,42 @@ def bar(records):
         f"({100 * (qe_ours.mean() / qe_vox.mean() - 1):+.1f} %; lower in "
         f"{int(np.sum(qe_ratio_vox > 1))} of {len(qe_ratio_vox)} pairs): "
         f"{'met' if qe_ours.mean() < qe_vox.mean() else 'not met'}.",
+        "",
+        per_frame(records, frames),
     ]
     return "\n".join(lines) + "\n"
+
+
+def per_frame(records, frames):
+    """The bar's figures frame by frame: mean QE and time over the seeds, paired speed-up."""
+
+    def mean(method, frame, key):
+        return np.mean([r[key] for r in records if r["method"] == method and r["cloud"] == frame])
+
+    rows = []
+    for frame in frames:
+        speed = paired(records, OURS, "Standard GNG", "seconds", [frame])
+        rows.append(
+            [
+                frame,
+                f"{mean('Standard GNG', frame, 'qe'):.5f}",
+                f"{mean(OURS, frame, 'qe'):.5f}",
+                f"{mean(VOXEL, frame, 'qe'):.5f}",
+                f"{mean('Standard GNG', frame, 'seconds'):.2f}",
+                f"{mean(OURS, frame, 'seconds'):.2f}",
+                f"{np.median(speed):.1f}x",
+            ]
+        )
+    header = [
+        "frame",
+        "QE Standard GNG",
+        f"QE {OURS}",
+        f"QE {VOXEL}",
+        "s Standard GNG",
+        f"s {OURS}",
+        "median speed-up",
+    ]
+    return markdown_table(header, rows) + "\n"
 
 
 if __name__ == "__main__":
