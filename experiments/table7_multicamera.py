@@ -6,14 +6,18 @@
 Sets: the 7-Scenes RedKitchen 5-view set (multiview_set.txt, the frame clouds) and the 5
 slambook views (RGB-D, depth cut at 6 m). For every seed, each view is moved by its own random
 rigid transform G_i (uniform rotation, translation up to 1 m) and the camera order is shuffled,
-so nothing depends on the initial poses or the order. The first camera of the shuffled order is
-the reference; a recovered pose ``X_ref = T X_i`` between the views' own frames is
-``inv(G_ref) @ pose @ G_i``, scored against ``inv(P_ref) @ P_i`` (rotation error after SO(3)
-projection, translation error, ADD = mean distance of the view's points moved by both).
+so nothing depends on the initial poses or the order. The reference is build_map's
+``reference="largest"`` (the first camera, in shuffled order, of the largest connected group;
+``--reference 0`` takes the first shuffled camera whatever it overlaps). A recovered pose
+``X_ref = T X_i`` between the views' own frames is ``inv(G_ref) @ pose @ G_i``, scored against
+``inv(P_ref) @ P_i``: rotation error after SO(3) projection, translation error, and ADD (the
+mean distance of the view's points moved by both).
 
 Methods: GNG maps + RANSAC with the paper's greedy merging; the same with the pose-graph
 refinement (one run gives both); GNG maps + FGR (greedy, same maps); voxel-only (the voxel
-clouds themselves, greedy + RANSAC). Times are wall seconds of the whole build_map (fits
+clouds themselves, greedy + RANSAC). "GT floor" is no method: the dense refinement started at
+the ground truth (``ground_truth_floor``), the error the imperfect ground truth alone accounts
+for. Times are wall seconds of the whole build_map (fits
 included; the FGR row reuses the maps, so its fit time is added from the GNG run).
 Writes table7.md, table7.json and merged.png (the 7-Scenes pose-graph result of the first seed).
 """
@@ -140,12 +144,16 @@ def load_sets(args) -> list[dict]:
     return sets
 
 
-def score(result_poses, order, moves, truths, clouds, seconds):
-    """Per camera errors of one run, in the views' own frames."""
-    ref = order[0]
+def score(result_poses, order, moves, truths, clouds, seconds, reference=0):
+    """Per camera errors of one run, in the views' own frames.
+
+    ``reference`` is the input position whose frame the poses are in (``result.reference``);
+    every other camera is scored relative to it.
+    """
+    ref = order[reference]
     rows = []
     for k, view in enumerate(order):
-        if k == 0:
+        if k == reference:
             continue
         truth = np.linalg.inv(truths[ref]) @ truths[view]
         pose = result_poses[k]
@@ -164,15 +172,36 @@ def score(result_poses, order, moves, truths, clouds, seconds):
                 "add_m": add_error(sample, estimate, truth),
             }
         )
-    return {"cameras": rows, "seconds": seconds}
+    return {"cameras": rows, "seconds": seconds, "reference_view": int(ref)}
+
+
+def ground_truth_floor(inputs, order, moves, truths, reference, voxel=0.02):
+    """The poses a dense refinement reaches when started at the ground truth.
+
+    ``refine_dense`` (Colored ICP of each camera's ``voxel`` cloud against all the others)
+    from the true poses: how far the clouds' own best alignment sits from the imperfect
+    ground truth, i.e. the part of the error no registration can remove.
+    """
+    from jaxgng.multiview import refine_dense
+    from jaxgng.registration import voxel_downsample
+
+    ref = order[reference]
+    poses = [
+        moves[ref] @ np.linalg.inv(truths[ref]) @ truths[view] @ np.linalg.inv(moves[view])
+        for view in order
+    ]
+    fine = [voxel_downsample(cloud, voxel) for cloud in inputs]
+    return refine_dense(fine, poses, reference=reference)
 
 
 def write_tables(args, trials, final=False):
     """table7.md / table7.json from the trials so far (rewritten after every run)."""
     table = summarise(trials)
     text = markdown(table)
-    command = "python experiments/table7_multicamera.py " + (
-        "--smoke" if args.smoke else f"--seeds {args.seeds} --sets {' '.join(args.sets)}"
+    command = (
+        "python experiments/table7_multicamera.py "
+        + ("--smoke" if args.smoke else f"--seeds {args.seeds} --sets {' '.join(args.sets)}")
+        + f" --reference {args.reference}"
     )
     status = "" if final else " (partial: still running)"
     (args.out / "table7.md").write_text(f"{command}{status}\n\n{text}\n")
@@ -200,19 +229,35 @@ def run(args):
             tag = f"{data_set['name']} seed {seed}"
 
             start = time.perf_counter()
-            gng = build_map(inputs, seed=seed, config=config, refine="posegraph")
+            gng = build_map(
+                inputs, seed=seed, config=config, refine="posegraph", reference=args.reference
+            )
             total = time.perf_counter() - start
             greedy_seconds = total - gng.seconds.get("posegraph", 0.0)
             runs = {
                 "GNG + RANSAC, greedy (paper)": score(
-                    gng.greedy_poses, order, moves, truths, clouds, greedy_seconds
+                    gng.greedy_poses, order, moves, truths, clouds, greedy_seconds, gng.reference
                 ),
-                "GNG + RANSAC, pose graph": score(gng.poses, order, moves, truths, clouds, total),
+                "GNG + RANSAC, pose graph": score(
+                    gng.poses, order, moves, truths, clouds, total, gng.reference
+                ),
             }
+            start = time.perf_counter()
+            floor = ground_truth_floor(inputs, order, moves, truths, gng.reference)
+            runs["GT floor: dense ICP from the truth"] = score(
+                floor, order, moves, truths, clouds, time.perf_counter() - start, gng.reference
+            )
             pictures.setdefault(data_set["name"], gng)
             if not args.skip_baselines:
                 start = time.perf_counter()
-                fgr = build_map(inputs, seed=seed, config=config, method="fgr", maps=gng.maps)
+                fgr = build_map(
+                    inputs,
+                    seed=seed,
+                    config=config,
+                    method="fgr",
+                    maps=gng.maps,
+                    reference=args.reference,
+                )
                 runs["GNG + FGR, greedy"] = score(
                     fgr.poses,
                     order,
@@ -220,13 +265,24 @@ def run(args):
                     truths,
                     clouds,
                     time.perf_counter() - start + gng.seconds["fit"],
+                    fgr.reference,
                 )
                 start = time.perf_counter()
                 voxel = build_map(
-                    inputs, seed=seed, representation="voxel", voxel_size=args.baseline_voxel
+                    inputs,
+                    seed=seed,
+                    representation="voxel",
+                    voxel_size=args.baseline_voxel,
+                    reference=args.reference,
                 )
                 runs[f"voxel {args.baseline_voxel:g} m + RANSAC, greedy"] = score(
-                    voxel.poses, order, moves, truths, clouds, time.perf_counter() - start
+                    voxel.poses,
+                    order,
+                    moves,
+                    truths,
+                    clouds,
+                    time.perf_counter() - start,
+                    voxel.reference,
                 )
             for method, trial in runs.items():
                 trial.update(
@@ -321,6 +377,13 @@ def main(argv=None):
         type=float,
         default=0.03,
         help="voxel edge of the voxel-only baseline (metres)",
+    )
+    parser.add_argument(
+        "--reference",
+        type=lambda text: text if text == "largest" else int(text),
+        default="largest",
+        help="build_map's reference camera: 'largest' (default: the lowest camera of the "
+        "largest connected group) or an input index (0: the first shuffled camera)",
     )
     parser.add_argument("--skip-baselines", action="store_true")
     parser.add_argument("--smoke", action="store_true", help="3 synthetic cameras, 1 seed")
