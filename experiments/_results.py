@@ -114,7 +114,7 @@ def downsample_records(cloud_name, cloud, method, search, downsample, target, se
 
 
 def plot_qe_time(summary: dict, path: Path, xlabel: str = "time (s)") -> None:
-    """Mean QE against mean time (log axis), one point with std bars per method, as a PNG."""
+    """Mean QE against mean time (log axes), one point with std bars per method, as a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,8 +132,9 @@ def plot_qe_time(summary: dict, path: Path, xlabel: str = "time (s)") -> None:
             label=method,
         )
     ax.set_xscale("log")
+    ax.set_yscale("log")  # a capped few-node map's QE is 10x the others'
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("quantization error (m)")
+    ax.set_ylabel("quantization error (m, log)")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
