@@ -312,13 +312,22 @@ def test_experiment_smoke(script, tmp_path):
     assert other.returncode != 0 and "settings" in other.stderr
 
 
-def test_qe_diagnosis_traces_are_the_library_runs(tmp_path):
-    """The diagnosis measures standard_gng and fit themselves, not look-alikes."""
+def test_qe_diagnosis_traces_are_the_library_runs(tmp_path, monkeypatch, capsys):
+    """The diagnosis measures standard_gng and fit themselves, not look-alikes.
+
+    Its smoke mode runs in this process (its main()), so that the library calls below reuse
+    the programs it compiled.
+    """
+    import importlib.util
     import json
 
-    result = run_script("qe_diagnosis.py", "--out", tmp_path)
-    assert result.returncode == 0, result.stderr[-2000:]
-    assert "first reaching M nodes" in result.stdout
+    path = ROOT / "experiments" / "qe_diagnosis.py"
+    spec = importlib.util.spec_from_file_location("qe_diagnosis", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    monkeypatch.setattr(sys, "argv", [str(path), "--smoke", "--out", str(tmp_path)])
+    script.main()
+    assert "first reaching M nodes" in capsys.readouterr().out
     records = json.loads((tmp_path / "qe_diagnosis.json").read_text())["records"]
     standard, ours = records
     cloud = room_cloud(4000, seed=0)
