@@ -378,7 +378,8 @@ def bench_fit_batch(args, registration) -> None:
                     "seconds_per_camera": median[(c, mode)] / c,
                     "times_one_camera": median[(c, mode)] / one_camera,
                     "compilations": count,
-                    "compile_seconds": first - median[(c, mode)],
+                    # first call minus a warm one; with nothing compiled the difference is noise
+                    "compile_seconds": max(0.0, first - median[(c, mode)]) if count else 0.0,
                     "phase_program_mib": phase_memory(
                         points[:c], valid[:c], seeds[:c], config, mesh if mode != "plain" else None
                     )
