@@ -18,6 +18,7 @@ and one PNG per pair (pair_<source>_<target>.png, the GNG-RANSAC result for the 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -32,6 +33,9 @@ from jaxgng import registration as reg  # noqa: E402
 from jaxgng.data import require_data_dir  # noqa: E402
 from jaxgng.io import read_cloud, write_json  # noqa: E402
 from jaxgng.synthetic import room_cloud  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _poses import add_error, pose_errors  # noqa: E402
 
 METHODS = {
     # name: (point set, global method)
@@ -52,28 +56,6 @@ def read_pairs(path: Path) -> list[tuple[int, int, np.ndarray]]:
         matrix = np.array([[float(v) for v in row] for row in rows[i + 1 : i + 5]])
         pairs.append((int(rows[i][0]), int(rows[i][1]), matrix))
     return pairs
-
-
-def project_rotation(rotation: np.ndarray) -> np.ndarray:
-    """The nearest rotation (SVD), as the data README asks before arccos((tr - 1) / 2)."""
-    u, _, vt = np.linalg.svd(rotation)
-    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-
-
-def pose_errors(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    """(rotation error in degrees, translation error in metres) of two 4x4 transforms."""
-    delta = project_rotation(estimate[:3, :3]).T @ project_rotation(truth[:3, :3])
-    cosine = np.clip((np.trace(delta) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(cosine))), float(
-        np.linalg.norm(estimate[:3, 3] - truth[:3, 3])
-    )
-
-
-def add_error(points: np.ndarray, estimate: np.ndarray, truth: np.ndarray) -> float:
-    """Mean distance between ``points`` moved by ``estimate`` and by ``truth`` (metres)."""
-    moved = reg.transform_points(points[:, :3], estimate)[:, :3]
-    reference = reg.transform_points(points[:, :3], truth)[:, :3]
-    return float(np.mean(np.linalg.norm(moved - reference, axis=1)))
 
 
 def random_rigid(rng: np.random.Generator, max_translation: float = 1.0) -> np.ndarray:

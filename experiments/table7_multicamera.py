@@ -3,15 +3,15 @@
     python experiments/table7_multicamera.py --seeds 5 --out results/table7
     python experiments/table7_multicamera.py --smoke --out /tmp/t7   # synthetic, 3 cameras
 
-Sets: the 7-Scenes RedKitchen 5-view set (multiview_set.txt, the frame clouds) and the 5
-slambook views (RGB-D, depth cut at 6 m). For every seed, each view is moved by its own random
-rigid transform G_i (uniform rotation, translation up to 1 m) and the camera order is shuffled,
-so nothing depends on the initial poses or the order. The reference is build_map's
+Sets: the 7-Scenes RedKitchen 5-view set (multiview_set.txt, the frame clouds) and the 5 slambook
+views (RGB-D, depth cut at 6 m). For every seed, each view is moved by its own random rigid
+transform G_i (uniform rotation, translation uniform in +-1 m per axis) and the camera order is
+shuffled, so nothing depends on the initial poses or the order. The reference is build_map's
 ``reference="largest"`` (the first camera, in shuffled order, of the largest connected group;
-``--reference 0`` takes the first shuffled camera whatever it overlaps). A recovered pose
-``X_ref = T X_i`` between the views' own frames is ``inv(G_ref) @ pose @ G_i``, scored against
-``inv(P_ref) @ P_i``: rotation error after SO(3) projection, translation error, and ADD (the
-mean distance of the view's points moved by both).
+``--reference 0`` takes the first shuffled camera whatever it overlaps). A recovered pose ``X_ref
+= T X_i`` between the views' own frames is ``inv(G_ref) @ pose @ G_i``, scored against
+``inv(P_ref) @ P_i``: rotation error after SO(3) projection, translation error, and ADD (the mean
+distance of the view's points moved by both).
 
 Methods: GNG maps + RANSAC with the paper's greedy merging; the same with the pose-graph
 refinement (one run gives both); GNG maps + FGR (greedy, same maps); voxel-only (the voxel
@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -34,28 +35,15 @@ import numpy as np
 import jaxgng
 from jaxgng.multiview import build_map
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _poses import add_error, pose_errors  # noqa: E402
+
 SET_7SCENES, SET_SLAMBOOK, SET_SYNTHETIC = "7scenes_redkitchen", "slambook", "synthetic"
 
 
-def project_rotation(rotation):
-    u, _, vt = np.linalg.svd(rotation)
-    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-
-
-def pose_errors(estimate, truth):
-    delta = project_rotation(truth[:3, :3]).T @ project_rotation(estimate[:3, :3])
-    angle = np.degrees(np.arccos(np.clip((np.trace(delta) - 1) / 2, -1.0, 1.0)))
-    return float(angle), float(np.linalg.norm(estimate[:3, 3] - truth[:3, 3]))
-
-
-def add_error(points, estimate, truth):
-    xyz = points[:, :3].astype(np.float64)
-    a = xyz @ estimate[:3, :3].T + estimate[:3, 3]
-    b = xyz @ truth[:3, :3].T + truth[:3, 3]
-    return float(np.linalg.norm(a - b, axis=1).mean())
-
-
 def random_rigid(rng, max_translation=1.0):
+    # Translation uniform per axis (up to sqrt(3) m), unlike Table 6's draw of length <= 1 m;
+    # kept so the seeded trials reported in docs/multiview.md stay reproducible.
     q = rng.normal(size=4)
     w, x, y, z = q / np.linalg.norm(q)
     transform = np.eye(4)
