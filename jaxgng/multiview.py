@@ -5,8 +5,9 @@ every other; merge each map with its best match (highest RANSAC fitness); keep o
 merges; fine-tune with Colored ICP; repeat on the enlarged maps until all maps are connected.
 
 Beyond the paper, ``refine="posegraph"`` runs Open3D's pose-graph global optimisation over every
-successful pairwise registration (the greedy poses as the start, the greedy merges as trusted
-edges, the others prunable), which uses all the overlap rather than one best match per round.
+accepted pairwise registration of two cameras, in both directions (the greedy poses as the start,
+the greedy merges as trusted edges, the others prunable), which uses all the overlap rather than
+one best match per round.
 
 Cameras no successful registration reaches are reported with ``pose=None`` and
 ``connected=False``: a camera is never placed at a guessed pose. Poses are given in the frame of
@@ -151,7 +152,8 @@ def build_map(
         ``pair_seed(seed, source cameras, target cameras)``).
       config: the ``GNGConfig`` of the per-camera maps (default ``GNGConfig()``).
       refine: ``"greedy"`` (the paper's strategy) or ``"posegraph"`` (greedy, then a pose graph
-        over all successful pairs; the greedy poses stay in ``greedy_poses``).
+        over the merges and every accepted single-camera registration, both directions, on
+        the maps; the greedy poses stay in ``greedy_poses``).
       voxel_size: the voxel edge in metres the clouds are averaged at before fitting (the
         paper's 0.01) and the merged cloud is averaged at.
       representation: ``"gng"`` (the topological maps) or ``"voxel"`` (the voxel clouds
@@ -163,9 +165,8 @@ def build_map(
         geometric inliers also match in colour (``colour_fitness``); 0 (default) turns the
         check off. It rejects 180-degree flips in box-like rooms of distinctly coloured walls,
         but real views of the same surface often disagree in colour (docs/multiview.md).
-      fine_voxel: the pose graph's pairwise constraints are fine-tuned with Colored ICP on
-        the clouds voxel-averaged at this size (metres), not on the maps, whose nodes lie
-        several cm apart; 0 uses the ``voxel_size`` clouds.
+      fine_voxel: the voxel edge (metres) of the clouds ``final_icp`` refines on; 0 uses the
+        ``voxel_size`` clouds.
       final_icp: after everything, Colored ICP of every connected camera's ``fine_voxel`` cloud
         against all the others' (``refine_dense``), for greedy and pose-graph poses alike.
       progress: called with dicts (``stage``, ``done``, ``total``) while working.
@@ -254,16 +255,13 @@ def build_map(
     greedy = merger.poses_to(ref)
 
     poses = greedy
-    fine = None
-    if refine == "posegraph" or final_icp:
-        fine = dense if not fine_voxel else [_voxel(cloud, fine_voxel) for cloud in dense]
     if refine == "posegraph":
         tick = time.perf_counter()
-        edges = merger.pose_graph_edges(fine)
-        poses = optimise_pose_graph(greedy, edges, reference=ref)
+        poses = optimise_pose_graph(greedy, merger.pose_graph_edges(), reference=ref)
         seconds["posegraph"] = time.perf_counter() - tick
     if final_icp and n_cams > 1:
         tick = time.perf_counter()
+        fine = dense if not fine_voxel else [_voxel(cloud, fine_voxel) for cloud in dense]
         greedy = refine_dense(fine, greedy, reference=ref)
         poses = greedy if refine == "greedy" else refine_dense(fine, poses, reference=ref)
         seconds["final_icp"] = time.perf_counter() - tick
@@ -586,45 +584,23 @@ class _GreedyMerger:
         groups = [sorted(group.members) for group in self.groups]
         return sorted(groups, key=lambda members: (reference not in members, members[0]))
 
-    def pose_graph_edges(self, clouds=None) -> list:
-        """Camera-level constraints ``(source, target, T, trusted, source_points, target_points)``.
+    def pose_graph_edges(self) -> list:
+        """Camera-level constraints ``(source, target, T, trusted, source_nodes, target_nodes)``.
 
-        The merges (anchor to anchor, after ICP) are trusted; every other accepted registration
-        between two single cameras (round 1) can be pruned by the optimiser. With ``clouds``
-        (per camera, own frame), every constraint is fine-tuned by Colored ICP on them and its
-        information matrix is computed from them; a refinement that loses overlap is not kept.
+        The merges (anchor to anchor, after ICP) are trusted. Every accepted registration between
+        two single cameras (round 1) is a prunable constraint, in both directions: RANSAC is not
+        symmetric, so the two are separate estimates. The constraints keep the transforms that
+        the registrations and merges produced on the maps; they are not fine-tuned again on
+        denser clouds (that pulled poses into flat ICP basins on 7-Scenes, docs/multiview.md).
+        The nodes set each constraint's information matrix.
         """
-        from jaxgng.registration import evaluate
-
-        points = clouds if clouds is not None else self.camera_maps
         edges = [(s, t, T, True) for s, t, T in self.trusted]
-        seen = {frozenset((s, t)) for s, t, _ in self.trusted}
-        # one constraint per camera pair: the direction with the higher score
-        best: dict[frozenset, tuple[float, int, int, np.ndarray]] = {}
-        for (source_key, target_key), (accepted, score, transform) in self.cache.items():
-            if not accepted or len(source_key) != 1 or len(target_key) != 1:
-                continue
-            (s,), (t,) = tuple(source_key), tuple(target_key)
-            pair = frozenset((s, t))
-            if pair not in seen and (pair not in best or score > best[pair][0]):
-                best[pair] = (score, s, t, transform)
-        edges += [(s, t, transform, False) for _, s, t, transform in best.values()]
-        if self.refine_fn is None:
-            return [(s, t, T, ok, points[s], points[t]) for s, t, T, ok in edges]
-        refined_edges = []
-        for s, t, transform, trusted in edges:
-            tick = time.perf_counter()
-            distance = 1.5 * max(_spacing(points[s][:, :3]), _spacing(points[t][:, :3]))
-            before, _, _ = evaluate(points[s], points[t], transform, distance)
-            refined = self.refine_fn(points[s], points[t], transform)
-            candidate = np.asarray(refined.transform, np.float64)
-            if np.all(np.isfinite(candidate)):
-                after, _, _ = evaluate(points[s], points[t], candidate, distance)
-                if after >= before:
-                    transform = candidate
-            self.seconds_icp += time.perf_counter() - tick
-            refined_edges.append((s, t, transform, trusted, points[s], points[t]))
-        return refined_edges
+        for (source_key, target_key), (accepted, _, transform) in self.cache.items():
+            if accepted and len(source_key) == 1 and len(target_key) == 1:
+                (s,), (t,) = tuple(source_key), tuple(target_key)
+                edges.append((s, t, transform, False))
+        maps = self.camera_maps
+        return [(s, t, T, trusted, maps[s], maps[t]) for s, t, T, trusted in edges]
 
 
 def colour_fitness(source, target, transform, distance: float, *, tolerance: float = 0.1):
@@ -734,8 +710,15 @@ def optimise_pose_graph(poses, edges, *, reference: int = 0, edge_prune_threshol
         )
         spacing = _spacing(np.asarray(target_points)[:, :3])
         distances.append(spacing)
+        # Open3D's edge residual is a perturbation in the source frame (inv(T) inv(P_t) P_s),
+        # but its information helper sums over target points in the target frame; with the
+        # roles swapped (target moved by inv(T) onto the source) it sums over source points,
+        # the frame the residual lives in. The two agree only when T is near the identity.
         information = reg.get_information_matrix_from_point_clouds(
-            source, target, 1.5 * spacing, np.asarray(transform, np.float64)
+            target,
+            source,
+            1.5 * spacing,
+            np.linalg.inv(np.asarray(transform, np.float64)),
         )
         graph.edges.append(
             reg.PoseGraphEdge(

@@ -189,6 +189,75 @@ def test_pose_graph_spreads_a_loop_error_and_keeps_the_reference():
         assert angle < 0.05 and shift < 1e-3, (c, angle, shift)
 
 
+def test_pose_graph_constraints_are_the_accepted_registrations_both_ways(monkeypatch):
+    import jaxgng.multiview as multiview
+
+    seen = {}
+    real = multiview.optimise_pose_graph
+
+    def spy(poses, edges, **options):
+        seen["edges"] = edges
+        return real(poses, edges, **options)
+
+    monkeypatch.setattr(multiview, "optimise_pose_graph", spy)
+    clouds, _ = strip_cameras(2, [0, 1, 2, 3, 4])
+    result = build_oracle(clouds, refine="posegraph")
+    untrusted = {(s, t): np.asarray(T) for s, t, T, trusted, _, _ in seen["edges"] if not trusted}
+    want = {
+        (row["source"][0], row["target"][0]): np.asarray(row["transform"])
+        for row in result.pairs
+        if row["accepted"] and len(row["source"]) == len(row["target"]) == 1
+    }
+    assert set(untrusted) == set(want) and len(want) >= 6
+    assert any((t, s) in want for s, t in want)  # both directions of a pair, not the better one
+    for pair, transform in want.items():  # the registrations as they came, not re-refined
+        np.testing.assert_array_equal(untrusted[pair], transform)
+    trusted = [edge for edge in seen["edges"] if edge[3]]
+    assert len(trusted) == sum(len(made) for made in result.merges)
+    for s, t, _, _, source_nodes, target_nodes in seen["edges"]:  # information from the maps
+        np.testing.assert_array_equal(source_nodes, result.maps[s][0])
+        np.testing.assert_array_equal(target_nodes, result.maps[t][0])
+
+
+def test_pose_graph_averages_noisy_registrations_better_than_greedy():
+    """Each registration is off by its own small error (seeded by the pair): the pose graph,
+    which weighs every accepted registration, lands closer to the truth than greedy."""
+
+    def noisy_register(source, target, seed):
+        # about 1 degree and 2 cm off, turned about the overlap's centre as a registration
+        # error is; each direction of a pair gets its own error (its own seed)
+        result = oracle_register(source, target, seed)
+        rng = np.random.default_rng(seed)
+        axis = rng.normal(size=3)
+        rotvec = np.radians(1.0) * axis / np.linalg.norm(axis)
+        k = np.array(
+            [[0, -rotvec[2], rotvec[1]], [rotvec[2], 0, -rotvec[0]], [-rotvec[1], rotvec[0], 0]]
+        )
+        angle = np.linalg.norm(rotvec)
+        rotation = np.eye(3) + np.sin(angle) / angle * k + (1 - np.cos(angle)) / angle**2 * k @ k
+        centre = moved(source, result.transform)[:, :3].mean(axis=0)
+        error = np.eye(4)
+        error[:3, :3] = rotation
+        error[:3, 3] = centre - rotation @ centre + rng.uniform(-0.02, 0.02, 3)
+        result.transform = error @ result.transform
+        return result
+
+    clouds, truths = strip_cameras(3, [0, 1, 2, 3, 4])
+    result = build_oracle(clouds, register_fn=noisy_register, refine="posegraph")
+
+    def mean_error(poses):  # ADD: the mean distance of each camera's points, truth to estimate
+        errors = []
+        for c in range(1, 4):
+            truth = np.linalg.inv(truths[0]) @ truths[c]
+            errors.append(
+                np.linalg.norm(moved(clouds[c], poses[c]) - moved(clouds[c], truth), axis=1).mean()
+            )
+        return float(np.mean(errors))
+
+    assert result.connected == [True, True, True, True, False]
+    assert mean_error(result.poses) < 0.8 * mean_error(result.greedy_poses)
+
+
 @pytest.mark.parametrize(
     "clouds, kwargs, error, match",
     [
