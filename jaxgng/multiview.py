@@ -6,8 +6,8 @@ merges; fine-tune with Colored ICP; repeat on the enlarged maps until all maps a
 
 Beyond the paper, ``refine="posegraph"`` runs Open3D's pose-graph global optimisation over every
 accepted pairwise registration of two cameras, in both directions (the greedy poses as the start,
-the greedy merges as trusted edges, the others prunable), which uses all the overlap rather than
-one best match per round.
+the greedy merges as trusted edges, the other registrations prunable), which uses all the overlap
+rather than one best match per round.
 
 Cameras no successful registration reaches are reported with ``pose=None`` and
 ``connected=False``: a camera is never placed at a guessed pose. Poses are given in the frame of
@@ -587,18 +587,22 @@ class _GreedyMerger:
     def pose_graph_edges(self) -> list:
         """Camera-level constraints ``(source, target, T, trusted, source_nodes, target_nodes)``.
 
-        The merges (anchor to anchor, after ICP) are trusted. Every accepted registration between
-        two single cameras (round 1) is a prunable constraint, in both directions: RANSAC is not
-        symmetric, so the two are separate estimates. The constraints keep the transforms that
-        the registrations and merges produced on the maps; they are not fine-tuned again on
-        denser clouds (that pulled poses into flat ICP basins on 7-Scenes, docs/multiview.md).
-        The nodes set each constraint's information matrix.
+        The merges (anchor to anchor, after ICP) are trusted. Every other accepted registration
+        between two single cameras (round 1) is a prunable constraint, in both directions:
+        RANSAC is not symmetric, so the two are separate estimates. A registration of a camera
+        pair that a merge joined directly is left out: the merge is the same estimate after its
+        ICP, and counting both would weigh the unrefined one twice. The constraints keep the
+        transforms that the registrations and merges produced on the maps; they are not
+        fine-tuned again on denser clouds (that pulled poses into flat ICP basins on 7-Scenes,
+        docs/multiview.md). The nodes set each constraint's information matrix.
         """
         edges = [(s, t, T, True) for s, t, T in self.trusted]
+        merged = {frozenset((s, t)) for s, t, _ in self.trusted}
         for (source_key, target_key), (accepted, _, transform) in self.cache.items():
             if accepted and len(source_key) == 1 and len(target_key) == 1:
                 (s,), (t,) = tuple(source_key), tuple(target_key)
-                edges.append((s, t, transform, False))
+                if frozenset((s, t)) not in merged:
+                    edges.append((s, t, transform, False))
         maps = self.camera_maps
         return [(s, t, T, trusted, maps[s], maps[t]) for s, t, T, trusted in edges]
 

@@ -189,7 +189,7 @@ def test_pose_graph_spreads_a_loop_error_and_keeps_the_reference():
         assert angle < 0.05 and shift < 1e-3, (c, angle, shift)
 
 
-def test_pose_graph_constraints_are_the_accepted_registrations_both_ways(monkeypatch):
+def test_pose_graph_constraints_are_the_merges_and_other_registrations_both_ways(monkeypatch):
     import jaxgng.multiview as multiview
 
     seen = {}
@@ -203,12 +203,20 @@ def test_pose_graph_constraints_are_the_accepted_registrations_both_ways(monkeyp
     clouds, _ = strip_cameras(2, [0, 1, 2, 3, 4])
     result = build_oracle(clouds, refine="posegraph")
     untrusted = {(s, t): np.asarray(T) for s, t, T, trusted, _, _ in seen["edges"] if not trusted}
+    merged = {
+        frozenset(m["source"] + m["target"])
+        for made in result.merges
+        for m in made
+        if len(m["source"]) == len(m["target"]) == 1
+    }
     want = {
         (row["source"][0], row["target"][0]): np.asarray(row["transform"])
         for row in result.pairs
-        if row["accepted"] and len(row["source"]) == len(row["target"]) == 1
+        if row["accepted"]
+        and len(row["source"]) == len(row["target"]) == 1
+        and frozenset(row["source"] + row["target"]) not in merged  # the merge stands for it
     }
-    assert set(untrusted) == set(want) and len(want) >= 6
+    assert set(untrusted) == set(want) and len(want) >= 2
     assert any((t, s) in want for s, t in want)  # both directions of a pair, not the better one
     for pair, transform in want.items():  # the registrations as they came, not re-refined
         np.testing.assert_array_equal(untrusted[pair], transform)
