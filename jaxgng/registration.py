@@ -35,6 +35,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
+import threading
 import time
 
 import numpy as np
@@ -429,6 +430,12 @@ def ransac_correspondences(
     return transform, best_inliers, iterations
 
 
+# Open3D's random generator is one per process: seeding it and drawing from it must not
+# interleave with another thread's seed and draws (build_map runs pairs in threads), or a
+# seeded Open3D RANSAC / FGR would depend on the timing of the others.
+_OPEN3D_RANDOM = threading.Lock()
+
+
 def _open3d_ransac(
     source_cloud,
     target_cloud,
@@ -443,11 +450,9 @@ def _open3d_ransac(
 ):
     o3d = open3d()
     reg = o3d.pipelines.registration
-    threads = o3d.utility.get_max_threads()
     # Open3D draws its samples from one shared generator across OpenMP threads, so only a
     # single thread makes the draw order (and the result) reproducible.
-    o3d.utility.set_max_threads(1)
-    try:
+    with _OPEN3D_RANDOM, open3d_threads(1):
         o3d.utility.random.seed(int(seed))
         result = reg.registration_ransac_based_on_feature_matching(
             source_cloud,
@@ -464,8 +469,6 @@ def _open3d_ransac(
             ],
             reg.RANSACConvergenceCriteria(max_iterations, confidence),
         )
-    finally:
-        o3d.utility.set_max_threads(threads)
     return np.asarray(result.transformation), len(result.correspondence_set)
 
 
@@ -479,11 +482,12 @@ def _feature(features):
 def _fgr(source_cloud, target_cloud, source_features, target_features, *, distance, seed):
     o3d = open3d()
     reg = o3d.pipelines.registration
-    o3d.utility.random.seed(int(seed))
     option = reg.FastGlobalRegistrationOption(maximum_correspondence_distance=distance)
-    result = reg.registration_fgr_based_on_feature_matching(
-        source_cloud, target_cloud, _feature(source_features), _feature(target_features), option
-    )
+    with _OPEN3D_RANDOM:
+        o3d.utility.random.seed(int(seed))
+        result = reg.registration_fgr_based_on_feature_matching(
+            source_cloud, target_cloud, _feature(source_features), _feature(target_features), option
+        )
     return np.asarray(result.transformation), len(result.correspondence_set)
 
 

@@ -351,6 +351,17 @@ def test_room_poses_do_not_depend_on_workers_or_pool(room):
     assert threads.registration["pairs"] == len(threads.pairs) >= 12
 
 
+@pytest.mark.parametrize("method", ["fgr", "open3d_ransac"])
+def test_room_open3d_methods_do_not_depend_on_threads(room, method):
+    # Open3D's random generator is one per process: two threads seeding and drawing from it at
+    # once made these methods' results depend on timing (2-6 of 12 pairs differed per run)
+    scene, result = room
+    one = build_map(scene["clouds"], seed=0, maps=result.maps, method=method, workers=1)
+    for _ in range(2):
+        two = build_map(scene["clouds"], seed=0, maps=result.maps, method=method, workers=2)
+        assert [row["transform"] for row in two.pairs] == [row["transform"] for row in one.pairs]
+
+
 def test_room_reference_largest_with_an_isolated_camera_0(room):
     scene, result = room
     rng = np.random.default_rng(8)
