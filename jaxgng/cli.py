@@ -667,7 +667,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="drop depths beyond this many metres",
     )
     cal.add_argument("--gravity", help="a text file with the gravity direction (reference frame)")
-    cal.add_argument("--refine", choices=("greedy", "posegraph"), default="greedy")
+    cal.add_argument(
+        "--refine",
+        choices=("greedy", "posegraph"),
+        default="greedy",
+        help="greedy: the paper's merging (default); posegraph: then a pose graph over every "
+        "accepted registration (docs/multiview.md)",
+    )
     cal.add_argument(
         "--reference",
         type=_reference,
@@ -688,7 +694,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder for the results (default ./jaxgng-demo)",
     )
     demo.add_argument("--cameras", type=_positive_int, default=4, help="virtual cameras (4)")
-    demo.add_argument("--refine", choices=("greedy", "posegraph"), default="posegraph")
+    demo.add_argument(
+        "--refine",
+        choices=("greedy", "posegraph"),
+        default="greedy",
+        help="greedy: the paper's merging (default, as in calibrate); posegraph: then a pose graph",
+    )
     demo.add_argument("--no-png", action="store_true", help="skip the pictures")
     workers(demo)
     common(demo)

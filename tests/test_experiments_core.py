@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -49,6 +50,23 @@ def test_table7_smoke(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "table7.md").stat().st_size > 0
     assert json.loads((tmp_path / "table7.json").read_text())
+
+
+def test_posegraph_variants_smoke(tmp_path):
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "experiments/posegraph_variants.py"), "--smoke"]
+        + ["--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    table = json.loads((tmp_path / "variants.json").read_text())["table"]
+    assert [row["variant"] for row in table][:2] == ["greedy", "pose graph (library)"]
+    assert len(table) == 6 and all(row["cameras"] == 2 for row in table)
+    assert all(np.isfinite(row["max_translation_cm"]) for row in table), table
+    # the clean room: greedy (the start of every variant) places both cameras within a few cm
+    assert table[0]["max_translation_cm"] < 5, table
 
 
 def test_quickstart_writes_a_picture(tmp_path):
