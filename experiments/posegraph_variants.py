@@ -35,24 +35,28 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import table7_multicamera as table7  # noqa: E402
-from _poses import pose_errors  # noqa: E402
 
 SETS = (table7.SET_7SCENES, table7.SET_SLAMBOOK, table7.SET_SYNTHETIC)
 
 
 def trials(name: str, seeds: int, cameras: int = 4):
-    """Yield (seed, inputs, moves, truths, reference), one entry of moves / truths per input.
-
-    ``truths`` are camera -> world in the views' own frames; ``moves`` the rigid transforms the
-    inputs are under (identity for the synthetic rooms).
+    """Yield (seed, inputs, trial, reference): the inputs in shuffled order, and ``trial`` the
+    ``order``, ``moves``, ``truths`` and ``clouds`` (per original view) that
+    ``table7_multicamera.score`` takes. The synthetic rooms are neither moved nor shuffled.
     """
     if name == table7.SET_SYNTHETIC:
         from jaxgng.synthetic import demo_scene
 
         for seed in range(seeds):
             scene = demo_scene(n_cameras=cameras, seed=seed)
-            identity = [np.eye(4) for _ in scene["clouds"]]
-            yield seed, scene["clouds"], identity, scene["poses"], 0
+            clouds = scene["clouds"]
+            trial = dict(
+                order=list(range(len(clouds))),
+                moves=[np.eye(4) for _ in clouds],
+                truths=scene["poses"],
+                clouds=clouds,
+            )
+            yield seed, clouds, trial, 0
         return
     args = argparse.Namespace(smoke=False, sets=[name])
     data_set = table7.load_sets(args)[0]
@@ -63,7 +67,8 @@ def trials(name: str, seeds: int, cameras: int = 4):
         moves = [table7.random_rigid(rng) for _ in range(n)]
         order = [int(i) for i in rng.permutation(n)]
         inputs = [table7.moved(clouds[i], moves[i]) for i in order]
-        yield seed, inputs, [moves[v] for v in order], [truths[v] for v in order], "largest"
+        trial = dict(order=order, moves=moves, truths=truths, clouds=clouds)
+        yield seed, inputs, trial, "largest"
 
 
 def variant_edges(merger, fine):
@@ -115,7 +120,7 @@ def run(args):
 
     rows = []
     for name in args.sets:
-        for seed, clouds, moves, truths, reference in trials(name, args.seeds, args.cameras):
+        for seed, clouds, trial, reference in trials(name, args.seeds, args.cameras):
             fit = multiview.build_map(
                 clouds, seed=seed, config=args.config, icp=False, max_rounds=0
             )
@@ -138,13 +143,9 @@ def run(args):
                 results[label] = multiview.optimise_pose_graph(greedy, edges, reference=ref)
             for label, poses in results.items():
                 # scored between the views' own frames, as Table 7 does
+                cameras = table7.score(poses, seconds=0.0, reference=ref, **trial)["cameras"]
                 errors = [
-                    pose_errors(
-                        np.linalg.inv(moves[ref]) @ poses[c] @ moves[c],
-                        np.linalg.inv(truths[ref]) @ truths[c],
-                    )
-                    for c in range(len(clouds))
-                    if c != ref and poses[c] is not None
+                    (c["rotation_deg"], c["translation_m"]) for c in cameras if c["connected"]
                 ]
                 rows.append(
                     {
