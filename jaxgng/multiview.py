@@ -676,7 +676,14 @@ def refine_dense(
 # --- pose graph -----------------------------------------------------------------------------
 
 
-def optimise_pose_graph(poses, edges, *, reference: int = 0, edge_prune_threshold: float = 0.25):
+def optimise_pose_graph(
+    poses,
+    edges,
+    *,
+    reference: int = 0,
+    edge_prune_threshold: float = 0.25,
+    threads: int | None = 1,
+):
     """Open3D pose-graph global optimisation (Levenberg-Marquardt with line processes).
 
     Args:
@@ -687,10 +694,19 @@ def optimise_pose_graph(poses, edges, *, reference: int = 0, edge_prune_threshol
       reference: the camera whose pose stays the identity.
       edge_prune_threshold: untrusted edges whose line-process weight falls below this are
         dropped (Open3D's default 0.25).
+      threads: Open3D threads while it runs (1: bit-identical results; None: Open3D's default,
+        whose parallel sums in the information matrices change the last bits run to run).
 
     Returns:
       A list like ``poses``: the optimised camera -> reference poses (None stays None).
     """
+    from jaxgng.registration import open3d_threads
+
+    with open3d_threads(threads):
+        return _optimise_pose_graph(poses, edges, reference, edge_prune_threshold)
+
+
+def _optimise_pose_graph(poses, edges, reference, edge_prune_threshold):
     from jaxgng._open3d import open3d
 
     o3d = open3d()

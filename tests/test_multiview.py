@@ -362,6 +362,17 @@ def test_room_open3d_methods_do_not_depend_on_threads(room, method):
         assert [row["transform"] for row in two.pairs] == [row["transform"] for row in one.pairs]
 
 
+def test_room_pose_graph_is_bit_identical_run_to_run(room):
+    scene, result = room
+    runs = [
+        build_map(scene["clouds"], seed=0, maps=result.maps, refine="posegraph", workers=1)
+        for _ in range(3)
+    ]
+    for run in runs:
+        for a, b in zip(run.poses, result.poses):
+            np.testing.assert_array_equal(a, b)
+
+
 def test_room_reference_largest_with_an_isolated_camera_0(room):
     scene, result = room
     rng = np.random.default_rng(8)
