@@ -3,6 +3,7 @@
 The core (this namespace) imports without Open3D; registration and I/O load it on first use.
 """
 
+from jaxgng.cache import enable_default as _enable_cache
 from jaxgng.config import GNGConfig
 from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
 from jaxgng.io import Intrinsics, load_map, read_cloud, read_rgbd_frame, save_map
@@ -27,6 +28,8 @@ from jaxgng.state import GNGState, export_graph, select
 from jaxgng.walkable import WalkableArea, walkable_area
 
 __version__ = "0.1.0"
+
+compilation_cache_dir = _enable_cache()  # None when off; see jaxgng/cache.py
 
 __all__ = [
     "Accumulators",

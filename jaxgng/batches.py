@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import lax
 
 from jaxgng.config import GNGConfig
@@ -41,6 +42,11 @@ def shuffle_regions(labels: jax.Array, key: jax.Array) -> jax.Array:
     so a cloud padded with invalid rows (label ``n_starts``, sorted last) is shuffled exactly as
     the same cloud alone.
     """
+    if not jax.config.jax_threefry_partitionable:
+        raise ValueError(
+            "jaxgng needs jax_threefry_partitionable=True (JAX's default since 0.5) for padding "
+            "not to change a map: jax.config.update('jax_threefry_partitionable', True)"
+        )
     ticket = jax.random.bits(key, labels.shape, jnp.uint32)
     index = jnp.arange(labels.shape[0], dtype=jnp.int32)
     _, _, order = lax.sort((labels, ticket, index), num_keys=3)
@@ -75,4 +81,35 @@ def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
     valid = row < eta * own
     position = region * per_region + first * group + offset
     index = order[jnp.where(valid, position, 0)]
+    # Learning sums over the batch, so its order is free: Z-order puts each chunk of the
+    # winner search in a small ball, where a few candidate nodes prove its winners.
+    index = index[spatial_order(points[index, :3], valid)]
     return points[index], valid
+
+
+def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
+    """i32[N]: the rows sorted by their Morton (Z-order) code, the invalid rows last.
+
+    The code interleaves 10 bits per axis on a grid spanning the valid rows' bounding box;
+    equal codes keep their row order (a stable sort), so the order is a function of the data.
+    """
+    huge = jnp.float32(3e38)
+    low = jnp.min(jnp.where(valid[:, None], xyz, huge), axis=0)
+    high = jnp.max(jnp.where(valid[:, None], xyz, -huge), axis=0)
+    cells = (xyz - low[None]) * (1023.0 / jnp.maximum(high - low, 1e-12))[None]
+    cell = jnp.clip(cells, 0.0, 1023.0).astype(jnp.uint32)
+    code = _spread_bits(cell[:, 0]) | (_spread_bits(cell[:, 1]) << 1)
+    code = code | (_spread_bits(cell[:, 2]) << 2)
+    code = jnp.where(valid, code, np.uint32(0xFFFFFFFF))
+    index = jnp.arange(xyz.shape[0], dtype=jnp.int32)
+    _, order = lax.sort((code, index), num_keys=1, is_stable=True)
+    return order
+
+
+def _spread_bits(x: jax.Array) -> jax.Array:
+    """u32: the 10 low bits of ``x`` spread to every third bit (bit i -> bit 3i)."""
+    x = x & np.uint32(0x3FF)
+    x = (x | (x << 16)) & np.uint32(0x030000FF)
+    x = (x | (x << 8)) & np.uint32(0x0300F00F)
+    x = (x | (x << 4)) & np.uint32(0x030C30C3)
+    return (x | (x << 2)) & np.uint32(0x09249249)

@@ -28,14 +28,30 @@ class GNGConfig:
         active nodes' errors are counted to give the number of nodes to insert.
       prune_probability: chance per update of deleting the nodes that won no point (eq. 29).
       eps: the epsilon of eq. 25 that keeps the averaged deltas finite.
-      error_eps: added to the squared distance before the square root of the node error,
-        ``alpha * sqrt(d2 + error_eps)`` (as in the authors' DBL-GNG code).
+      node_error: what eq. 19 adds to the winner's error for each point: ``"squared"``, the
+        paper's ``alpha * d^2`` (d^2 the squared distance of eq. 16), or ``"distance"``,
+        ``alpha * sqrt(d^2 + error_eps)`` as in the authors' 2-D DBL-GNG code.
+      error_eps: with ``node_error="distance"``, added to d^2 under the square root (0 gives
+        the plain distance ``alpha * d``); unused with ``"squared"``.
+      spare_new_nodes: whether the nodes inserted by the latest growth are exempt from the
+        next inactive-node deletion (eq. 29). The paper has no exemption.
+      min_batch_ratio: a mini-batch holding fewer than ``min_batch_ratio`` points per node is
+        not learned (nor the update and growth after it). Eq. 26 replaces all edges by the
+        batch's winner pairs, so a batch of fewer points than nodes leaves most nodes isolated
+        and eq. 27 deletes them: on a small cloud the first phases of every epoch cut the map
+        back by half (docs/algorithm.md, "Small clouds"). Phase 1 holds ``D / 2^L`` points,
+        so with the defaults nothing is skipped on clouds of more than ``64 M`` points. 0
+        learns every batch, as the paper does.
       neighbour_rank: rank (0-based, the start point itself is rank 0) of the point that becomes
         the second node of each starting pair: 2 is the paper's "third closest" (eq. 10).
       max_epochs: upper bound on the passes over the L phases; learning stops at the end of the
         first epoch whose final node count reaches ``max_nodes`` (section 5.4).
       chunk_size: points per chunk of the winner search; bounds memory to
         ``chunk_size * max_nodes`` distances whatever the cloud size.
+      candidates: the winners of a chunk are searched among this many nodes nearest the chunk
+        and proved exact, falling back to the full search where the proof fails
+        (``nearest.two_nearest_near``); the maps are those of the full search. 0 always
+        searches all nodes.
     """
 
     max_nodes: int = 2000
@@ -49,10 +65,14 @@ class GNGConfig:
     growth_percentile: float = 85.0
     prune_probability: float = 0.1
     eps: float = 1e-4
+    node_error: str = "squared"
     error_eps: float = 1e-4
+    spare_new_nodes: bool = False
+    min_batch_ratio: float = 1.0
     neighbour_rank: int = 2
     max_epochs: int = 8
-    chunk_size: int = 1024
+    chunk_size: int = 256
+    candidates: int = 128
 
     def __post_init__(self):
         ints = (
@@ -68,13 +88,19 @@ class GNGConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"GNGConfig.{name} must be a positive int; got {value!r}")
-        if self.max_nodes > 2048:
-            # Winner search packs the node index into the 11 low bits of a 32-bit key.
-            raise ValueError(f"GNGConfig.max_nodes must be at most 2048; got {self.max_nodes}")
         if 2 * self.n_starts > self.max_nodes:
             raise ValueError(
                 f"GNGConfig: 2 * n_starts ({2 * self.n_starts}) initial nodes exceed max_nodes "
                 f"({self.max_nodes}); lower n_starts or raise max_nodes"
+            )
+        if (
+            not isinstance(self.candidates, int)
+            or isinstance(self.candidates, bool)
+            or self.candidates < 0
+        ):
+            raise ValueError(
+                "GNGConfig.candidates must be an int >= 0 (0: the full search); got "
+                f"{self.candidates!r}"
             )
         if self.neighbour_rank < 1:
             raise ValueError("GNGConfig.neighbour_rank must be >= 1 (rank 0 is the start itself)")
@@ -90,6 +116,19 @@ class GNGConfig:
             )
         if self.eps <= 0 or self.error_eps < 0:
             raise ValueError("GNGConfig.eps must be > 0 and error_eps >= 0")
+        if self.node_error not in ("squared", "distance"):
+            raise ValueError(
+                'GNGConfig.node_error must be "squared" (eq. 19, alpha * d^2) or "distance" '
+                f"(alpha * sqrt(d^2 + error_eps)); got {self.node_error!r}"
+            )
+        if not isinstance(self.spare_new_nodes, bool):
+            raise TypeError(
+                f"GNGConfig.spare_new_nodes must be a bool; got {self.spare_new_nodes!r}"
+            )
+        if not float(self.min_batch_ratio) >= 0.0:
+            raise ValueError(
+                f"GNGConfig.min_batch_ratio must be >= 0; got {self.min_batch_ratio!r}"
+            )
 
     @property
     def group_count(self) -> int:

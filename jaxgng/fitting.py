@@ -72,11 +72,19 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
     which = jnp.asarray([[distinct.index(size) for size in per_epoch] for per_epoch in sizes])
     row = which[jnp.minimum(epoch - 1, len(sizes) - 1)]
 
+    # GNGConfig.min_batch_ratio: a batch too small for the map is not learned.
+    n_batch = jnp.sum(valid, dtype=jnp.int32).astype(jnp.float32)
+
     def learning(repeat, state):
         # A loop, not an unrolled sequence, so each phase compiles its step once.
         step_key = jax.random.fold_in(update_key, phase * cfg.learnings_per_phase + repeat)
-        acc = lax.switch(row[repeat], branches, state, batch, valid)
-        return grow(update(state, acc, step_key, cfg), cfg)
+
+        def step(state):
+            acc = lax.switch(row[repeat], branches, state, batch, valid)
+            return grow(update(state, acc, step_key, cfg), cfg)
+
+        large = n_batch >= cfg.min_batch_ratio * state.n_active().astype(jnp.float32)
+        return lax.cond(large, step, lambda state: state, state)
 
     return lax.fori_loop(0, cfg.learnings_per_phase, learning, state)
 
@@ -195,9 +203,10 @@ def fit(
             _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=state.n_active())
         if int(state.n_active()) >= cfg.max_nodes:
             break
+    nodes = np.asarray(state.n_active())
+    _warn_short(nodes, cfg)
     if not return_info:
         return state
-    nodes = np.asarray(state.n_active())
     info = FitInfo(
         epochs=np.asarray(epoch),
         nodes=nodes,
@@ -308,9 +317,10 @@ def fit_batch(
     if n_total != n_cams:
         state = jax.tree_util.tree_map(lambda a: a[:n_cams], state)
         epochs = epochs[:n_cams]
+    nodes = np.asarray(state.n_active())
+    _warn_short(nodes, cfg)
     if not return_info:
         return state
-    nodes = np.asarray(state.n_active())
     info = FitInfo(
         epochs=epochs,
         nodes=nodes,
@@ -386,6 +396,20 @@ def prepare_points(points, cfg: GNGConfig | None = None, name: str = "points") -
             "config with smaller n_starts / n_phases"
         )
     return np.ascontiguousarray(cloud)
+
+
+def _warn_short(nodes: np.ndarray, cfg: GNGConfig) -> None:
+    """Warn when a map (or some camera's) stopped short of ``max_nodes``."""
+    short = np.flatnonzero(np.atleast_1d(nodes) < cfg.max_nodes)
+    if len(short):
+        which = "the map has" if np.ndim(nodes) == 0 else f"cameras {short.tolist()} have"
+        counts = np.atleast_1d(nodes)[short].tolist()
+        warnings.warn(
+            f"{which} {counts} of max_nodes={cfg.max_nodes} nodes after max_epochs="
+            f"{cfg.max_epochs} epochs (FitInfo.reached_capacity is False): give more points, "
+            "fewer max_nodes, or more max_epochs",
+            stacklevel=3,
+        )
 
 
 def _check_config(cfg):

@@ -55,6 +55,26 @@ def smallest_k_mask(dist: jax.Array, k: jax.Array) -> jax.Array:
     return mask & (k > 0)
 
 
+def farthest_k_mask(dist: jax.Array, remaining: jax.Array, k: jax.Array) -> jax.Array:
+    """bool[D]: the ``k`` points of ``remaining`` farthest by ``dist`` (the start's "last batch").
+
+    The complement of the ``n_left - k`` nearest, so ties go the same way as in
+    ``smallest_k_mask``. Requires ``0 <= k <= n_left`` (``n_left`` the remaining count).
+    """
+    n_left = jnp.sum(remaining, dtype=jnp.int32)
+    return ~smallest_k_mask(jnp.where(remaining, dist, jnp.inf), n_left - k)
+
+
+def pick_candidate(candidates: jax.Array, ticket: jax.Array) -> jax.Array:
+    """i32[]: the candidate with the largest ticket (u32[D]), ties to the lower index.
+
+    Candidates' tickets get the top bit and everyone else's is 0, so the pick is a candidate
+    even when every candidate's ticket is 0 (a plain argmax would then return index 0).
+    """
+    marked = (ticket >> 1) | np.uint32(1 << 31)
+    return jnp.argmax(jnp.where(candidates, marked, np.uint32(0))).astype(jnp.int32)
+
+
 def _mix32(x: jax.Array) -> jax.Array:
     """A bijective 32-bit integer hash (lowbias32): cheap per-point tickets from one random word."""
     x = x ^ (x >> 16)
@@ -100,8 +120,7 @@ def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConf
         # A uniform pick among the candidates: the largest hashed ticket, the hash seeded by one
         # random word per start (threefry for every point would cost more than the bisections).
         salt = jax.random.bits(jax.random.fold_in(key, t), (), jnp.uint32)
-        ticket = _mix32(index ^ salt)
-        first = jnp.argmax(jnp.where(candidates, ticket, 0))
+        first = pick_candidate(candidates, _mix32(index ^ salt))
         dist = sum((plane - plane[first]) ** 2 for plane in planes)
         # The start is rank 0; drop it and the next ranks below neighbour_rank.
         dist = jnp.where(remaining, dist, jnp.inf)
@@ -113,9 +132,11 @@ def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConf
         region = smallest_k_mask(dist, per_region)
         labels = jnp.where(region, t, labels)
         remaining = remaining & ~region
-        n_left = jnp.sum(remaining, dtype=jnp.int32)
-        near_rest = smallest_k_mask(jnp.where(remaining, dist, jnp.inf), n_left - per_region)
-        candidates = remaining & ~near_rest
+        candidates = lax.cond(
+            t < eta - 1,  # after the last start nothing is drawn: skip the selection
+            lambda: remaining & farthest_k_mask(dist, remaining, per_region),
+            lambda: remaining,
+        )
 
         weights = weights.at[2 * t].set(points[first]).at[2 * t + 1].set(points[second])
         edges = edges.at[2 * t, 2 * t + 1].set(True).at[2 * t + 1, 2 * t].set(True)

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxgng.config import GNGConfig
-from jaxgng.nearest import two_nearest
+from jaxgng.nearest import two_nearest, two_nearest_near
 from jaxgng.state import GNGState
 
 
@@ -28,9 +28,12 @@ class Accumulators:
         neighbours of (x - w).
       count_winner: f32[M] A1 (eq. 22): points won.
       count_neighbour: f32[M] A2 (eq. 23): points won by neighbours.
-      error: f32[M] the error added to E (eq. 19): alpha * sum of sqrt(d^2 + error_eps).
+      error: f32[M] the error added to E (eq. 19): alpha * the sum of ``point_error`` over the
+        points a node won (d^2, or sqrt(d^2 + error_eps), by ``GNGConfig.node_error``).
       pair_edges: bool[M, M] c-hat (eq. 24): True where some point had this first/second winner
         pair; not symmetrised (``update`` does it).
+      full_searches: i32[] chunks whose winners needed the full search (the candidate search
+        could not prove them); a diagnostic, unused by ``update``.
     """
 
     delta_winner: jax.Array
@@ -39,6 +42,7 @@ class Accumulators:
     count_neighbour: jax.Array
     error: jax.Array
     pair_edges: jax.Array
+    full_searches: jax.Array
 
 
 def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
@@ -69,6 +73,13 @@ def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
             or len(epochs) >= cfg.max_epochs
         ):
             return epochs
+
+
+def point_error(d2: jax.Array, cfg: GNGConfig) -> jax.Array:
+    """f32[C]: what eq. 19 adds per point (before alpha), from squared distances d2 f32[C]."""
+    if cfg.node_error == "squared":
+        return d2
+    return jnp.sqrt(d2 + cfg.error_eps)
 
 
 def learn(
@@ -110,17 +121,27 @@ def learn(
     nodes_xyz = state.weights[:slots, :3]
     searched = state.active[:slots]
 
+    def winners(xyz, ok):
+        if not 0 < cfg.candidates < slots:
+            return (*two_nearest(xyz, nodes_xyz, searched), jnp.int32(1))
+        s1, s2, d1, proved = two_nearest_near(xyz, ok, nodes_xyz, searched, cfg.candidates)
+        return lax.cond(
+            proved,
+            lambda: (s1, s2, d1, jnp.int32(0)),
+            lambda: (*two_nearest(xyz, nodes_xyz, searched), jnp.int32(1)),
+        )
+
     def accumulate(carry, xs):
-        sum_x, n_won, error = carry
+        sum_x, n_won, error, full = carry
         points, ok = xs
-        s1, s2, d1 = two_nearest(points[:, :3], nodes_xyz, searched)
+        s1, s2, d1, fell_back = winners(points[:, :3], ok)
         s2 = jnp.where(s2 == slots, m, s2)
         s1 = jnp.where(ok, s1, m)  # out of range: dropped by the scatters below
         s2 = jnp.where(ok, s2, m)
         sum_x = sum_x.at[s1].add(points, mode="drop")
         n_won = n_won.at[s1].add(1.0, mode="drop")
-        error = error.at[s1].add(jnp.sqrt(d1 + cfg.error_eps), mode="drop")
-        return (sum_x, n_won, error), (s1, s2)
+        error = error.at[s1].add(point_error(d1, cfg), mode="drop")
+        return (sum_x, n_won, error, full + fell_back), (s1, s2)
 
     def skip(carry, xs):
         none = jnp.full((chunk,), m, jnp.int32)
@@ -137,9 +158,10 @@ def learn(
         jnp.zeros((m, n_features), jnp.float32),
         jnp.zeros((m,), jnp.float32),
         jnp.zeros((m,), jnp.float32),
+        jnp.int32(0),
     )
     xs = (batch.reshape(n_chunks, chunk, n_features), valid.reshape(n_chunks, chunk))
-    (sum_x, n_won, error), (first, second) = lax.scan(step, init, xs)
+    (sum_x, n_won, error, full), (first, second) = lax.scan(step, init, xs)
     pairs = jnp.zeros((m, m), bool).at[first.reshape(-1), second.reshape(-1)].set(True, mode="drop")
 
     weights = state.weights
@@ -153,6 +175,7 @@ def learn(
         count_neighbour=near_count,
         error=cfg.alpha * error,
         pair_edges=pairs,
+        full_searches=full,
     )
 
 
@@ -212,7 +235,8 @@ def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -
     state = _without_isolated(state)
     state = dataclasses.replace(state, error=state.error * cfg.delta)
     prune = jax.random.uniform(key) < cfg.prune_probability
-    keep = (acc.count_winner > 0) | state.fresh | ~prune
+    spared = state.fresh if cfg.spare_new_nodes else jnp.zeros_like(state.fresh)
+    keep = (acc.count_winner > 0) | spared | ~prune
     state = _without_isolated(_without(state, keep))
     return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh))
 

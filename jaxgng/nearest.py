@@ -9,8 +9,6 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-_NO_KEY = np.uint32(0xFFFFFFFF)
-
 
 def squared_distances(points: jax.Array, nodes: jax.Array) -> jax.Array:
     """f32[C, M]: squared Euclidean distances, computed as sum((p - w)^2).
@@ -29,15 +27,12 @@ def squared_distances(points: jax.Array, nodes: jax.Array) -> jax.Array:
 
 
 def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
-    """First and second winners of each point among the active nodes (eqs. 16-18).
+    """First and second winners of each point among the active nodes (eqs. 16-18), exactly.
 
-    Each squared distance is turned into one 32-bit key: its float bits (monotone for
-    non-negative floats) with the low ``ceil(log2 M)`` bits replaced by the node index, so one
-    integer ``min`` gives the winner and a second ``min`` with the winner masked out gives the
-    second winner. That is two passes over the ``[C, M]`` block instead of the four an exact
-    argmin pair costs on XLA:CPU. The price: distances that agree in their top
-    ``24 - ceil(log2 M)`` significant bits (relative 2.4e-4 at M = 2000) count as tied, and a tie
-    goes to the lower index, as ``argmin`` does for exact ties.
+    The winner is the ``argmin`` of the float32 squared distances, ties to the lower index, and
+    the second winner the ``argmin`` with the winner masked out: the same answer as a stable
+    sort. (jaxgng 0.1.0 packed the node index into a distance's low bits, which made distances
+    within 2.4e-4 of each other ties and capped M at 2048.)
 
     Args:
       points: f32[C, 3] positions.
@@ -46,22 +41,62 @@ def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
 
     Returns:
       s1: i32[C] winner; s2: i32[C] second winner, ``M`` where fewer than two nodes are active;
-      d1: f32[C] exact squared distance to the winner.
+      d1: f32[C] squared distance to the winner.
+    """
+    s1, s2, d1, _ = _two_nearest(points, nodes, active)
+    return s1, s2, d1
+
+
+def _two_nearest(points, nodes, active):
+    m = nodes.shape[0]
+    dist = jnp.where(active[None, :], squared_distances(points, nodes), jnp.inf)
+    s1 = jnp.argmin(dist, axis=1).astype(jnp.int32)
+    d1 = jnp.take_along_axis(dist, s1[:, None], axis=1)[:, 0]
+    others = jnp.where(jnp.arange(m, dtype=jnp.int32)[None, :] == s1[:, None], jnp.inf, dist)
+    s2 = jnp.argmin(others, axis=1).astype(jnp.int32)
+    d2 = jnp.take_along_axis(others, s2[:, None], axis=1)[:, 0]
+    return s1, jnp.where(jnp.isinf(d2), m, s2), d1, d2
+
+
+def two_nearest_near(points: jax.Array, valid: jax.Array, nodes, active, k: int):
+    """``two_nearest`` for a compact chunk of points, searched among ``k`` candidate nodes.
+
+    The candidates are the ``k`` active nodes nearest the centre ``c`` of the chunk's valid
+    points, taken in index order (so ties still go to the lower index). Every node left out
+    is at least ``b`` from ``c``, ``b`` the distance of the nearest one left out, hence at least
+    ``b - r`` from every point (``r`` the chunk's radius about ``c``). When ``b - r`` exceeds
+    every valid point's second-winner distance among the candidates (with a margin for float
+    rounding), no node left out can be a first or second winner, nor tie with one: the
+    answer is the full search's, and ``proved`` is True. Otherwise the caller falls back to
+    the full search.
+
+    Args:
+      points: f32[C, 3]; valid: bool[C]; nodes: f32[M, 3]; active: bool[M].
+      k: static, ``k < M``: the number of candidates.
+
+    Returns:
+      s1, s2, d1 as ``two_nearest`` (indices into ``nodes``, ``M`` for no second winner), and
+      proved: bool[], whether they are exact for every valid point.
     """
     m = nodes.shape[0]
-    index_bits = max(1, (m - 1).bit_length())
-    low = np.uint32((1 << index_bits) - 1)
-    dist = jnp.maximum(squared_distances(points, nodes), 0.0)
-    keys = (lax.bitcast_convert_type(dist, jnp.uint32) & ~low) | jnp.arange(m, dtype=jnp.uint32)[
-        None, :
-    ]
-    keys = jnp.where(active[None, :], keys, _NO_KEY)
-    k1 = jnp.min(keys, axis=1)
-    k2 = jnp.min(jnp.where(keys == k1[:, None], _NO_KEY, keys), axis=1)
-    s1 = (k1 & low).astype(jnp.int32)
-    s2 = jnp.where(k2 == _NO_KEY, m, (k2 & low).astype(jnp.int32))
-    d1 = jnp.sum((points - nodes[s1]) ** 2, axis=-1)
-    return s1, s2, d1
+    huge = jnp.float32(3e38)
+    low = jnp.min(jnp.where(valid[:, None], points, huge), axis=0)
+    high = jnp.max(jnp.where(valid[:, None], points, -huge), axis=0)
+    centre = 0.5 * (low + high)
+    radius = jnp.sqrt(jnp.max(jnp.where(valid, jnp.sum((points - centre[None]) ** 2, axis=1), 0.0)))
+    to_centre = jnp.where(active, jnp.sum((nodes - centre[None]) ** 2, axis=1), jnp.inf)
+    negated, nearest = lax.top_k(-to_centre, k + 1)
+    left_out = jnp.sqrt(-negated[k])  # inf when at most k nodes are active
+    chosen = jnp.sort(nearest[:k])
+    s1, s2, d1, d2 = _two_nearest(points, nodes[chosen], active[chosen])
+    reach = jnp.sqrt(jnp.max(jnp.where(valid, d2, 0.0)))  # inf: some point lacks a 2nd winner
+    scale = radius + reach + jnp.max(jnp.abs(centre))
+    proved = jnp.isfinite(reach) & (
+        jnp.isinf(left_out) | (left_out - radius > reach + 1e-5 * (scale + left_out))
+    )
+    s1 = chosen[s1]
+    s2 = jnp.where(s2 == k, m, chosen[jnp.minimum(s2, k - 1)])
+    return s1, s2, d1, proved
 
 
 _QE_CHUNK = 2048

@@ -1,10 +1,21 @@
-"""Plain numpy references of Alg. 3-5, written from the paper's equations with loops."""
+"""Plain numpy references of Alg. 3-5, written from the paper's equations with loops.
+
+Each place where jaxgng may depart from the paper is a named keyword whose default is the
+paper's equation; the tests pass the implementation's choice explicitly:
+
+- ``node_error``: eq. 19 adds ``alpha * d^2`` (``"squared"``, the paper) or
+  ``alpha * sqrt(d^2 + error_eps)`` (``"distance"``, the authors' 2-D code).
+- ``spare_new``: nodes of the latest growth exempt from the eq.-29 deletion (the paper: no).
+- ``isolated_after_prune``: delete the nodes the eq.-29 deletion leaves without an edge (the
+  paper's Alg. 4 deletes isolated nodes only before it; jaxgng always does both, so that the
+  map never holds an isolated node).
+"""
 
 import numpy as np
 
 
-def learn_reference(weights, active, edges, batch, valid, cfg):
-    """Eqs. 16-24 one point at a time, in float64."""
+def learn_reference(weights, active, edges, batch, valid, cfg, *, node_error="squared"):
+    """Eqs. 16-24 one point at a time, in float64; winners by a stable sort."""
     m, f = weights.shape
     w = weights.astype(np.float64)
     dw1, dw2 = np.zeros((m, f)), np.zeros((m, f))
@@ -18,7 +29,10 @@ def learn_reference(weights, active, edges, batch, valid, cfg):
         order = np.argsort(d, kind="stable")
         s1 = slots[order[0]]
         s2 = slots[order[1]] if len(slots) > 1 else None
-        err[s1] += cfg.alpha * np.sqrt(d[order[0]] + cfg.error_eps)
+        if node_error == "squared":
+            err[s1] += cfg.alpha * d[order[0]]
+        else:
+            err[s1] += cfg.alpha * np.sqrt(d[order[0]] + cfg.error_eps)
         dw1[s1] += cfg.alpha * (x - w[s1])
         a1[s1] += 1
         for j in range(m):
@@ -37,7 +51,19 @@ def learn_reference(weights, active, edges, batch, valid, cfg):
     )
 
 
-def update_reference(weights, error, active, edges, fresh, acc, prune, cfg):
+def update_reference(
+    weights,
+    error,
+    active,
+    edges,
+    fresh,
+    acc,
+    prune,
+    cfg,
+    *,
+    spare_new=False,
+    isolated_after_prune=False,
+):
     """Eqs. 25-29; ``prune`` is the outcome of the 10% draw."""
     m = len(active)
     w = weights.astype(np.float64).copy()
@@ -65,8 +91,10 @@ def update_reference(weights, error, active, edges, fresh, acc, prune, cfg):
     delete(active & ~c.any(axis=1))
     e = e * cfg.delta
     if prune:
-        delete(active & (acc["count_winner"] == 0) & ~fresh)
-        delete(active & ~c.any(axis=1))
+        spared = fresh if spare_new else np.zeros_like(fresh)
+        delete(active & (acc["count_winner"] == 0) & ~spared)
+        if isolated_after_prune:
+            delete(active & ~c.any(axis=1))
     w[~active] = 0
     e[~active] = 0
     return w, e, active, c

@@ -51,9 +51,13 @@ def check_invariants(state):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_learn_matches_reference(seed):
+@pytest.mark.parametrize("node_error", ["squared", "distance"])
+@pytest.mark.parametrize("candidates", [0, 8])
+def test_learn_matches_reference(seed, node_error, candidates):
     state, batch, valid = random_state(seed)
-    cfg = dataclasses.replace(SMALL, max_nodes=32, chunk_size=64)
+    cfg = dataclasses.replace(
+        SMALL, max_nodes=32, chunk_size=64, node_error=node_error, candidates=candidates
+    )
     got = jax.jit(learn, static_argnames="cfg")(state, batch, valid, cfg=cfg)
     want = learn_reference(
         np.asarray(state.weights),
@@ -62,6 +66,7 @@ def test_learn_matches_reference(seed):
         batch,
         valid,
         cfg,
+        node_error=node_error,
     )
     for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
         np.testing.assert_allclose(
@@ -72,9 +77,12 @@ def test_learn_matches_reference(seed):
 
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("prune", [False, True])
-def test_update_matches_reference(seed, prune):
+@pytest.mark.parametrize("spare", [False, True])
+def test_update_matches_reference(seed, prune, spare):
     state, batch, valid = random_state(seed)
-    cfg = dataclasses.replace(SMALL, max_nodes=32, prune_probability=1.0 if prune else 0.0)
+    cfg = dataclasses.replace(
+        SMALL, max_nodes=32, prune_probability=1.0 if prune else 0.0, spare_new_nodes=spare
+    )
     acc = learn(state, batch, valid, cfg)
     got = jax.jit(update, static_argnames="cfg")(state, acc, jax.random.key(seed), cfg=cfg)
     acc_np = {k: np.asarray(v, np.float64) for k, v in dataclasses.asdict(acc).items()}
@@ -87,6 +95,8 @@ def test_update_matches_reference(seed, prune):
         acc_np,
         prune,
         cfg,
+        spare_new=spare,
+        isolated_after_prune=True,  # jaxgng's departure: never an isolated node
     )
     np.testing.assert_array_equal(got.active, active)
     np.testing.assert_array_equal(got.edges, c)
@@ -269,11 +279,12 @@ def test_phase_traces_once():
     state, labels, per_region = fit_module._start_jit(
         points, jnp.ones(2900, bool), jax.random.key(0), cfg=SMALL
     )
-    order = fit_module._shuffle_jit(labels, jax.random.key(0), 1)
-    for _ in range(2):
+    # Epochs 1, 2 and 3 pick other slot bounds, but the epoch is traced: no retrace.
+    for epoch in (1, 2, 3):
+        order = fit_module._shuffle_jit(labels, jax.random.key(0), epoch)
         for phase in range(1, SMALL.n_phases + 1):
             state = jitted(
-                state, points, order, per_region, jax.random.key(0), 1, phase=phase, cfg=SMALL
+                state, points, order, per_region, jax.random.key(0), epoch, phase=phase, cfg=SMALL
             )
     chex.clear_trace_counter()
 
@@ -286,12 +297,9 @@ def test_fit_batch_equals_fitting_each_cloud_alone():
         alone = jaxgng.fit(points, seed=10 + c, config=SMALL)
         mine = jaxgng.select(batch, c)
         check_invariants(mine)
-        if np.array_equal(np.asarray(mine.weights), np.asarray(alone.weights)):
-            np.testing.assert_array_equal(mine.edges, alone.edges)
-            continue
-        assert int(mine.n_active()) == int(alone.n_active())
-        qe = [jaxgng.quantization_error(points, jaxgng.export_graph(s)[0]) for s in (mine, alone)]
-        assert abs(qe[0] - qe[1]) <= 0.01 * qe[1]
+        # On CPU each camera runs fit's own unbatched code (a lax.map): bit for bit.
+        for a, b in zip(jax.tree_util.tree_leaves(mine), jax.tree_util.tree_leaves(alone)):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_camera_map_does_not_depend_on_batch_mates():
@@ -362,7 +370,15 @@ def test_nan_rows_dropped_with_warning():
 
 def test_bad_config_and_keys():
     with pytest.raises(ValueError, match="max_nodes"):
-        jaxgng.GNGConfig(max_nodes=5000)
+        jaxgng.GNGConfig(max_nodes=0)
+    with pytest.raises(ValueError, match="node_error"):
+        jaxgng.GNGConfig(node_error="sqrt")
+    with pytest.raises(TypeError, match="spare_new_nodes"):
+        jaxgng.GNGConfig(spare_new_nodes=1)
+    with pytest.raises(ValueError, match="min_batch_ratio"):
+        jaxgng.GNGConfig(min_batch_ratio=-1.0)
+    with pytest.raises(ValueError, match="candidates"):
+        jaxgng.GNGConfig(candidates=-2)
     with pytest.raises(ValueError, match="percent"):
         jaxgng.GNGConfig(growth_percentile=0.85)
     with pytest.raises(ValueError, match="seed or key"):
@@ -399,8 +415,12 @@ def test_fit_real_frame(data_dir):
     nodes, _ = jaxgng.export_graph(state)
     assert 1900 <= len(nodes) <= 2000 and bool(info.reached_capacity)
     check_invariants(state)
-    # 2000 nodes over a 4 m-deep kitchen frame: about 1.8 cm measured; a broken learner is >3 cm
-    assert jaxgng.quantization_error(points, nodes) < 0.025
+    # A bound that random nodes would also meet proves nothing: compare with 2000 points
+    # drawn from the cloud (about 2.5 cm here); the learned map measured about 1.8 cm.
+    rng = np.random.default_rng(0)
+    random_nodes = points[rng.choice(len(points), 2000, replace=False)]
+    qe = jaxgng.quantization_error(points, nodes)
+    assert qe < 0.8 * jaxgng.quantization_error(points, random_nodes)
 
 
 def test_slot_bounds_hold_during_a_fit():

@@ -63,14 +63,9 @@ def test_padded_fit_equals_unpadded(bucketed_fit):
     assert bucket_length(len(points)) == 1280
     exact = jaxgng.fit(points, seed=3, config=TINY, bucket=False)
     assert int(exact.n_active()) >= 3 * TINY.n_starts + 10  # it grew well past the 8 starts
-    same = np.array_equal(np.asarray(exact.weights), np.asarray(padded.weights))
-    if same:
-        for a, b in zip(jax.tree_util.tree_leaves(exact), jax.tree_util.tree_leaves(padded)):
-            np.testing.assert_array_equal(a, b)
-    else:  # XLA may sum a padded chunk in another order: same map up to rounding
-        assert int(exact.n_active()) == int(padded.n_active())
-        qe = [jaxgng.quantization_error(points, jaxgng.export_graph(s)[0]) for s in (exact, padded)]
-        assert abs(qe[0] - qe[1]) <= 0.01 * qe[0]
+    # Padding rows sit after the points in every batch and are never summed: bit for bit.
+    for a, b in zip(jax.tree_util.tree_leaves(exact), jax.tree_util.tree_leaves(padded)):
+        np.testing.assert_array_equal(a, b)
 
 
 def test_fits_of_many_sizes_compile_once_per_bucket(bucketed_fit):

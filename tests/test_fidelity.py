@@ -1,0 +1,259 @@
+"""The paper's equations where the code could drift: exact winners, eq. 7, the 10 % deletion,
+small clouds, the candidate search against the full one, and the initialisation's corners."""
+
+import dataclasses
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgng
+from jaxgng.batches import shuffle_regions, spatial_order
+from jaxgng.initialise import farthest_k_mask, initialise, pick_candidate
+from jaxgng.learning import learn, update
+from jaxgng.nearest import two_nearest, two_nearest_near
+
+
+def sheet(seed, n):
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(-1, 1, (n, 2))
+    return np.c_[a, 0.2 * np.sin(2 * a[:, 0])].astype(np.float32)
+
+
+def reference_two_nearest(points, nodes, active):
+    """A stable sort of the float32 squared distances: ties to the lower index."""
+    d = ((points[:, None, :] - nodes[None, :, :]) ** 2).astype(np.float32)
+    d = (d[..., 0] + d[..., 1]) + d[..., 2]  # the order squared_distances sums in
+    d = np.where(active[None, :], d, np.inf)
+    order = np.argsort(d, axis=1, kind="stable")
+    return order[:, 0], order[:, 1]
+
+
+@pytest.mark.parametrize("m", [2000, 4096])
+def test_two_nearest_is_exact_with_ties_at_large_m(m):
+    # Integer grid coordinates: many distances are exactly equal in float32.
+    rng = np.random.default_rng(m)
+    nodes = rng.integers(0, 12, (m, 3)).astype(np.float32)
+    nodes[1::7] = nodes[::7][: len(nodes[1::7])]  # exact duplicates too
+    active = rng.uniform(size=m) < 0.9
+    points = rng.integers(0, 12, (300, 3)).astype(np.float32) + 0.5 * rng.integers(0, 2, (300, 3))
+    s1, s2, d1 = jax.jit(two_nearest)(points, nodes, active)
+    want1, want2 = reference_two_nearest(points, nodes, active)
+    np.testing.assert_array_equal(s1, want1)
+    np.testing.assert_array_equal(s2, want2)
+    np.testing.assert_array_equal(d1, np.sum((points - nodes[want1]) ** 2, axis=1))
+
+
+def test_candidate_search_equals_full_search_with_ties():
+    rng = np.random.default_rng(0)
+    nodes = rng.integers(0, 40, (500, 3)).astype(np.float32) * 0.05
+    nodes[250:300] = nodes[200:250]  # duplicated nodes: exact ties across the candidate cut
+    active = rng.uniform(size=500) < 0.95
+    # Points on a finer grid than the nodes: distances tie exactly, chunks are small balls.
+    points = rng.integers(0, 80, (32768, 3)).astype(np.float32) * 0.025
+    valid = rng.uniform(size=32768) < 0.9
+    points = points[np.asarray(spatial_order(jnp.asarray(points), jnp.asarray(valid)))]
+    nodes, active = jnp.asarray(nodes), jnp.asarray(active)
+    chunks = points.reshape(-1, 128, 3)
+    ok = np.ones((len(chunks), 128), bool)
+    near = jax.jit(jax.vmap(lambda p, v: two_nearest_near(p, v, nodes, active, 64)))(chunks, ok)
+    full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(chunks)
+    proved = np.asarray(near[3])
+    assert 0 < proved.sum() < len(proved)  # both outcomes occur, so both are tested
+    for got, want in zip(near[:3], full):
+        np.testing.assert_array_equal(np.asarray(got)[proved], np.asarray(want)[proved])
+
+
+def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir):
+    from jaxgng.baselines import voxel_downsample
+    from jaxgng.io import read_cloud
+
+    cloud = read_cloud(data_dir / "clouds/7scenes_redkitchen/frame-000999.ply")
+    nodes = voxel_downsample(cloud, 0.06)[:2000]  # about 2000 nodes spread like a map's
+    m = 2000
+    weights = np.zeros((m, 6), np.float32)
+    weights[: len(nodes)] = nodes
+    weights[len(nodes) - 20 : len(nodes)] = weights[:20]  # exact ties between far-apart slots
+    active = np.arange(m) < len(nodes)
+    rng = np.random.default_rng(0)
+    edges = np.zeros((m, m), bool)
+    pairs = rng.integers(0, len(nodes), (3000, 2))
+    edges[pairs[:, 0], pairs[:, 1]] = edges[pairs[:, 1], pairs[:, 0]] = True
+    np.fill_diagonal(edges, False)
+    state = jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.zeros(m),
+        active=jnp.asarray(active),
+        edges=jnp.asarray(edges),
+        fresh=jnp.zeros(m, bool),
+    )
+    batch = jnp.asarray(cloud[rng.choice(len(cloud), 32768, replace=False)])
+    valid = jnp.ones(len(batch), bool)
+    batch = batch[spatial_order(batch[:, :3], valid)]
+    cfg = jaxgng.GNGConfig()
+    fast = jax.jit(learn, static_argnames="cfg")(state, batch, valid, cfg=cfg)
+    full = jax.jit(learn, static_argnames="cfg")(
+        state, batch, valid, cfg=dataclasses.replace(cfg, candidates=0)
+    )
+    chunks = len(batch) // cfg.chunk_size
+    assert int(fast.full_searches) < chunks // 2  # the proof works for most chunks ...
+    assert int(full.full_searches) == chunks
+    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(full, name), err_msg=name)
+    np.testing.assert_array_equal(fast.pair_edges, full.pair_edges)
+
+
+def test_each_start_is_drawn_from_the_farthest_remaining_points():
+    """Eq. 7: start t is one of the B remaining points farthest from start t - 1."""
+    points = sheet(3, 4003)
+    cfg = jaxgng.GNGConfig(max_nodes=64, n_starts=8, n_phases=3)
+    state, labels, per_region = initialise(
+        jnp.asarray(points), jnp.ones(len(points), bool), jax.random.key(7), cfg
+    )
+    labels, b = np.asarray(labels), int(per_region)
+    w = np.asarray(state.weights)[:, :3]
+    for t in range(1, cfg.n_starts):
+        remaining = np.flatnonzero(labels >= t)  # not yet in a region when start t was drawn
+        dist = np.linalg.norm(points[remaining] - w[2 * (t - 1)], axis=1)
+        farthest = remaining[np.argsort(dist, kind="stable")[-b:]]
+        assert any(np.array_equal(points[i], w[2 * t]) for i in farthest), t
+
+
+def test_farthest_k_mask_matches_a_sort_and_pick_stays_among_candidates():
+    rng = np.random.default_rng(1)
+    dist = rng.integers(0, 30, 500).astype(np.float32)  # ties
+    remaining = rng.uniform(size=500) < 0.7
+    k = 40
+    got = np.asarray(farthest_k_mask(jnp.asarray(dist), jnp.asarray(remaining), k))
+    idx = np.flatnonzero(remaining)
+    near_first = idx[np.argsort(dist[idx], kind="stable")]
+    want = np.zeros(500, bool)
+    want[near_first[len(idx) - k :]] = True
+    np.testing.assert_array_equal(got & remaining, want)
+    # A zero ticket (probability 2^-32 per point) must not pick a non-candidate.
+    candidates = np.zeros(500, bool)
+    candidates[[17, 300]] = True
+    zero = jnp.zeros(500, jnp.uint32)
+    assert int(pick_candidate(jnp.asarray(candidates), zero)) == 17
+    tickets = jnp.asarray(rng.integers(0, 2**32, 500, dtype=np.uint64).astype(np.uint32))
+    assert candidates[int(pick_candidate(jnp.asarray(candidates), tickets))]
+
+
+def test_inactive_deletion_happens_in_one_update_of_ten():
+    """Eq. 29 runs with probability 0.1: count it over 2000 independent updates."""
+    rng = np.random.default_rng(0)
+    m = 16
+    weights = np.c_[rng.uniform(size=(m, 3)), np.zeros((m, 3))].astype(np.float32)
+    edges = np.eye(m, k=1, dtype=bool) | np.eye(m, k=-1, dtype=bool)
+    state = jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.zeros(m),
+        active=jnp.ones(m, bool),
+        edges=jnp.asarray(edges),
+        fresh=jnp.zeros(m, bool),
+    )
+    cfg = jaxgng.GNGConfig(max_nodes=m, n_starts=2, n_phases=2)
+    batch = jnp.asarray(np.repeat(weights[:8], 5, axis=0))  # nodes 8..15 win nothing
+    acc = learn(state, batch, jnp.ones(len(batch), bool), cfg)
+    keys = jax.random.split(jax.random.key(0), 2000)
+    n_left = jax.jit(jax.vmap(lambda k: update(state, acc, k, cfg).n_active()))(keys)
+    never = int(
+        update(state, acc, keys[0], dataclasses.replace(cfg, prune_probability=0.0)).n_active()
+    )
+    always = int(
+        update(state, acc, keys[0], dataclasses.replace(cfg, prune_probability=1.0)).n_active()
+    )
+    assert always < never
+    assert set(np.unique(np.asarray(n_left)).tolist()) == {always, never}
+    deleted = np.asarray(n_left) == always
+    # Binomial(2000, 0.1): sd 0.0067, so +-0.025 is 3.7 sd.
+    assert abs(deleted.mean() - 0.1) < 0.025, deleted.mean()
+
+
+def test_small_cloud_reaches_max_nodes():
+    """10 points per node, 64 groups: the first phases hold fewer points than nodes."""
+    points = sheet(0, 2000)
+    cfg = jaxgng.GNGConfig(max_nodes=200, n_starts=5, n_phases=6, chunk_size=128)
+    paper = dataclasses.replace(cfg, min_batch_ratio=0.0)
+    with pytest.warns(UserWarning, match="of max_nodes=200"):
+        _, short = jaxgng.fit(points, seed=1, config=paper, return_info=True)
+    assert not bool(short.reached_capacity)  # eq. 26-27 on a 31-point batch cut it back
+    for seed in (1, 2):
+        state, info = jaxgng.fit(points, seed=seed, config=cfg, return_info=True)
+        assert bool(info.reached_capacity) and int(state.n_active()) == 200
+
+
+def test_a_batch_too_small_for_the_map_is_not_learned():
+    from jaxgng import fitting
+
+    points = jnp.asarray(sheet(4, 3200))
+    # 10 initial nodes; phase 1 holds 5 * 10 = 50 points, fewer than 6 per node.
+    cfg = jaxgng.GNGConfig(
+        max_nodes=200, n_starts=5, n_phases=6, chunk_size=128, min_batch_ratio=6.0
+    )
+    key = jax.random.key(0)
+    state, labels, per_region = fitting._start_jit(points, jnp.ones(3200, bool), key, cfg=cfg)
+    order = fitting._shuffle_jit(labels, key, 1)
+    after = fitting._phase_jit(state, points, order, per_region, key, 1, phase=1, cfg=cfg)
+    for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(state)):
+        np.testing.assert_array_equal(a, b)
+    learned = fitting._phase_jit(
+        state,
+        points,
+        order,
+        per_region,
+        key,
+        1,
+        phase=1,
+        cfg=dataclasses.replace(cfg, min_batch_ratio=0.0),
+    )
+    assert not np.array_equal(np.asarray(learned.weights), np.asarray(state.weights))
+
+
+def test_shuffle_of_a_padded_cloud_equals_the_cloud_alone():
+    assert jax.config.jax_threefry_partitionable  # jax >= 0.5 (pyproject's lower bound)
+    labels = jnp.asarray(np.random.default_rng(0).integers(0, 4, 1000).astype(np.int32))
+    padded = jnp.concatenate([labels, jnp.full(280, 4, jnp.int32)])
+    key = jax.random.key(3)
+    np.testing.assert_array_equal(shuffle_regions(padded, key)[:1000], shuffle_regions(labels, key))
+    jax.config.update("jax_threefry_partitionable", False)
+    try:
+        with pytest.raises(ValueError, match="jax_threefry_partitionable"):
+            shuffle_regions(labels, key)
+    finally:
+        jax.config.update("jax_threefry_partitionable", True)
+
+
+CACHE_PROBE = """
+import jax, jaxgng, numpy as np
+events = []
+jax.monitoring.register_event_listener(lambda e, **k: events.append(e))
+rng = np.random.default_rng(0)
+cloud = rng.uniform(size=(1500, 3)).astype(np.float32)
+jaxgng.fit(cloud, seed=0, config=jaxgng.GNGConfig(max_nodes=48, n_starts=4, n_phases=2))
+print(jaxgng.compilation_cache_dir, events.count("/jax/compilation_cache/cache_hits"),
+      events.count("/jax/compilation_cache/cache_misses"))
+"""
+
+
+def test_a_second_process_compiles_nothing(tmp_path):
+    env = {**__import__("os").environ, "JAXGNG_CACHE_DIR": str(tmp_path / "xla")}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+
+    def run():
+        out = subprocess.run(
+            [sys.executable, "-c", CACHE_PROBE], env=env, capture_output=True, text=True
+        )
+        assert out.returncode == 0, out.stderr[-3000:]
+        folder, hits, misses = out.stdout.split()[-3:]
+        return folder, int(hits), int(misses)
+
+    folder, hits, misses = run()
+    assert folder == str(tmp_path / "xla") and misses > 0 and hits == 0
+    folder, hits, misses = run()
+    assert misses == 0 and hits > 0
+    env["JAXGNG_CACHE_DIR"] = "off"
+    assert run()[0] == "None"
