@@ -1,9 +1,14 @@
-"""Strict promotion everywhere, and the shared data folder (fail, not skip, under CI)."""
+"""Strict promotion everywhere, no persistent compilation cache, and the shared data folder
+(fail, not skip, under CI)."""
 
 import os
 
-import jax
-import pytest
+# Tests count compilations, so they run without the persistent cache (and leave the user's
+# cache alone); tests of the cache itself start processes with their own JAXGNG_CACHE_DIR.
+os.environ["JAXGNG_CACHE_DIR"] = "off"
+
+import jax  # noqa: E402
+import pytest  # noqa: E402
 
 jax.config.update("jax_numpy_rank_promotion", "raise")
 jax.config.update("jax_numpy_dtype_promotion", "strict")
