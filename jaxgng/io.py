@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgng._open3d import open3d
+from jaxgng.filecheck import check_cloud_file, check_image_file
 from jaxgng.state import GNGState
 
 MAP_FORMAT = "jaxgng.map"
@@ -40,13 +41,23 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 def read_cloud(path, *, colors: bool = True) -> np.ndarray:
     """A point cloud file as f32[D, 6] (xyz + rgb in [0, 1]) or f32[D, 3] when it has no colour.
 
+    Rows holding NaN or Inf come back as the file stores them (``fit`` drops them with a
+    warning; the command line too).
+
     Args:
-      path: a .ply, .pcd, .xyz, .xyzrgb or .pts file.
+      path: a .ply, .pcd, .xyz, .xyzrgb, .xyzn or .pts file.
       colors: keep the colours when the file has them.
+
+    Raises:
+      ValueError: the file is empty, truncated (fewer rows or bytes than its header promises;
+        Open3D would read the missing rows as zeros), or not a cloud Open3D can read.
     """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such cloud file: {path}")
+    if path.suffix.lower() not in CLOUD_SUFFIXES:
+        raise ValueError(f"{path}: unknown cloud format; use one of {', '.join(CLOUD_SUFFIXES)}")
+    check_cloud_file(path)
     cloud = open3d().io.read_point_cloud(str(path))
     xyz = np.asarray(cloud.points, dtype=np.float32)
     if len(xyz) == 0:
@@ -174,7 +185,7 @@ class Intrinsics:
         if not path.is_file():
             raise FileNotFoundError(f"no such intrinsics file: {path}")
         try:
-            matrix = np.loadtxt(path, dtype=np.float64, ndmin=2)
+            matrix = np.loadtxt(_read_text(path), dtype=np.float64, ndmin=2)
         except ValueError as error:
             raise ValueError(f"{path} is not a 3x3 matrix of numbers ({error})") from None
         try:
@@ -204,6 +215,8 @@ def read_depth(path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such depth image: {path}")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path} is empty")
     suffix = path.suffix.lower()
     if suffix == ".pgm":
         depth = _read_pgm16(path)
@@ -254,6 +267,7 @@ def _read_pgm16(path: Path) -> np.ndarray:
 
 
 def _read_image(path: Path) -> np.ndarray:
+    check_image_file(path)  # Open3D reads a cut PNG or JPEG with its missing rows blank
     loaded = open3d().io.read_image(str(path))
     image = None if loaded.is_empty() else np.asarray(loaded)
     if image is None or image.dtype == object or image.size == 0:
@@ -404,6 +418,17 @@ def read_rgbd_frame(color_path, depth_path, intrinsics, **kw) -> np.ndarray:
 # Poses
 
 
+def _read_text(path: Path) -> list[str]:
+    """The lines of a small text file; ValueError naming it when it is empty or not text."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"{path} is not a text file (a binary file given by mistake?)") from None
+    if not text.strip():
+        raise ValueError(f"{path} is empty")
+    return text.splitlines()
+
+
 def _check_transform(matrix: np.ndarray, where: str) -> np.ndarray:
     if matrix.shape != (4, 4):
         raise ValueError(f"{where}: a pose is a 4x4 matrix; got shape {matrix.shape}")
@@ -428,7 +453,7 @@ def read_pose(path) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"no such pose file: {path}")
     try:
-        matrix = np.loadtxt(path, dtype=np.float64, ndmin=2)
+        matrix = np.loadtxt(_read_text(path), dtype=np.float64, ndmin=2)
     except ValueError as error:
         raise ValueError(f"{path} is not a 4x4 matrix of numbers ({error})") from None
     return _check_transform(matrix, str(path))
@@ -443,7 +468,7 @@ def read_gravity(path) -> np.ndarray:
     if not path.is_file():
         raise FileNotFoundError(f"no such gravity file: {path}")
     try:
-        gravity = np.loadtxt(path, dtype=np.float64).reshape(-1)
+        gravity = np.loadtxt(_read_text(path), dtype=np.float64).reshape(-1)
     except ValueError as error:
         raise ValueError(f"{path} is not 3 numbers ({error})") from None
     if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
@@ -463,7 +488,7 @@ def read_gt_log(path) -> list[tuple[int, int, np.ndarray]]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such log file: {path}")
-    lines = [line.split() for line in path.read_text().splitlines() if line.strip()]
+    lines = [line.split() for line in _read_text(path) if line.strip()]
     if not lines or len(lines) % 5:
         raise ValueError(
             f"{path}: a .log file holds blocks of 5 lines (header 'a b n' + 4 matrix rows); "
@@ -492,7 +517,7 @@ def read_slambook_poses(path) -> list[np.ndarray]:
     if not path.is_file():
         raise FileNotFoundError(f"no such pose file: {path}")
     poses = []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+    for number, line in enumerate(_read_text(path), start=1):
         if not line.strip():
             continue
         try:
