@@ -57,7 +57,9 @@ def check_image_file(path) -> None:
     elif data.startswith(b"\xff\xd8"):
         _check_jpeg(path, data)
     else:
-        raise ValueError(f"{path} is not a PNG or JPEG image (unknown signature {data[:8]!r})")
+        raise ValueError(
+            f"{path} is not an image jaxgng reads (PNG or JPEG): it starts {data[:8]!r}"
+        )
 
 
 # --- clouds -----------------------------------------------------------------------------------

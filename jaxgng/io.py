@@ -6,13 +6,17 @@ z forward, metres); pose files hold camera-to-world matrices (``X_world = P @ X_
 
 Every writer here is atomic: it writes a temporary file beside the target and moves it into
 place with ``os.replace``, so an interrupted write never leaves a broken or half-written file,
-and it refuses to replace an existing file unless asked to (``overwrite=True``).
+and it refuses to replace an existing file unless asked to (``overwrite=True``). The temporary
+file is named ``.<name>.<random>.tmp<suffix>`` (``.map.npz.k3j9x2.tmp.npz`` for ``map.npz``);
+only a process killed outright (``kill -9``, a power cut) can leave one behind, and the next
+write to the same path deletes those no live writer holds (each writer holds a lock on its own).
 """
 
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import glob
 import json
 import math
 import os
@@ -619,17 +623,26 @@ def load_map(path, *, return_meta: bool = False):
         raise ValueError(f"{path} is not a readable .npz map file ({error})") from None
     if str(contents.get("format", "")) != MAP_FORMAT:
         raise ValueError(f"{path} is not a jaxgng map (no '{MAP_FORMAT}' format entry)")
-    version = int(contents.get("version", -1))
-    if version != MAP_VERSION:
-        raise ValueError(f"{path} is map format version {version}; this jaxgng reads {MAP_VERSION}")
+    version = contents.get("version", np.array(-1))
+    if version.shape != () or not np.issubdtype(version.dtype, np.integer):
+        raise ValueError(f"{path} is a broken map: its version is {version!r}, not one integer")
+    if int(version) != MAP_VERSION:
+        raise ValueError(
+            f"{path} is map format version {int(version)}; this jaxgng reads {MAP_VERSION}"
+        )
     missing = [name for name in (*_STATE_FIELDS, "meta_json") if name not in contents]
     if missing:
         raise ValueError(f"{path} is a broken map: missing {', '.join(missing)}")
     try:
         _check_state_arrays(contents)
-        meta = json.loads(str(contents["meta_json"]))
     except ValueError as error:
         raise ValueError(f"{path} is a broken map: {error}") from None
+    try:
+        meta = json.loads(str(contents["meta_json"]))
+    except ValueError as error:
+        raise ValueError(f"{path} is a broken map: its meta_json is not JSON ({error})") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{path} is a broken map: its meta is {type(meta).__name__}, not a dict")
     state = GNGState(**{field: jnp.asarray(contents[field]) for field in _STATE_FIELDS})
     return (state, meta) if return_meta else state
 
@@ -693,6 +706,11 @@ def _check_state_arrays(arrays: dict) -> None:
     if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(arrays["error"]))):
         raise ValueError("weights or error hold NaN or infinite values")
     edges, active = arrays["edges"], arrays["active"]
+    colours = weights[active, 3:]
+    if colours.size and (colours.min() < 0 or colours.max() > 1):
+        raise ValueError(
+            f"node colours must lie in [0, 1]; got [{colours.min():g}, {colours.max():g}]"
+        )
     if not np.array_equal(edges, edges.T) or np.any(np.diagonal(edges)):
         raise ValueError("edges must be symmetric with no self loops")
     if np.any(edges & ~(active[:, None] & active[None, :])):
@@ -815,13 +833,14 @@ def _write_atomically(path: Path, write: Callable[[Path], None], overwrite: bool
     if path.is_dir():
         raise IsADirectoryError(f"{path} is a folder, not a file")
     if path.exists() and not overwrite:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it")
+        raise _exists(path)
+    _remove_abandoned_temporaries(path)
     # same folder, so the final rename stays on one file system and is atomic; the same suffix,
     # because some writers (Open3D) choose the format by it
     handle, name = tempfile.mkstemp(
         prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent
     )
-    os.close(handle)
+    _lock(handle)  # held until closed: marks the temporary file as in use
     temporary = Path(name)
     try:
         # mkstemp makes the file private (0600); give it the permissions a plain open() would
@@ -839,7 +858,51 @@ def _write_atomically(path: Path, write: Callable[[Path], None], overwrite: bool
         with contextlib.suppress(FileNotFoundError):
             temporary.unlink()
         raise
+    finally:
+        os.close(handle)
     return path
+
+
+class _OutputExists(FileExistsError):
+    """FileExistsError with ``filename`` set (the command line names its --force with it)."""
+
+    def __str__(self):  # OSError would print "[Errno None] None: <filename>"
+        return self.args[0]
+
+
+def _exists(path: Path) -> FileExistsError:
+    error = _OutputExists(f"{path} exists; pass overwrite=True to replace it")
+    error.filename = str(path)
+    return error
+
+
+def _lock(handle: int, blocking: bool = True) -> bool:
+    """An exclusive advisory lock on an open file; False when another process holds one."""
+    try:
+        import fcntl
+    except ImportError:  # no advisory locks (Windows): temporaries are then never cleaned
+        return not blocking
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | (0 if blocking else fcntl.LOCK_NB))
+    except OSError:
+        return False
+    return True
+
+
+def _remove_abandoned_temporaries(path: Path) -> None:
+    """Delete ``.<name>.*.tmp<suffix>`` beside ``path`` left by writers that were killed."""
+    pattern = f".{glob.escape(path.name)}.*.tmp{glob.escape(path.suffix)}"
+    for name in glob.glob(pattern, root_dir=path.parent):  # the leading dot matches hidden names
+        leftover = path.parent / name
+        try:
+            handle = os.open(leftover, os.O_RDWR)
+        except OSError:  # gone meanwhile, or not ours to touch
+            continue
+        try:
+            if _lock(handle, blocking=False):  # no live writer holds it
+                leftover.unlink(missing_ok=True)
+        finally:
+            os.close(handle)
 
 
 def _move_without_replacing(temporary: Path, path: Path) -> None:
@@ -847,10 +910,10 @@ def _move_without_replacing(temporary: Path, path: Path) -> None:
     try:
         os.link(temporary, path)
     except FileExistsError:
-        raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
+        raise _exists(path) from None
     except OSError:  # file systems without hard links
         if path.exists():
-            raise FileExistsError(f"{path} exists; pass overwrite=True to replace it") from None
+            raise _exists(path) from None
         os.replace(temporary, path)
         return
     temporary.unlink()

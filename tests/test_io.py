@@ -491,6 +491,91 @@ def test_load_rejects_broken_and_foreign_files(tmp_path):
         load_map(edited)
 
 
+def test_load_names_the_file_for_a_malformed_version_meta_or_colour(tmp_path):
+    path = save_map(tmp_path / "map.npz", random_state(0))
+    with np.load(path) as archive:
+        contents = dict(archive)
+    edited = tmp_path / "edited.npz"
+    for version in (np.array("one"), np.array([1, 1]), np.array(1.5)):
+        np.savez(edited, **(contents | {"version": version}))
+        with pytest.raises(ValueError, match="edited.npz.*version"):
+            load_map(edited)
+    for meta in ("[1, 2]", "3", "not json"):
+        np.savez(edited, **(contents | {"meta_json": np.array(meta)}))
+        with pytest.raises(ValueError, match="edited.npz.*meta"):
+            load_map(edited)
+    bright = contents["weights"].copy()
+    bright[np.flatnonzero(contents["active"])[0], 4] = 7.0
+    np.savez(edited, **(contents | {"weights": bright}))
+    with pytest.raises(ValueError, match="edited.npz.*colours.*\\[0, 1\\]"):
+        load_map(edited)
+    # free slots may hold anything finite; only active nodes' colours are checked
+    free = contents["weights"].copy()
+    free[np.flatnonzero(~contents["active"])[0], 4] = 7.0
+    np.savez(edited, **(contents | {"weights": free}))
+    np.testing.assert_array_equal(load_map(edited).weights, free)
+
+
+def test_a_killed_writer_leaves_a_named_temporary_that_the_next_write_removes(tmp_path):
+    """A real ``kill -9`` in the middle of save_map; then the next save to the path cleans up."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    target = tmp_path / "map.npz"
+    script = (
+        "import sys, time, numpy as np, jaxgng.io as io\n"
+        "def stall(temporary, arrays):\n"
+        "    temporary.write_bytes(b'half a map')\n"
+        "    print('writing', flush=True)\n"
+        "    time.sleep(60)\n"
+        "io._write_npz = stall\n"
+        "m = 4\n"
+        "io.save_map(sys.argv[1], (np.zeros((m, 3), np.float32), np.zeros((0, 2), np.int32)))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    writer = subprocess.Popen(
+        [sys.executable, "-c", script, str(target)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert writer.stdout.readline().strip() == "writing"
+        # a second writer while the first is alive must not delete its temporary file
+        other = save_map(tmp_path / "other.npz", random_state(1))
+        save_map(target, random_state(2), overwrite=True)
+        alive = [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp.npz")]
+        assert len(alive) == 1 and alive[0].startswith(".map.npz."), alive
+        writer.send_signal(signal.SIGKILL)
+        writer.wait(timeout=30)
+    finally:
+        writer.kill()
+        writer.wait()
+    time.sleep(0.1)
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp.npz")] == alive
+    save_map(target, random_state(3), overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.npz", "other.npz"]
+    np.testing.assert_array_equal(load_map(target).weights, random_state(3).weights)
+    assert load_map(other).weights.shape == random_state(1).weights.shape
+
+
+def test_the_loser_of_a_race_for_a_path_learns_which_file(tmp_path, monkeypatch):
+    import jaxgng.io as io
+
+    path = tmp_path / "map.npz"
+
+    def another_process_wins(temporary, arrays):
+        real_write(temporary, arrays)
+        path.write_bytes(b"the winner")
+
+    real_write = io._write_npz
+    monkeypatch.setattr(io, "_write_npz", another_process_wins)
+    with pytest.raises(FileExistsError, match="overwrite=True") as error:
+        save_map(path, random_state(0))
+    assert error.value.filename == str(path)
+    assert path.read_bytes() == b"the winner"
+    assert [p.name for p in tmp_path.iterdir()] == ["map.npz"]
+
+
 # --------------------------------------------------------------------------------------------
 # Graph and cloud exports
 
