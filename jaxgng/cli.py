@@ -22,6 +22,7 @@ import numpy as np
 from jaxgng.registration import REFINEMENT, REFINEMENTS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
+MAX_SEED = 2**32 - 1
 MAP_SUFFIXES = (".npz",)
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
 
@@ -127,13 +128,25 @@ def _read_points(path: Path):
             f"{path}: unknown cloud format {path.suffix!r}; use one of {', '.join(CLOUD_SUFFIXES)}"
         )
     try:
-        return read_cloud(path)
+        cloud = read_cloud(path)
     except (ValueError, OSError, RuntimeError) as error:
         raise UserError(f"cannot read cloud {path}: {error}") from None
+    # every later step (fit, quantization error, registration) sees the same finite rows
+    finite = np.isfinite(cloud).all(axis=1)
+    if not finite.all():
+        if not finite.any():
+            raise UserError(f"cloud {path}: every point holds NaN or Inf")
+        print(
+            f"jaxgng: warning: {path}: dropped {int((~finite).sum())} of {len(cloud)} points "
+            "holding NaN or Inf",
+            file=sys.stderr,
+        )
+        cloud = cloud[finite]
+    return cloud
 
 
-def _map_or_cloud(path: Path, args, bar):
-    """``(nodes, edges, cloud or None)`` from a saved map, or a cloud fitted here."""
+def _read_map_or_cloud(path: Path):
+    """A saved map as ``("map", nodes, edges)``, or a cloud to fit as ``("cloud", cloud, None)``."""
     import jaxgng
     from jaxgng.io import load_map
 
@@ -143,13 +156,21 @@ def _map_or_cloud(path: Path, args, bar):
         except (ValueError, OSError) as error:
             raise UserError(f"cannot read map {path}: {error}") from None
         nodes, edges = jaxgng.export_graph(state)
-        return nodes, edges, None
-    cloud = _read_points(path)
+        return "map", nodes, edges
+    return "cloud", _read_points(path), None
+
+
+def _nodes_of(read, args, bar):
+    """The map's nodes, fitting the cloud first when ``read`` is one."""
+    import jaxgng
+
+    kind, points, _ = read
+    if kind == "map":
+        return points
     cfg = _config(args)
-    state = jaxgng.fit(cloud, seed=args.seed, config=cfg, progress=_fit_progress(bar, cfg))
+    state = jaxgng.fit(points, seed=args.seed, config=cfg, progress=_fit_progress(bar, cfg))
     bar.close()
-    nodes, edges = jaxgng.export_graph(state)
-    return nodes, edges, cloud
+    return jaxgng.export_graph(state)[0]
 
 
 def _pose_errors(estimated, truth):
@@ -233,11 +254,13 @@ def command_register(args) -> int:
 
     source_path = _existing_file(args.source, "source")
     target_path = _existing_file(args.target, "target")
-    bar = Progress(not args.json)
-    source, _, _ = _map_or_cloud(source_path, args, bar)
-    target, _, _ = _map_or_cloud(target_path, args, bar)
-    if source.shape[1] != target.shape[1]:
+    # read (and check) both inputs before fitting either, so a bad second input costs no fit
+    inputs = [_read_map_or_cloud(source_path), _read_map_or_cloud(target_path)]
+    _config(args)
+    if inputs[0][1].shape[1] != inputs[1][1].shape[1]:
         raise UserError("source and target must both have colours or both have none")
+    bar = Progress(not args.json)
+    source, target = [_nodes_of(read, args, bar) for read in inputs]
     result = register(
         source, target, seed=args.seed, method=args.method, refinement=args.refinement
     )
@@ -334,11 +357,7 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
     try:
         from jaxgng.walkable import walkable_area
 
-        up = None
-        if getattr(args, "gravity", None):
-            up = -np.loadtxt(_existing_file(args.gravity, "gravity file")).reshape(3)
-        if extra and extra.get("up") is not None:
-            up = extra["up"]
+        up = extra.get("up") if extra else None
         if len(result.merged_nodes) >= 4:
             walk = walkable_area(result.merged_nodes, result.merged_edges, up=up)
     except (ValueError, RuntimeError) as error:  # a walkable area is a bonus, not a must
@@ -424,6 +443,14 @@ def command_calibrate(args) -> int:
     widths = {c.shape[1] for c in clouds}
     if len(widths) > 1:
         raise UserError("views must all have colours or all have none")
+    extra = None
+    if args.gravity:  # read before the fits: a bad file must not cost them
+        from jaxgng.io import read_gravity
+
+        try:
+            extra = {"up": -read_gravity(_existing_file(args.gravity, "gravity file"))}
+        except ValueError as error:
+            raise UserError(f"--gravity: {error}") from None
     bar = Progress(not args.json)
     try:
         result = build_map(
@@ -437,7 +464,7 @@ def command_calibrate(args) -> int:
         )
     finally:
         bar.close()
-    _write_calibration(outdir, result, [str(v) for v in args.views], args)
+    _write_calibration(outdir, result, [str(v) for v in args.views], args, extra)
     missing = [args.views[c] for c, ok in enumerate(result.connected) if not ok]
     summary = {
         "command": "calibrate",
@@ -566,8 +593,9 @@ def _seed(text):
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"seeds are >= 0, got {value}")
+    # a jax.random.key keeps 32 bits of the seed: larger ones would repeat smaller ones
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"seeds are >= 0 and <= {MAX_SEED}, got {value}")
     return value
 
 
@@ -723,6 +751,14 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"jaxgng {args.command}: interrupted", file=sys.stderr)
         return 130
+    except FileExistsError as error:  # an output appeared after the checks, while this ran
+        where = error.filename or "an output"
+        print(
+            f"jaxgng {args.command}: error: {where} was created by something else while this "
+            "command ran; it was left as it is: pass --force to overwrite it",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
     except (ValueError, TypeError, OSError, ImportError) as error:
         if debug:
             raise

@@ -138,6 +138,8 @@ def test_fit_then_register_the_saved_map(tmp_path, capsys):
         (["fit", "{cloud}", "-o", "m.txt"], 1, "ends in .npz"),
         (["fit", "{cloud}", "-o", "{existing}"], 1, "exists; pass --force"),
         (["fit", "{cloud}", "-o", "m.npz", "--seed", "-3"], 2, "seeds are >= 0"),
+        (["fit", "{cloud}", "-o", "m.npz", "--seed", "9223372036854775808"], 2, "<= 4294967295"),
+        (["fit", "{cloud}", "-o", "m.npz", "--seed", "4294967296"], 2, "<= 4294967295"),
         (["fit", "{cloud}", "-o", "m.npz", "--max-nodes", "lots"], 2, "whole number"),
         (["fit", "{garbage}", "-o", "m.npz"], 1, "cannot read cloud"),
         (["fit", "{folder}", "-o", "m.npz"], 1, "is a folder"),
@@ -175,6 +177,73 @@ def test_user_mistakes_get_a_message_and_an_exit_code(tmp_path, capsys, argv, co
     assert message in err
     assert files["existing"].read_bytes() == b"not a map"
     assert not (tmp_path / "m.npz").exists() and not (tmp_path / "out").exists()
+
+
+def test_fit_drops_nan_rows_once_and_every_step_uses_the_rest(tmp_path, capsys):
+    from jaxgng._open3d import open3d
+    from jaxgng.io import load_map
+    from jaxgng.synthetic import room_cloud
+
+    cloud = room_cloud(5000, seed=1).astype(np.float64)  # the size bucket fitted above
+    cloud[[5, 77, 1000, 2500, 4999], [0, 1, 2, 0, 1]] = [np.nan, np.inf, np.nan, -np.inf, np.nan]
+    o3d = open3d()
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud[:, :3]))
+    pcd.colors = o3d.utility.Vector3dVector(cloud[:, 3:])
+    path = tmp_path / "holes.ply"
+    assert o3d.io.write_point_cloud(str(path), pcd)
+    out = tmp_path / "holes.npz"
+    code, stdout, stderr = run(capsys, "fit", path, "-o", out, "--max-nodes", 150, "--json")
+    assert code == 0, stderr
+    assert "dropped 5 of 5000 points holding NaN or Inf" in stderr
+    summary = json.loads(stdout)
+    assert summary["points"] == 4995 and np.isfinite(summary["quantization_error_m"])
+    assert np.all(np.isfinite(np.asarray(load_map(out).weights)))
+
+
+def test_register_refuses_mixed_colour_inputs_before_fitting(tmp_path, capsys, monkeypatch):
+    import jaxgng
+    from jaxgng.io import write_cloud
+    from jaxgng.synthetic import room_cloud
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted before refusing")
+
+    monkeypatch.setattr(jaxgng, "fit", no_fit)
+    cloud = room_cloud(4000, seed=3)
+    coloured = write_cloud(tmp_path / "rgb.ply", cloud)
+    plain = write_cloud(tmp_path / "xyz.ply", cloud[:, :3])
+    code, _, stderr = run(capsys, "register", coloured, plain)
+    assert code == 1 and "both have colours or both have none" in stderr, stderr
+
+
+def test_the_loser_of_a_race_for_an_output_is_told_about_force(tmp_path, capsys, monkeypatch):
+    import jaxgng
+    from jaxgng.fitting import FitInfo
+    from jaxgng.io import write_cloud
+    from jaxgng.state import GNGState
+    from jaxgng.synthetic import room_cloud
+
+    out = tmp_path / "m.npz"
+
+    def fit_while_another_process_writes(points, **kwargs):
+        out.write_bytes(b"written by another process")
+        m = 8
+        state = GNGState(
+            weights=np.asarray(points[:m], np.float32),
+            error=np.zeros(m, np.float32),
+            active=np.ones(m, bool),
+            edges=np.zeros((m, m), bool),
+            fresh=np.zeros(m, bool),
+        )
+        return state, FitInfo(epochs=1, nodes=m, reached_capacity=False, n_points=len(points))
+
+    monkeypatch.setattr(jaxgng, "fit", fit_while_another_process_writes)
+    cloud = write_cloud(tmp_path / "c.ply", room_cloud(4000, seed=4))
+    code, _, stderr = run(capsys, "fit", cloud, "-o", out)
+    assert code == 1 and "--force" in stderr and "overwrite=True" not in stderr, stderr
+    assert str(out) in stderr
+    assert out.read_bytes() == b"written by another process"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.ply", "m.npz"]
 
 
 def test_python_dash_m_jaxgng_runs_as_a_program(tmp_path):
