@@ -641,7 +641,9 @@ def build_parser() -> argparse.ArgumentParser:
         )
 
     def common(p, outputs=True):
-        p.add_argument("--seed", type=_seed, default=0, help="integer seed (default 0)")
+        p.add_argument(
+            "--seed", type=_seed, default=0, help=f"integer seed, 0 to {MAX_SEED} (default 0)"
+        )
         p.add_argument(
             "--max-nodes",
             type=_positive_int,

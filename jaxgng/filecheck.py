@@ -128,7 +128,7 @@ def _check_ply(path: Path, size: int) -> None:
     if size - offset < needed:
         raise ValueError(
             f"{path} is truncated: {size - offset} bytes after the header, but its "
-            f"{described} need {needed}"
+            f"{described} need {needed} bytes"
         )
 
 
@@ -171,7 +171,7 @@ def _check_pcd(path: Path, size: int) -> None:
     if size - offset < needed:
         raise ValueError(
             f"{path} is truncated: {size - offset} bytes after the header; "
-            f"{points} points need {needed}"
+            f"{points} points need {needed} bytes"
         )
 
 

@@ -99,14 +99,14 @@ def test_truncated_cloud_is_refused_naming_the_file(whole_clouds, tmp_path, name
     damaged = cut(source, tmp_path / f"cut-{name}", int(size * fraction))
     with pytest.raises(ValueError, match="cut-") as error:
         read_cloud(damaged)
-    assert "truncated" in str(error.value) or "header" in str(error.value), error.value
+    assert "is truncated" in str(error.value) or "header" in str(error.value), error.value
 
 
 @pytest.mark.parametrize("name", ["binary.ply", "binary.pcd", "compressed.pcd"])
 def test_binary_cloud_short_by_one_byte_is_refused(whole_clouds, tmp_path, name):
     source = whole_clouds[name]
     damaged = cut(source, tmp_path / name, source.stat().st_size - 1)
-    with pytest.raises(ValueError, match="truncated"):
+    with pytest.raises(ValueError, match="is truncated"):
         read_cloud(damaged)
 
 
@@ -120,7 +120,7 @@ def test_text_cloud_cut_inside_a_row_is_refused(tmp_path, suffix, row):
     start = sum(len(line) for line in lines[:row])
     first_number = lines[row].index(b" ")
     damaged = cut(source, tmp_path / f"cut{suffix}", start + first_number + 2)
-    with pytest.raises(ValueError, match="truncated"):
+    with pytest.raises(ValueError, match="is truncated"):
         read_cloud(damaged)
     assert len(read_cloud(source)) == 300
 
@@ -129,7 +129,7 @@ def test_text_cloud_cut_inside_a_row_is_refused(tmp_path, suffix, row):
 def test_empty_and_foreign_cloud_files_are_refused(tmp_path, suffix):
     empty = tmp_path / f"empty{suffix}"
     empty.write_bytes(b"")
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(ValueError, match="is empty"):
         read_cloud(empty)
     png = tmp_path / f"picture{suffix}"
     png.write_bytes(png_bytes(np.zeros((4, 4, 3), np.uint8)))
@@ -149,7 +149,7 @@ def test_ply_with_more_elements_and_faces_is_read_whole(tmp_path):
     edges = np.array([[0, 1], [1, 2], [5, 7]], np.int32)
     graph = export_graph_ply(tmp_path / "graph.ply", nodes, edges)
     np.testing.assert_allclose(read_cloud(graph)[:, :3], nodes[:, :3])
-    with pytest.raises(ValueError, match="truncated.*3 edge"):
+    with pytest.raises(ValueError, match="is truncated.*3 edge"):
         read_cloud(cut(graph, tmp_path / "short.ply", graph.stat().st_size - 4))
     o3d = open3d()
     mesh = o3d.geometry.TriangleMesh.create_box()
@@ -157,7 +157,7 @@ def test_ply_with_more_elements_and_faces_is_read_whole(tmp_path):
         path = tmp_path / f"mesh-{ascii_}.ply"
         assert o3d.io.write_triangle_mesh(str(path), mesh, write_ascii=ascii_)
         assert read_cloud(path).shape == (8, 3)
-        with pytest.raises(ValueError, match="truncated"):
+        with pytest.raises(ValueError, match="is truncated"):
             read_cloud(cut(path, tmp_path / f"cut-{ascii_}.ply", path.stat().st_size // 2))
 
 
@@ -181,11 +181,11 @@ def test_cli_refuses_a_truncated_cloud_before_the_fit_and_writes_nothing(
     code, err = run_cli(
         capsys, "fit", damaged, "-o", tmp_path / "m.npz", "--png", tmp_path / "m.png"
     )
-    assert code == 1 and "truncated" in err and name in err, err
+    assert code == 1 and "is truncated" in err and name in err, err
     code, err = run_cli(capsys, "calibrate", damaged, source, "-o", tmp_path / "out")
-    assert code == 1 and "truncated" in err, err
+    assert code == 1 and "is truncated" in err, err
     code, err = run_cli(capsys, "register", source, damaged)
-    assert code == 1 and "truncated" in err, err
+    assert code == 1 and "is truncated" in err, err
     assert listing(tmp_path) == before
 
 
@@ -282,7 +282,7 @@ def test_empty_and_foreign_images_are_refused(images, tmp_path, suffix):
     empty = tmp_path / f"empty{suffix}"
     empty.write_bytes(b"")
     reader = read_depth if suffix == ".pgm" else read_color
-    with pytest.raises(ValueError, match="empty"):
+    with pytest.raises(ValueError, match="is empty"):
         reader(empty)
     foreign = tmp_path / f"cloud{suffix}"
     foreign.write_text("ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
@@ -314,7 +314,7 @@ def test_cli_refuses_a_truncated_rgbd_view_and_writes_nothing(
     code, err = run_cli(
         capsys, "calibrate", good, bad, "--rgbd", "--intrinsics", intrinsics, "-o", tmp_path / "out"
     )
-    assert code == 1 and "truncated" in err and f"{which}.png" in err, err
+    assert code == 1 and "is truncated" in err and f"{which}.png" in err, err
     assert listing(tmp_path) == before
 
 
