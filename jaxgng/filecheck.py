@@ -5,8 +5,9 @@ Open3D reads a truncated PLY or PCD as zeros or uninitialised memory (it only pr
 every cloud and image file is checked here first, from its own header: the number of rows or
 bytes it promises against what it holds. Each check raises ``ValueError`` naming the file.
 
-What cannot be told apart: a plain text cloud (.xyz, .xyzrgb, .xyzn) cut exactly at a line
-end looks whole (it carries no count); one cut inside a line is caught by its short last line.
+What cannot be told apart: a plain text cloud (.xyz, .xyzrgb, .xyzn) carries no count, so one
+cut at a line end or inside its last number looks whole; a cut that leaves the last line short
+of numbers is caught. The same holds for the last line of an ASCII PLY, PCD or .pts file.
 """
 
 from __future__ import annotations
