@@ -171,6 +171,43 @@ def test_nan_rows_in_a_cloud_are_read_as_they_are(tmp_path):
     np.testing.assert_array_equal(np.isfinite(got).all(axis=1), np.isfinite(xyz).all(axis=1))
 
 
+@pytest.mark.parametrize("suffix", [".ply", ".pcd"])
+def test_every_command_gets_the_finite_rows_and_says_how_many_it_dropped(
+    tmp_path, capsys, monkeypatch, suffix
+):
+    import jaxgng
+    import jaxgng.multiview
+
+    seen = []
+
+    def record(points, *args, **kwargs):
+        seen.append(np.asarray(points) if not isinstance(points, list) else points)
+        raise AssertionError("recorded")
+
+    monkeypatch.setattr(jaxgng, "fit", record)
+    monkeypatch.setattr(jaxgng.multiview, "build_map", record)
+    xyz, rgb = cloud_points()
+    xyz[[3, 50]] = [np.nan, 0, 0], [0, np.inf, 0]
+    holes = write_open3d_cloud(tmp_path / f"holes{suffix}", xyz, rgb)
+    whole = write_open3d_cloud(tmp_path / f"whole{suffix}", *cloud_points(seed=1))
+    for argv in (
+        ["fit", holes, "-o", tmp_path / "m.npz"],
+        ["register", holes, whole],
+        ["calibrate", holes, whole, "-o", tmp_path / "out"],
+    ):
+        code, err = run_cli(capsys, *argv)
+        assert "dropped 2 of 300 points holding NaN or Inf" in err, err
+    fitted = [seen[0], seen[1], seen[2][0]]
+    for points in fitted:
+        assert points.shape == (298, 6) and np.all(np.isfinite(points))
+        np.testing.assert_allclose(points[:, :3], np.delete(xyz, [3, 50], axis=0), atol=1e-6)
+    xyz[:] = np.nan
+    hopeless = write_open3d_cloud(tmp_path / f"hopeless{suffix}", xyz, rgb)
+    code, err = run_cli(capsys, "fit", hopeless, "-o", tmp_path / "m.npz")
+    assert code == 1 and "every point holds NaN or Inf" in err, err
+    assert not (tmp_path / "m.npz").exists() and not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("name", ["binary.ply", "ascii.pcd"])
 def test_cli_refuses_a_truncated_cloud_before_the_fit_and_writes_nothing(
     whole_clouds, tmp_path, capsys, no_work, name
