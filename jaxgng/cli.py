@@ -256,7 +256,7 @@ def command_register(args) -> int:
     target_path = _existing_file(args.target, "target")
     # read (and check) both inputs before fitting either, so a bad second input costs no fit
     inputs = [_read_map_or_cloud(source_path), _read_map_or_cloud(target_path)]
-    _config(args)
+    _config(args)  # --max-nodes is checked before any fit too
     if inputs[0][1].shape[1] != inputs[1][1].shape[1]:
         raise UserError("source and target must both have colours or both have none")
     bar = Progress(not args.json)
