@@ -1,13 +1,18 @@
-"""Fit speed, memory and quantization error of Fast MS-DBL-GNG against voxel downsampling.
+"""Fit speed, memory and quantization error of Fast MS-DBL-GNG, against its own full search.
 
 python experiments/bench_fit.py --out results/bench_fit        (--smoke: a generated room, seconds)
 
 For the fused 7-Scenes cloud (1,087,409 points) and one raw frame (293,525 points), each in a fresh
-subprocess so that its peak RSS is its own: one fit that compiles, then ``--repeats`` timed fits
-(median, compilation excluded), the number of XLA compilations in each, the quantization error
-of the map, and in the same process Open3D's ``voxel_down_sample`` with the voxel size searched
-so that it keeps the same number of points as the map has nodes (its QE and time). Prints a
-markdown table and writes JSON.
+subprocess so that its peak RSS is its own, three configurations side by side in that process:
+``jaxgng`` (the defaults: candidate winner search), ``full search`` (``candidates=0``, the same
+maps computed the slow way: the baseline of the speed-up) and, for the fused cloud,
+``max_nodes=8192``. For each: one fit that compiles, then ``--repeats`` timed fits (median,
+compilation excluded), the XLA compilations, the quantization error (eq. 36), the share of
+winner-search chunks that fell back to the full search in the last phase, and where the time of
+one fit goes (initialisation, each epoch's shuffle + phases). Open3D's voxel downsampling to the
+same point count gives the QE reference. Then ``jaxgng fit`` on the command line, twice, in new
+processes with an empty persistent compilation cache: the second run finds every program cached.
+Prints a markdown table and writes JSON.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-TARGETS = {"7scenes_redkitchen_fused_world": 10.0, "frame-000999": 3.0}
+TARGETS = {"7scenes_redkitchen_fused_world": 2.0, "frame-000999": 0.7}
 
 
 def _compile_counter():
@@ -37,10 +42,77 @@ def _compile_counter():
     return count
 
 
-def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
-    counter = _compile_counter()
+def _fallback_share(points, state, config) -> float:
+    """Share of the last phase's chunks whose winners needed the full search, on ``state``."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxgng
+    from jaxgng import fitting
+    from jaxgng.batches import phase_batch
+    from jaxgng.learning import learn
+
+    padded, valid = jaxgng.pad_clouds([points], length=jaxgng.bucket_length(len(points)))
+    points_j, valid_j = jnp.asarray(padded[0]), jnp.asarray(valid[0])
+    key = jax.random.key(0)
+    _, labels, per_region = fitting._start_jit(points_j, valid_j, key, cfg=config)
+    order = fitting._shuffle_jit(labels, key, 2)
+    batch, ok = phase_batch(points_j, order, per_region, config.n_phases, config)
+    acc = jax.jit(learn, static_argnames="cfg")(state, batch, ok, cfg=config)
+    chunks = -(-int(ok.sum()) // config.chunk_size)
+    return int(acc.full_searches) / chunks
+
+
+def bench_config(points, config, repeats, counter) -> dict:
     import jax
 
+    import jaxgng
+
+    def timed_fit(seed, events=None):
+        start = time.perf_counter()
+        progress = None
+        if events is not None:
+            progress = lambda e: events.append((time.perf_counter() - start, e))  # noqa: E731
+        state = jaxgng.fit(points, seed=seed, config=config, progress=progress)
+        jax.block_until_ready(state.weights)
+        return time.perf_counter() - start, state
+
+    before = counter[0]
+    first_s, state = timed_fit(0)
+    first_compiles = counter[0] - before
+    times = []
+    for seed in range(1, repeats + 1):
+        seconds, state = timed_fit(seed)
+        times.append(seconds)
+    later_compiles = counter[0] - before - first_compiles
+    events = []
+    timed_fit(repeats + 1, events)  # where the time goes (each event waits for its phase)
+    stages, last = {}, 0.0
+    for t, e in events:
+        name = "initialise" if e["epoch"] == 0 else f"epoch {e['epoch']}"
+        stages[name] = stages.get(name, 0.0) + t - last
+        last = t
+    nodes, edges = jaxgng.export_graph(state)
+    return {
+        "max_nodes": config.max_nodes,
+        "candidates": config.candidates,
+        "nodes": int(len(nodes)),
+        "edges": int(len(edges)),
+        "compile_s": first_s - statistics.median(times),
+        "fit_s": statistics.median(times),
+        "fit_s_all": times,
+        "stages_s": stages,
+        "compilations_first_fit": int(first_compiles),
+        "compilations_later_fits": int(later_compiles),
+        "qe": jaxgng.quantization_error(points, nodes),
+        "fallback_share": _fallback_share(points, state, config) if config.candidates else 1.0,
+    }
+
+
+def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
+    import dataclasses
+
+    counter = _compile_counter()
     import jaxgng
     from jaxgng.baselines import voxel_to_count
 
@@ -48,67 +120,83 @@ def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
         from jaxgng.synthetic import room_cloud
 
         points, name = room_cloud(12_000, seed=0), "room (smoke)"
-        config = jaxgng.GNGConfig(max_nodes=256, n_starts=8, n_phases=4)
+        base = jaxgng.GNGConfig(max_nodes=256, n_starts=8, n_phases=4)
     else:
         from jaxgng.io import read_cloud
 
         points, name = read_cloud(path), Path(path).stem
-        config = jaxgng.GNGConfig()
-
-    def timed_fit(seed):
-        start = time.perf_counter()
-        state = jaxgng.fit(points, seed=seed, config=config)
-        jax.block_until_ready(state.weights)
-        return time.perf_counter() - start, state
-
-    first_s, state = timed_fit(0)
-    first_compiles = counter[0]
-    times = []
-    for seed in range(1, repeats + 1):
-        seconds, state = timed_fit(seed)
-        times.append(seconds)
-    later_compiles = counter[0] - first_compiles
-    fit_s = statistics.median(times)
-    nodes, edges = jaxgng.export_graph(state)
-    qe = jaxgng.quantization_error(points, nodes)
-
-    voxel = voxel_to_count(points, len(nodes))
-    voxel_qe = jaxgng.quantization_error(points, voxel.points)
+        base = jaxgng.GNGConfig()
+    configs = {"jaxgng": base, "full search": dataclasses.replace(base, candidates=0)}
+    if name == "7scenes_redkitchen_fused_world" or smoke:
+        configs["max_nodes=8192"] = dataclasses.replace(base, max_nodes=4 * base.max_nodes + 192)
+    runs, peak_rss = {}, None
+    for label, config in configs.items():
+        if label.startswith("max_nodes"):  # the peak RSS of the default capacity, before it
+            peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+        runs[label] = bench_config(points, config, repeats, counter)
+        print(f"{name} {label}: {runs[label]['fit_s']:.2f} s", file=sys.stderr, flush=True)
+    peak_all = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    voxel = voxel_to_count(points, runs["jaxgng"]["nodes"])
     return {
         "cloud": name,
         "points": int(len(points)),
-        "nodes": int(len(nodes)),
-        "edges": int(len(edges)),
-        "compile_s": first_s - fit_s,
-        "fit_s": fit_s,
-        "fit_s_all": times,
-        "compilations_first_fit": int(first_compiles),
-        "compilations_later_fits": int(later_compiles),
-        "qe": qe,
-        "voxel_points": int(len(voxel.points)),
-        "voxel_size": float(voxel.parameter),
+        "runs": runs,
+        "speedup": runs["full search"]["fit_s"] / runs["jaxgng"]["fit_s"],
+        "same_qe_as_full": runs["jaxgng"]["qe"] == runs["full search"]["qe"],
+        "voxel_qe": jaxgng.quantization_error(points, voxel.points),
         "voxel_s": voxel.seconds,
-        "voxel_qe": voxel_qe,
-        "qe_ratio": qe / voxel_qe,
-        "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6,
+        "peak_rss_gb": peak_all if peak_rss is None else peak_rss,
+        "peak_rss_gb_with_large_m": peak_all,
         "target_fit_s": TARGETS.get(name),
     }
 
 
+def bench_cli(path: str, out: Path) -> dict:
+    """``jaxgng fit PATH -o map.npz`` twice in new processes sharing an empty cache."""
+    import os
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
+        walls = []
+        for run in range(2):
+            target = out / f"cli_map_{run}.npz"
+            target.unlink(missing_ok=True)
+            start = time.perf_counter()
+            done = subprocess.run(
+                ["jaxgng", "fit", path, "-o", str(target), "--force"],
+                env=env,
+                capture_output=True,
+                text=True,
+            )
+            walls.append(time.perf_counter() - start)
+            if done.returncode != 0:
+                sys.exit(f"jaxgng fit failed:\n{done.stderr[-3000:]}")
+            target.unlink(missing_ok=True)
+    return {"cloud": Path(path).stem, "first_wall_s": walls[0], "second_wall_s": walls[1]}
+
+
 def table(rows: list[dict]) -> str:
     lines = [
-        "| cloud | points | nodes | compile s | fit s (median) | target s | QE (cm) "
-        "| voxel QE (cm) | QE / voxel | peak RSS GB | compilations (first / later fits) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| cloud | points | search | nodes | compile s | fit s (median) | target s | x full search "
+        "| QE (cm) | voxel QE (cm) | fallback share | where the time goes (s) | peak RSS GB "
+        "| compilations (first / later) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        target = "" if r["target_fit_s"] is None else f"{r['target_fit_s']:.0f}"
-        lines.append(
-            f"| {r['cloud']} | {r['points']:,} | {r['nodes']} | {r['compile_s']:.1f} | "
-            f"{r['fit_s']:.2f} | {target} | {100 * r['qe']:.3f} | {100 * r['voxel_qe']:.3f} | "
-            f"{r['qe_ratio']:.3f} | {r['peak_rss_gb']:.2f} | {r['compilations_first_fit']} / "
-            f"{r['compilations_later_fits']} |"
-        )
+        full = r["runs"]["full search"]["fit_s"]
+        for label, run in r["runs"].items():
+            target = "" if r["target_fit_s"] is None or label != "jaxgng" else r["target_fit_s"]
+            stages = ", ".join(f"{k} {v:.2f}" for k, v in run["stages_s"].items())
+            large = label.startswith("max_nodes")
+            rss = r["peak_rss_gb_with_large_m"] if large else r["peak_rss_gb"]
+            lines.append(
+                f"| {r['cloud']} | {r['points']:,} | {label} | {run['nodes']} | "
+                f"{run['compile_s']:.1f} | {run['fit_s']:.2f} | {target} | "
+                f"{full / run['fit_s']:.2f} | {100 * run['qe']:.3f} | {100 * r['voxel_qe']:.3f} | "
+                f"{run['fallback_share']:.3f} | {stages} | {rss:.2f} | "
+                f"{run['compilations_first_fit']} / {run['compilations_later_fits']} |"
+            )
     return "\n".join(lines)
 
 
@@ -140,12 +228,20 @@ def main():
         if done.returncode != 0:
             sys.exit(f"benchmark of {path or 'smoke cloud'} failed:\n{done.stderr[-3000:]}")
         rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
-        print(table(rows[-1:]).splitlines()[-1], flush=True)
+        print("\n".join(table(rows[-1:]).splitlines()[2:]), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     markdown = table(rows)
+    cli = None
+    if not args.smoke:
+        cli = bench_cli(paths[-1], args.out)
+        markdown += (
+            f"\n\n`jaxgng fit {cli['cloud']}.ply -o map.npz` in a new process: "
+            f"{cli['first_wall_s']:.1f} s with an empty compilation cache, "
+            f"{cli['second_wall_s']:.1f} s the second time (wall, interpreter start included)."
+        )
     print(markdown)
     (args.out / "bench_fit.md").write_text(markdown + "\n")
-    (args.out / "bench_fit.json").write_text(json.dumps(rows, indent=1))
+    (args.out / "bench_fit.json").write_text(json.dumps(dict(fits=rows, cli=cli), indent=1))
     print(f"wrote {args.out / 'bench_fit.md'} and .json")
 
 

@@ -425,6 +425,9 @@ def _resolve_key(seed, key):
     seed = 0 if seed is None else seed
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
         raise TypeError(f"seed must be an int; got {type(seed).__name__}")
+    if not 0 <= int(seed) < 2**32:
+        # jax.random.key keeps 32 bits: 2**32 + 5 would silently be seed 5.
+        raise ValueError(f"seed must lie in [0, 2**32); got {seed}")
     return jax.random.key(int(seed))
 
 

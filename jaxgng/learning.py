@@ -166,8 +166,11 @@ def learn(
 
     weights = state.weights
     adjacency = state.edges.astype(jnp.float32)
-    near_sum = adjacency @ sum_x  # sum of the points won by each node's neighbours
-    near_count = adjacency @ n_won
+    # Sums of the points won by each node's neighbours. HIGHEST: accelerators would otherwise
+    # multiply in TF32/bf16 (10-bit mantissas: millimetres lost on metre coordinates).
+    highest = lax.Precision.HIGHEST
+    near_sum = jnp.matmul(adjacency, sum_x, precision=highest)
+    near_count = jnp.matmul(adjacency, n_won, precision=highest)
     return Accumulators(
         delta_winner=cfg.alpha * (sum_x - n_won[:, None] * weights),
         delta_neighbour=cfg.beta * (near_sum - near_count[:, None] * weights),

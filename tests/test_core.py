@@ -381,6 +381,10 @@ def test_bad_config_and_keys():
         jaxgng.GNGConfig(candidates=-2)
     with pytest.raises(ValueError, match="percent"):
         jaxgng.GNGConfig(growth_percentile=0.85)
+    with pytest.raises(ValueError, match=r"\[0, 2\*\*32\)"):
+        jaxgng.fit(cloud(), seed=2**32 + 5, config=SMALL)
+    with pytest.raises(ValueError, match=r"\[0, 2\*\*32\)"):
+        jaxgng.fit(cloud(), seed=-1, config=SMALL)
     with pytest.raises(ValueError, match="seed or key"):
         jaxgng.fit(cloud(), seed=1, key=jax.random.key(1), config=SMALL)
     with pytest.raises(TypeError, match="GNGConfig"):
