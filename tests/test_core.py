@@ -158,6 +158,20 @@ def test_smallest_k_mask_exact_with_ties():
         np.testing.assert_array_equal(got, want, err_msg=f"k={k}")
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_smallest_k_mask_on_smooth_and_clumped_distances(seed):
+    rng = np.random.default_rng(seed)
+    dist = np.concatenate(
+        [rng.exponential(size=20000), rng.normal(5, 1e-3, 5000) ** 2, np.full(300, 2.0)]
+    ).astype(np.float32)
+    rng.shuffle(dist)
+    for k in rng.integers(0, len(dist), 6).tolist() + [1, len(dist)]:
+        got = np.asarray(jax.jit(smallest_k_mask)(jnp.asarray(dist), k))
+        want = np.zeros(len(dist), bool)
+        want[np.argsort(dist, kind="stable")[:k]] = True
+        np.testing.assert_array_equal(got, want, err_msg=f"k={k}")
+
+
 def test_initialise_regions_and_pairs():
     rng = np.random.default_rng(1)
     points = rng.uniform(0, 1, (2003, 3)).astype(np.float32)
