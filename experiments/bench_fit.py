@@ -128,7 +128,8 @@ def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
         base = jaxgng.GNGConfig()
     configs = {"jaxgng": base, "full search": dataclasses.replace(base, candidates=0)}
     if name == "7scenes_redkitchen_fused_world" or smoke:
-        configs["max_nodes=8192"] = dataclasses.replace(base, max_nodes=4 * base.max_nodes + 192)
+        large = 2 * base.max_nodes if smoke else 8192
+        configs[f"max_nodes={large}"] = dataclasses.replace(base, max_nodes=large)
     runs, peak_rss = {}, None
     for label, config in configs.items():
         if label.startswith("max_nodes"):  # the peak RSS of the default capacity, before it

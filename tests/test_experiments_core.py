@@ -16,6 +16,8 @@ ROOT = Path(__file__).resolve().parent.parent
     [
         ("bench_fit.py", ["bench_fit.md", "bench_fit.json"]),
         ("beta_choice.py", ["beta.md", "beta.json"]),
+        ("core_choices.py", ["core_choices.md", "core_choices.json"]),
+        ("small_clouds.py", ["small_clouds.md", "small_clouds.json"]),
     ],
 )
 def test_script_smoke(tmp_path, script, outputs):
@@ -30,6 +32,11 @@ def test_script_smoke(tmp_path, script, outputs):
     for name in outputs:
         assert (tmp_path / name).stat().st_size > 0
     rows = json.loads((tmp_path / outputs[1]).read_text())
+    if script == "bench_fit.py":  # one row per cloud, one run per configuration
+        runs = rows["fits"][0]["runs"]
+        assert runs["jaxgng"]["qe"] == runs["full search"]["qe"]  # the same map, faster
+        rows = list(runs.values())
+    rows = rows.get("records", rows) if isinstance(rows, dict) else rows
     assert rows and all(r.get("qe", r.get("qe_mean", 0)) > 0 for r in rows)
 
 
