@@ -10,10 +10,12 @@ from jaxgng.learning import Accumulators, grow, growth_count, learn, update
 from jaxgng.multiview import MultiViewResult, build_map
 from jaxgng.nearest import nearest_distances, quantization_error
 from jaxgng.registration import (
+    RegistrationConfig,
     RegistrationResult,
     estimate_normals_and_features,
     refine_colored_icp,
     register,
+    register_hypotheses,
     register_voxel,
 )
 from jaxgng.scale import (
@@ -40,6 +42,7 @@ __all__ = [
     "fit_batch_distributed",
     "initialize_distributed",
     "walkable_area",
+    "RegistrationConfig",
     "RegistrationResult",
     "estimate_normals_and_features",
     "load_map",
@@ -47,6 +50,7 @@ __all__ = [
     "read_rgbd_frame",
     "refine_colored_icp",
     "register",
+    "register_hypotheses",
     "register_voxel",
     "save_map",
     "FitInfo",

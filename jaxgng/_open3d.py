@@ -6,8 +6,11 @@ Open3D 0.20's wheel links ``libusb-1.0.so.0``, which a fresh machine lacks; the 
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
+
+import numpy as np
 
 
 @functools.cache
@@ -29,3 +32,27 @@ def open3d():
         ) from error
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     return o3d
+
+
+@contextlib.contextmanager
+def open3d_threads(threads: int | None):
+    """Run a block with Open3D limited to ``threads`` OpenMP threads (None: leave it as is).
+
+    Open3D's parallel reductions (normals, Colored ICP) and its RANSAC sampler make results
+    depend on thread timing; one thread makes them bit-identical run to run. The setting is
+    process-wide while the block runs, and restored afterwards.
+    """
+    if threads is None:
+        yield
+        return
+    if not (isinstance(threads, (int, np.integer)) and not isinstance(threads, bool)):
+        raise ValueError(f"threads must be a positive integer or None; got {threads!r}")
+    if threads < 1:
+        raise ValueError(f"threads must be a positive integer or None; got {threads!r}")
+    o3d = open3d()
+    previous = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(int(threads))
+    try:
+        yield
+    finally:
+        o3d.utility.set_max_threads(previous)
