@@ -233,11 +233,10 @@ def command_register(args) -> int:
 
     source_path = _existing_file(args.source, "source")
     target_path = _existing_file(args.target, "target")
+    _check_register_inputs(source_path, target_path, args.refinement)  # before any fit
     bar = Progress(not args.json)
     source, _, _ = _map_or_cloud(source_path, args, bar)
     target, _, _ = _map_or_cloud(target_path, args, bar)
-    if source.shape[1] != target.shape[1]:
-        raise UserError("source and target must both have colours or both have none")
     result = register(
         source, target, seed=args.seed, method=args.method, refinement=args.refinement
     )
@@ -246,7 +245,7 @@ def command_register(args) -> int:
         "source": str(source_path),
         "target": str(target_path),
         "method": args.method,
-        "refinement": args.refinement,
+        "refinement": result.refinement,  # the one that ran (gicp on xyz-only input)
         "transform": np.asarray(result.transform).tolist(),
         "fitness": float(result.fitness),
         "inlier_rmse": float(result.inlier_rmse),
@@ -266,6 +265,33 @@ def command_register(args) -> int:
         ],
     )
     return EXIT_OK if result.success else EXIT_FAILED
+
+
+def _check_register_inputs(source_path: Path, target_path: Path, refinement: str) -> None:
+    """Refuse, before the fits, a pair ``register`` cannot take: mixed colour, or Colored ICP
+    on xyz-only input (each input is read once more here; reading is cheap next to a fit)."""
+    from jaxgng.io import load_map
+    from jaxgng.refinement import GEOMETRIC
+
+    widths = []
+    for path in (source_path, target_path):
+        if path.suffix.lower() in MAP_SUFFIXES:
+            try:
+                widths.append(int(np.shape(load_map(path).weights)[1]))
+            except (ValueError, OSError) as error:
+                raise UserError(f"cannot read map {path}: {error}") from None
+        else:
+            widths.append(int(np.shape(_read_points(path))[1]))
+    if widths[0] != widths[1]:
+        raise UserError(
+            f"source and target must both have colours or both have none; {source_path.name} "
+            f"has {widths[0]} columns, {target_path.name} has {widths[1]}"
+        )
+    if widths[0] == 3 and refinement not in GEOMETRIC:
+        raise UserError(
+            f"--refinement {refinement} needs colours, but the inputs are xyz-only; use "
+            "--refinement gicp or point_to_plane (or the default, which runs gicp on them)"
+        )
 
 
 def _read_rgbd_views(args):
