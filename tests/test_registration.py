@@ -244,7 +244,8 @@ def test_refine_on_denser_clouds():
     "source, target, error, message",
     [
         (np.zeros((2, 6)), np.zeros((10, 6)), ValueError, "at least 3"),
-        (np.zeros((10, 3)), np.zeros((10, 3)), ValueError, "no colours"),
+        (np.zeros((10, 4)), np.zeros((10, 4)), ValueError, r"\[n, 3\] \(xyz\) or \[n, 6\]"),
+        (np.zeros((10, 3)), np.zeros((10, 6)), ValueError, "same width"),
         (np.full((10, 6), np.nan), np.zeros((10, 6)), ValueError, "NaN"),
         (np.zeros((10, 6)), np.zeros((10, 7)), ValueError, "same width"),
         (np.full((10, 6), 255.0), np.zeros((10, 6)), ValueError, r"255"),
@@ -304,3 +305,280 @@ def test_table6_smoke_runs(tmp_path):
     assert (tmp_path / "table6.md").read_text().count("| synthetic |") == 5
     assert (tmp_path / "table6.json").is_file()
     assert list(tmp_path.glob("pair_*.png"))
+
+
+# --- the RANSAC refit (issue 12, item 6) -----------------------------------------------------
+
+
+def refit_losing_correspondences():
+    """55 correspondences, all inliers of the identity, whose least-squares refit loses 5.
+
+    Under the identity 20 pairs are exact, 30 are off by +0.5 d along x and 5 by -0.96 d, so all
+    55 lie within d. A least-squares fit on them moves x by about their mean offset, +0.185 d,
+    which puts the 5 at about 1.145 d: a refit that loses inliers.
+    """
+    rng = np.random.default_rng(0)
+    distance = 0.1
+    source = rng.uniform(-1, 1, (55, 3))
+    offsets = np.zeros(55)
+    offsets[:5], offsets[5:35] = -0.96 * distance, 0.5 * distance
+    target = source.copy()
+    target[:, 0] += offsets
+    return source, target, np.stack([np.arange(55)] * 2, axis=1), distance
+
+
+def count_within(source, target, transform, distance):
+    moved = reg.transform_points(source, transform)[:, :3]
+    return int(np.sum(np.linalg.norm(moved - target, axis=1) < distance))
+
+
+def test_ransac_does_not_keep_a_refit_that_loses_inliers():
+    source, target, pairs, distance = refit_losing_correspondences()
+    # the premise, computed independently: the translation-only least-squares fit loses 5
+    shifted = np.eye(4)
+    shifted[:3, 3] = np.mean(target - source, axis=0)
+    assert count_within(source, target, np.eye(4), distance) == 55
+    assert count_within(source, target, shifted, distance) == 50
+    transform, inliers, _ = reg.ransac_correspondences(
+        source, target, pairs, distance=distance, seed=0
+    )
+    assert inliers == count_within(source, target, transform, distance) == 55
+    # the refit alone, started at the identity: the lossy refit is reverted
+    rotation, translation, kept = reg.refit_on_inliers(
+        source, target, np.eye(3), np.zeros(3), distance**2
+    )
+    assert kept == 55
+    np.testing.assert_array_equal(rotation, np.eye(3))
+    np.testing.assert_array_equal(translation, np.zeros(3))
+
+
+# --- several distinct hypotheses (for cycle consistency across cameras) -----------------------
+
+
+def test_ransac_hypotheses_find_two_known_poses_in_rank_order():
+    rng = np.random.default_rng(4)
+    source = rng.uniform(-1, 1, (400, 3))
+    first = rigid(30.0, [0, 0, 1], [0.1, 0.2, 0.0])
+    second = first @ rigid(90.0, [0, 0, 1], [0.0, 0.0, 0.0])  # a 90-degree flip of the first
+    target = np.concatenate([reg.transform_points(source, T)[:, :3] for T in (first, second)])
+    index = np.arange(400)
+    pairs = np.stack([index, index], axis=1)  # group A (240) -> first, B (120) -> second
+    pairs[240:360, 1] += 400
+    pairs[360:, 1] = rng.integers(0, 800, 40)  # 40 random
+    transforms, inliers, _ = reg.ransac_hypotheses(
+        source, target, pairs, distance=0.01, k=3, seed=1
+    )
+    assert 2 <= len(transforms) <= 3 and transforms.shape[1:] == (4, 4)
+    np.testing.assert_allclose(transforms[0], first, atol=1e-9)
+    np.testing.assert_allclose(transforms[1], second, atol=1e-9)
+    matched = target[pairs[:, 1]]
+    for transform, count in zip(transforms, inliers):
+        assert count == count_within(source[pairs[:, 0]], matched, transform, 0.01)
+    assert inliers[0] >= 240 and 120 <= inliers[1] < inliers[0]
+    assert np.all(np.diff(inliers) <= 0)
+    # the best hypothesis is ransac_correspondences' result, bit for bit
+    best, best_inliers, _ = reg.ransac_correspondences(source, target, pairs, distance=0.01, seed=1)
+    np.testing.assert_array_equal(best, transforms[0])
+    assert best_inliers == inliers[0]
+    # rotation-only distinctness: a 90-degree flip is distinct, a 5-degree one is not at 10
+    only_one, _, _ = reg.ransac_hypotheses(
+        source, target, pairs, distance=0.01, k=3, seed=1, min_angle_deg=120.0
+    )
+    assert len(only_one) == 1
+
+
+def rotation_gap_deg(first, second):
+    cos = (np.trace(first[:3, :3].T @ second[:3, :3]) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+
+
+def test_register_hypotheses_distinct_ranked_and_first_is_register(room_maps):
+    source, target_unmoved = room_maps
+    truth = rigid(130.0, [0.3, -1.0, 0.5], [0.6, -0.4, 0.5])
+    target = reg.transform_points(target_unmoved, truth).astype(np.float32)
+    views = dict(
+        source_viewpoint=ROOM_CENTRE,
+        target_viewpoint=reg.transform_points(ROOM_CENTRE[None], truth)[0],
+    )
+    results = reg.register_hypotheses(source, target, k=4, seed=2, **views)
+    single = register(source, target, seed=2, **views)
+    assert 1 <= len(results) <= 4 and all(isinstance(r, RegistrationResult) for r in results)
+    np.testing.assert_array_equal(results[0].transform, single.transform)
+    assert results[0].fitness == single.fitness and results[0].support == single.support
+    assert [r.hypothesis for r in results] == sorted({r.hypothesis for r in results})
+    assert results[0].hypothesis == 0
+    assert all(a.global_inliers >= b.global_inliers for a, b in zip(results, results[1:]))
+    centre = source[:, :3].mean(axis=0)
+    cfg = reg.RegistrationConfig()
+    for i, a in enumerate(results):
+        for b in results[i + 1 :]:
+            for first, second in (
+                (a.transform, b.transform),
+                (a.global_transform, b.global_transform),
+            ):
+                gap = np.linalg.norm(
+                    reg.transform_points(centre[None], first)
+                    - reg.transform_points(centre[None], second)
+                )
+                assert (
+                    rotation_gap_deg(first, second) > cfg.distinct_angle_deg
+                    or gap > cfg.distinct_shift * results[0].spacing
+                )
+    again = reg.register_hypotheses(source, target, k=4, seed=2, **views)
+    for a, b in zip(results, again, strict=True):
+        np.testing.assert_array_equal(a.transform, b.transform)
+    assert len(reg.register_hypotheses(source, target, k=1, seed=2, **views)) == 1
+    with pytest.raises(ValueError, match='needs method="ransac"'):
+        reg.register_hypotheses(source, target, k=2, method="fgr")
+    with pytest.raises(ValueError, match="k must be a positive integer"):
+        reg.register_hypotheses(source, target, k=0)
+
+
+# --- xyz-only (colourless) points, issue 15 item 4 -------------------------------------------
+
+
+def test_xyz_only_maps_are_registered_geometrically(room_maps):
+    source, target_unmoved = (nodes[:, :3] for nodes in room_maps)
+    truth = rigid(130.0, [0.3, -1.0, 0.5], [0.6, -0.4, 0.5])
+    target = reg.transform_points(target_unmoved, truth).astype(np.float32)
+    views = dict(
+        source_viewpoint=ROOM_CENTRE,
+        target_viewpoint=reg.transform_points(ROOM_CENTRE[None], truth)[0],
+    )
+    result = register(source, target, seed=0, **views)
+    rotation_error, translation_error = pose_errors(result.transform, truth)
+    assert rotation_error < 1.0 and translation_error < 0.01, (rotation_error, translation_error)
+    assert result.success and result.refinement == "gicp"  # the default's geometric stage
+    coloured_target = reg.transform_points(room_maps[1], truth).astype(np.float32)
+    coloured = register(room_maps[0], coloured_target, seed=0, **views)
+    assert coloured.refinement == "gicp_colored_icp"
+    # with color_weight=0 the features ignore colour: the same RANSAC pose, then other ICPs
+    np.testing.assert_array_equal(result.global_transform, coloured.global_transform)
+    plane = register(source, target, seed=0, refinement="point_to_plane", **views)
+    assert plane.refinement == "point_to_plane"
+    assert max(pose_errors(plane.transform, truth)[0], 0) < 1.0
+    unrefined = register(source, target, seed=0, refine=False, **views)
+    assert unrefined.refinement == "none"
+    # Colored ICP cannot run without colour: refused, naming the geometric choices
+    with pytest.raises(ValueError, match='needs colours.*"gicp" or "point_to_plane"'):
+        register(source, target, refinement="colored_icp")
+    with pytest.raises(ValueError, match="needs colours"):
+        reg.refine_colored_icp(source, target, np.eye(4), distance=0.1, refinement="colored_icp")
+    refined = reg.refine_colored_icp(
+        source, target, rigid(2.0, [0, 0, 1], [0.02, 0, 0]) @ truth, distance=0.05, **views
+    )
+    assert refined.refinement == "gicp" and pose_errors(refined.transform, truth)[1] < 0.01
+    _, features = estimate_normals_and_features(source)
+    assert features.shape == (len(source), 33)
+
+
+def test_cli_registers_xyz_only_plys_and_refuses_colored_icp_before_fitting(
+    tmp_path, capsys, monkeypatch
+):
+    import json
+
+    from jaxgng import cli
+    from jaxgng.io import write_cloud
+
+    cloud = room_cloud(6000, seed=5)[:, :3]
+    truth = rigid(25.0, [0, 0, 1], [0.2, -0.1, 0.05])
+    source = write_cloud(tmp_path / "a.ply", cloud)
+    target = write_cloud(tmp_path / "b.ply", reg.transform_points(cloud, truth).astype(np.float32))
+    code = cli.main(["register", str(source), str(target), "--max-nodes", "300", "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["success"] and summary["refinement"] == "gicp"
+    rotation_error, translation_error = pose_errors(np.array(summary["transform"]), truth)
+    assert rotation_error < 2.0 and translation_error < 0.03, (rotation_error, translation_error)
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted before refusing")
+
+    monkeypatch.setattr(jaxgng, "fit", no_fit)
+    code = cli.main(["register", str(source), str(target), "--refinement", "colored_icp"])
+    _, err = capsys.readouterr()
+    assert code == 1 and "--refinement colored_icp needs colours" in err
+    coloured = write_cloud(tmp_path / "c.ply", room_cloud(6000, seed=6))
+    code = cli.main(["register", str(source), str(coloured)])
+    _, err = capsys.readouterr()
+    assert code == 1 and "both have colours or both have none" in err
+
+
+# --- options: RegistrationConfig and its presets ---------------------------------------------
+
+
+def test_config_presets_and_old_keywords_give_the_same_registration(room_maps):
+    source, target = room_maps
+    cfg = reg.RegistrationConfig(refinement="gicp", icp_scales=[2.0, 1.0])
+    assert cfg.icp_scales == (2.0, 1.0) and hash(cfg) == hash(
+        reg.RegistrationConfig(refinement="gicp", icp_scales=(2.0, 1.0))
+    )
+    by_config = register(source, target, seed=1, config=cfg, target_viewpoint=ROOM_CENTRE)
+    by_keywords = register(
+        source,
+        target,
+        seed=1,
+        refinement="gicp",
+        icp_scales=(2.0, 1.0),
+        target_viewpoint=ROOM_CENTRE,
+    )
+    np.testing.assert_array_equal(by_config.transform, by_keywords.transform)
+    assert reg.RegistrationConfig.preset("fgr").method == "fgr"
+    assert reg.RegistrationConfig.preset("paper").refinement == "colored_icp"
+    assert reg.RegistrationConfig.preset("voxel").voxel_size == 0.01
+    fgr = register(source, target, seed=1, config="fgr", target_viewpoint=ROOM_CENTRE)
+    assert fgr.method == "fgr"
+    # a keyword overrides the preset's field
+    assert register(source, target, config="fgr", method="ransac", refine=False).method == "ransac"
+
+
+def test_voxel_preset_is_register_voxel():
+    cloud = room_cloud(8_000, seed=3)
+    truth = rigid(20.0, [0, 1, 0], [0.1, 0.0, 0.2])
+    moved = reg.transform_points(cloud, truth).astype(np.float32)
+    views = dict(
+        source_viewpoint=ROOM_CENTRE,
+        target_viewpoint=reg.transform_points(ROOM_CENTRE[None], truth)[0],
+    )
+    preset = register(cloud, moved, seed=0, config="voxel", voxel_size=0.12, **views)
+    voxel = reg.register_voxel(cloud, moved, voxel_size=0.12, seed=0, **views)
+    np.testing.assert_array_equal(preset.transform, voxel.transform)
+    assert "downsample" in preset.seconds
+
+
+@pytest.mark.parametrize(
+    "options, error, message",
+    [
+        (dict(method="icp"), ValueError, "method must be one of"),
+        (dict(refinement="colour"), ValueError, "refinement must be one of"),
+        (dict(normal_neighbours=2), ValueError, "normal_neighbours must be an integer >= 3"),
+        (dict(max_iterations=0), ValueError, "max_iterations"),
+        (dict(confidence=1.0), ValueError, "confidence"),
+        (dict(ransac_distance=0.0), ValueError, "ransac_distance"),
+        (dict(icp_scales=()), ValueError, "icp_scales"),
+        (dict(icp_scales=(1.0, -2.0)), ValueError, "icp_scales"),
+        (dict(lambda_geometric=1.5), ValueError, "lambda_geometric"),
+        (dict(spacing=-1.0), ValueError, "spacing"),
+        (dict(voxel_size=float("nan")), ValueError, "voxel_size"),
+        (dict(threads=True), ValueError, "threads"),
+        (dict(refine="yes"), TypeError, "refine must be True or False"),
+        (dict(color_weight=-1), ValueError, "color_weight"),
+        (dict(distinct_angle_deg=0), ValueError, "distinct_angle_deg"),
+    ],
+)
+def test_bad_config_raises_clear_errors(options, error, message):
+    with pytest.raises(error, match=message):
+        reg.RegistrationConfig(**options)
+
+
+def test_bad_config_arguments_raise_clear_errors():
+    points = np.random.default_rng(0).uniform(0, 1, (50, 6))
+    with pytest.raises(TypeError, match="unknown option.*RegistrationConfig"):
+        register(points, points, icp_iterationz=3)
+    with pytest.raises(ValueError, match="unknown registration preset"):
+        register(points, points, config="fast")
+    with pytest.raises(TypeError, match="config must be a RegistrationConfig"):
+        register(points, points, config={"method": "fgr"})
+    with pytest.raises(ValueError, match="refine_on clouds must have colour"):
+        register(points, points, refine_on=(points[:, :3], points[:, :3]))
