@@ -126,7 +126,7 @@ def ransac_hypotheses(
     matched_source = np.asarray(source_xyz, np.float64)[pairs[:, 0]]
     matched_target = np.asarray(target_xyz, np.float64)[pairs[:, 1]]
     centre = matched_source.mean(axis=0)
-    apart = _Apart(centre, min_angle_deg, min_shift)
+    apart = DistinctPoses(centre, min_angle_deg, min_shift)
     count = len(pairs)
     rng = np.random.default_rng(seed)
     batch = int(min(4096, max(256, 4_000_000 // count)))
@@ -214,8 +214,9 @@ def refit_on_inliers(source, target, rotation, translation, squared, rounds: int
     return rotation, translation, int(np.sum(inlier))
 
 
-class _Apart:
-    """Whether two poses are distinct: rotation angle or moved-centroid gap above the bounds."""
+class DistinctPoses:
+    """When two poses count as the same hypothesis: a rotation angle of at most ``min_angle_deg``
+    between them and at most ``min_shift`` between where they put ``centre`` f64[3]."""
 
     def __init__(self, centre, min_angle_deg: float, min_shift: float):
         self.centre = centre

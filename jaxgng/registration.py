@@ -47,6 +47,7 @@ from jaxgng.features import cloud_with_normals, estimate_normals_and_features, m
 from jaxgng.global_registration import (
     METHODS,
     RANSAC_DISTANCE,
+    DistinctPoses,
     fgr,
     open3d_ransac,
     ransac_correspondences,
@@ -251,9 +252,10 @@ def register_hypotheses(
 
     Returns:
       1 to ``k`` ``RegistrationResult``s in RANSAC rank order (``global_inliers`` descending,
-      ties by the smaller inlier error), ``hypothesis`` 0, 1, ...; the first equals
-      ``register(source_nodes, target_nodes, seed=seed, config=config)`` bit for bit. Any two
-      differ by more than ``config.distinct_angle_deg`` in rotation or by more than
+      ties by the smaller inlier error; ``hypothesis`` is the rank), their ``seconds`` the
+      shared ``features`` / ``global`` stages and their own ``refine`` / ``verify``. The first
+      equals ``register(source_nodes, target_nodes, seed=seed, config=config)`` bit for bit. Any
+      two differ by more than ``config.distinct_angle_deg`` in rotation or by more than
       ``config.distinct_shift`` spacings in where they put the source centroid, both as RANSAC
       found them and after refinement (a hypothesis whose refinement joins a better one's pose
       is dropped), so fewer than ``k`` come back when the pair has fewer distinct modes.
@@ -287,22 +289,17 @@ def register_hypotheses(
         )
         pair.times["global"] = time.perf_counter() - tick
         refiner = pair.refiner()
-        centre = pair.source[:, :3].mean(axis=0)
+        same = DistinctPoses(pair.source[:, :3].mean(axis=0), cfg.distinct_angle_deg, shift)
         results = []
         for rank, (transform, count) in enumerate(zip(transforms, inliers)):
             result = pair.finish(transform, count, iterations, refiner, hypothesis=rank)
-            if not any(_close(result.transform, r.transform, centre, cfg, shift) for r in results):
+            pose = result.transform
+            if not any(
+                same.close(pose[:3, :3], pose[:3, 3], r.transform[:3, :3], r.transform[:3, 3])
+                for r in results
+            ):
                 results.append(result)
         return results
-
-
-def _close(first, second, centre, cfg, shift) -> bool:
-    """Whether two transforms are within the distinctness bounds of ``cfg``."""
-    cos = (np.trace(first[:3, :3].T @ second[:3, :3]) - 1.0) / 2.0
-    gap = np.linalg.norm(
-        transform_points(centre[None], first) - transform_points(centre[None], second)
-    )
-    return bool(cos >= math.cos(math.radians(cfg.distinct_angle_deg)) and gap <= shift)
 
 
 class _Pair:

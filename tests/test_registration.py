@@ -1,5 +1,6 @@
 """Registration on topological maps (section 4.1) against known transforms and real ground truth."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -475,8 +476,6 @@ def test_xyz_only_maps_are_registered_geometrically(room_maps):
 def test_cli_registers_xyz_only_plys_and_refuses_colored_icp_before_fitting(
     tmp_path, capsys, monkeypatch
 ):
-    import json
-
     from jaxgng import cli
     from jaxgng.io import write_cloud
 
@@ -582,3 +581,59 @@ def test_bad_config_arguments_raise_clear_errors():
         register(points, points, config={"method": "fgr"})
     with pytest.raises(ValueError, match="refine_on clouds must have colour"):
         register(points, points, refine_on=(points[:, :3], points[:, :3]))
+
+
+def test_build_map_places_xyz_only_cameras(room_maps):
+    """build_map on colourless clouds and maps (given, so nothing is fitted here)."""
+    from jaxgng.multiview import build_map
+
+    truth = rigid(40.0, [0, 0, 1], [0.3, -0.2, 0.1])  # camera 1 -> camera 0
+    inverse = np.linalg.inv(truth)
+    clouds = [room_cloud(FIT_POINTS, seed=seed)[:, :3] for seed in (1, 2)]
+    clouds[1] = reg.transform_points(clouds[1], inverse).astype(np.float32)
+    nodes = [room_maps[0][:, :3], reg.transform_points(room_maps[1][:, :3], inverse)]
+    maps = [(n.astype(np.float32), np.zeros((0, 2), np.int32)) for n in nodes]
+    result = build_map(clouds, seed=0, maps=maps, workers=1)
+    assert result.connected == [True, True]
+    rotation_error, translation_error = pose_errors(result.poses[1], truth)
+    assert rotation_error < 1.0 and translation_error < 0.01, (rotation_error, translation_error)
+    assert result.merged_cloud.shape[1] == 3 and result.merged_nodes.shape[1] == 3
+
+
+@pytest.mark.slow
+def test_cli_calibrates_xyz_only_plys(tmp_path, capsys):
+    from jaxgng import cli
+    from jaxgng.io import write_cloud
+
+    truth = rigid(23.0, [0, 0, 1], [0.2, -0.1, 0.05])  # view 1 -> view 0
+    first = room_cloud(8000, seed=5)[:, :3]
+    second = reg.transform_points(room_cloud(8000, seed=6)[:, :3], np.linalg.inv(truth))
+    views = [
+        write_cloud(tmp_path / "a.ply", first),
+        write_cloud(tmp_path / "b.ply", second.astype(np.float32)),
+    ]
+    out = tmp_path / "calib"
+    code = cli.main(["calibrate", *map(str, views), "-o", str(out), "--max-nodes", "300", "--json"])
+    stdout, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads(stdout)
+    assert summary["connected"] == [True, True]
+    rotation_error, translation_error = pose_errors(np.array(summary["poses"][1]), truth)
+    assert rotation_error < 2.0 and translation_error < 0.03, (rotation_error, translation_error)
+    assert (out / "extrinsics.json").is_file() and (out / "merged_cloud.png").is_file()
+
+
+@pytest.mark.slow
+def test_pair_hypotheses_smoke_runs(tmp_path):
+    completed = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "pair_hypotheses.py"), "--smoke"]
+        + ["--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=ROOT,
+    )
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    assert "| synthetic | 6 |" in (tmp_path / "pair_hypotheses.md").read_text()
+    records = json.loads((tmp_path / "pair_hypotheses.json").read_text())["records"]
+    assert len(records) == 6 and all(r["hypotheses"] for r in records)
