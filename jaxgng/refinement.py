@@ -1,4 +1,4 @@
-"""Local refinement (ICP variants, Open3D) and the label-free verdict of a registration.
+"""Local refinement (ICP variants, Open3D), the label-free verdict, and the result they fill.
 
 Refinements: Generalized ICP then Colored ICP (``register``'s default), Colored ICP alone (the
 paper), Generalized ICP alone, point-to-plane ICP. Colored ICP needs colour; on xyz-only points
@@ -9,10 +9,23 @@ feature support under the final pose.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+import time
+
 import numpy as np
 
-from jaxgng._open3d import open3d
-from jaxgng.clouds import MIN_POINTS, transform_points
+from jaxgng._open3d import open3d, open3d_threads
+from jaxgng.clouds import (
+    MIN_POINTS,
+    check_pair,
+    check_transform,
+    check_viewpoint,
+    has_colour,
+    node_spacing,
+    transform_points,
+)
+from jaxgng.features import cloud_with_normals
 
 REFINEMENTS = ("gicp_colored_icp", "colored_icp", "gicp", "point_to_plane")
 REFINEMENT = "gicp_colored_icp"  # register's default (docs/registration.md: measurements)
@@ -32,6 +45,51 @@ MIN_FITNESS = 0.30  # success needs at least this fraction of source nodes match
 MAX_RMSE = 0.70  # ... with an inlier RMSE of at most this many spacings (a sanity bound) ...
 MIN_SUPPORT = 20  # ... and this many distinct target nodes confirmed by feature matches
 LAMBDA_GEOMETRIC = 0.999  # Colored ICP's geometric weight (Open3D's 0.968 drifts on these maps)
+
+
+@dataclasses.dataclass(frozen=True)
+class RegistrationResult:
+    """The outcome of ``register`` / ``register_hypotheses`` / ``refine_colored_icp``.
+
+    Attributes:
+      transform: f64[4, 4] rigid transform mapping source points into the target frame.
+      fitness: fraction of source points with a target point within ``eval_distance``.
+      inlier_rmse: RMSE (same units as the points) of those matched pairs.
+      correspondences: number of matched source points at ``eval_distance``.
+      success: the label-free verdict of ``judge``: ``fitness >= MIN_FITNESS``,
+        ``inlier_rmse <= MAX_RMSE * spacing``, ``support >= MIN_SUPPORT``, finite transform.
+      seconds: wall time per stage (``features``, ``global``, ``refine``, ``verify``, and
+        ``downsample`` when the inputs were voxel-averaged first), plus ``total``.
+      spacing: the node spacing all thresholds are scaled by (median nearest-node distance).
+      eval_distance: the distance fitness / RMSE were measured at.
+      method: the global method used (``"ransac"``, ``"open3d_ransac"``, ``"fgr"``, or ``"icp"``
+        for ``refine_colored_icp``).
+      global_transform: f64[4, 4] the global estimate before the refinement.
+      global_inliers: feature correspondences consistent with the global estimate.
+      support: feature correspondences (nearest features, source -> target) that the final
+        transform maps within the RANSAC distance; None for ``refine_colored_icp``.
+      iterations: RANSAC iterations run (0 for FGR / ICP only).
+      refinement: the refinement that ran: one of ``REFINEMENTS`` (``"gicp"`` where the default
+        met xyz-only points), or ``"none"`` (``refine=False``, or a non-finite global estimate).
+      hypothesis: the rank of the global hypothesis among ``register_hypotheses``' (0: the
+        best, which is the one ``register`` refines).
+    """
+
+    transform: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    correspondences: int
+    success: bool
+    seconds: dict
+    spacing: float
+    eval_distance: float
+    method: str
+    global_transform: np.ndarray
+    global_inliers: int = 0
+    support: int | None = None
+    iterations: int = 0
+    refinement: str = "none"
+    hypothesis: int = 0
 
 
 def check_refinement(refinement) -> None:
@@ -164,3 +222,85 @@ def count_support(source_xyz, target_xyz, pairs, transform, distance: float) -> 
     moved = transform_points(np.asarray(source_xyz)[pairs[:, 0], :3], transform)[:, :3]
     gaps = np.linalg.norm(moved - np.asarray(target_xyz, np.float64)[pairs[:, 1], :3], axis=1)
     return int(len(np.unique(pairs[gaps < distance, 1])))
+
+
+def refine_colored_icp(
+    source,
+    target,
+    init,
+    *,
+    distance: float,
+    max_iterations: int = 100,
+    scales=(1.0,),
+    lambda_geometric: float = LAMBDA_GEOMETRIC,
+    normal_neighbours: int = 30,
+    source_viewpoint=None,
+    target_viewpoint=None,
+    threads: int | None = 1,
+    refinement: str | None = None,
+) -> RegistrationResult:
+    """Colored ICP (Park et al. 2017, Open3D) of two clouds or maps from ``init``.
+
+    For refining a pose on merged multi-camera maps, or on the voxel clouds behind two maps.
+
+    Args:
+      source: f32[n, 6] xyz + rgb, or f32[n, 3] xyz only; target: f32[m, 6] (or [m, 3]).
+      init: f64[4, 4] initial source -> target transform.
+      distance: correspondence distance (same units as the points); also the distance at which
+        the returned fitness / RMSE are measured.
+      max_iterations: ICP iterations per scale.
+      scales: multiples of ``distance`` run coarse to fine (e.g. ``(2.0, 1.0)``).
+      normal_neighbours: nodes per normal (normals are estimated here).
+      source_viewpoint, target_viewpoint: f[3] sensor positions the normals face.
+      lambda_geometric: Colored ICP's weight of the geometric term (1 - weight of colour).
+      threads: Open3D threads while it runs (1: bit-identical results; None: Open3D's default).
+      refinement: None (default): ``"colored_icp"`` on coloured points, ``"gicp"`` on xyz-only
+        ones; or one of ``REFINEMENTS`` (``"gicp_colored_icp"``: Generalized ICP, then Colored
+        ICP from its pose; docs/registration.md gives what each measured).
+
+    Returns:
+      A ``RegistrationResult`` (``method="icp"``); ``spacing`` is the larger median nearest-point
+      distance of the two inputs, ``success`` is ``judge`` at ``eval_distance=distance``, and
+      ``refinement`` says which refinement ran.
+    """
+    source, target = check_pair(source, target)
+    init = check_transform(init)
+    coloured = has_colour(source)
+    refinement = resolve_refinement(refinement or ("colored_icp" if coloured else "gicp"), coloured)
+    if not (isinstance(distance, (int, float)) and math.isfinite(distance) and distance > 0):
+        raise ValueError(f"distance must be a positive number; got {distance!r}")
+    viewpoints = (
+        check_viewpoint(source_viewpoint, "source_viewpoint"),
+        check_viewpoint(target_viewpoint, "target_viewpoint"),
+    )
+    with open3d_threads(threads):
+        start = time.perf_counter()
+        clouds = [
+            cloud_with_normals(points, normal_neighbours, viewpoint)
+            for points, viewpoint in zip((source, target), viewpoints)
+        ]
+        transform = refine_icp(
+            *clouds,
+            init,
+            [distance * s for s in scales],
+            max_iterations,
+            lambda_geometric,
+            refinement,
+        )
+        refined = time.perf_counter()
+        spacing = max(node_spacing(source), node_spacing(target))
+        fitness, rmse, matched = evaluate(source, target, transform, distance)
+        end = time.perf_counter()
+        return RegistrationResult(
+            transform=transform,
+            fitness=fitness,
+            inlier_rmse=rmse,
+            correspondences=matched,
+            success=judge(fitness, rmse, distance / EVAL_DISTANCE, transform=transform),
+            seconds={"refine": refined - start, "verify": end - refined, "total": end - start},
+            spacing=spacing,
+            eval_distance=float(distance),
+            method="icp",
+            global_transform=init,
+            refinement=refinement,
+        )

@@ -1,4 +1,4 @@
-"""Pairwise registration of two maps or clouds (section 4.1): ``register`` and its result.
+"""Pairwise registration of two maps or clouds (section 4.1): ``register`` and its variants.
 
 Pipeline (``register``), for a source and a target set of xyz + rgb nodes, or xyz-only points:
 
@@ -17,13 +17,13 @@ The options live in ``RegistrationConfig`` (``jaxgng.registration_config``), wit
 for the paper's pipeline and the baselines of Tables 6-7. Open3D runs on one thread during a call
 by default (``threads=1``): its parallel reductions otherwise change the last bits run to run.
 
-This module also re-exports the names the registration layer had before it was split, so
+This module also re-exports the names the registration layer had before it was split (among them
+``RegistrationResult`` and ``refine_colored_icp``, defined in ``jaxgng.refinement``), so
 ``from jaxgng.registration import X`` keeps working.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 
@@ -34,7 +34,6 @@ from jaxgng.clouds import (
     MIN_POINTS,
     check_cloud,
     check_pair,
-    check_transform,
     check_viewpoint,
     has_colour,
     node_spacing,
@@ -63,9 +62,11 @@ from jaxgng.refinement import (
     MIN_SUPPORT,
     REFINEMENT,
     REFINEMENTS,
+    RegistrationResult,
     count_support,
     evaluate,
     judge,
+    refine_colored_icp,
     refine_icp,
     resolve_refinement,
 )
@@ -106,51 +107,6 @@ __all__ = [
     "transform_points",
     "voxel_downsample",
 ]
-
-
-@dataclasses.dataclass(frozen=True)
-class RegistrationResult:
-    """The outcome of ``register`` / ``register_hypotheses`` / ``refine_colored_icp``.
-
-    Attributes:
-      transform: f64[4, 4] rigid transform mapping source points into the target frame.
-      fitness: fraction of source points with a target point within ``eval_distance``.
-      inlier_rmse: RMSE (same units as the points) of those matched pairs.
-      correspondences: number of matched source points at ``eval_distance``.
-      success: the label-free verdict of ``judge``: ``fitness >= MIN_FITNESS``,
-        ``inlier_rmse <= MAX_RMSE * spacing``, ``support >= MIN_SUPPORT``, finite transform.
-      seconds: wall time per stage (``features``, ``global``, ``refine``, ``verify``, and
-        ``downsample`` when the inputs were voxel-averaged first), plus ``total``.
-      spacing: the node spacing all thresholds are scaled by (median nearest-node distance).
-      eval_distance: the distance fitness / RMSE were measured at.
-      method: the global method used (``"ransac"``, ``"open3d_ransac"``, ``"fgr"``, or ``"icp"``
-        for ``refine_colored_icp``).
-      global_transform: f64[4, 4] the global estimate before the refinement.
-      global_inliers: feature correspondences consistent with the global estimate.
-      support: feature correspondences (nearest features, source -> target) that the final
-        transform maps within the RANSAC distance; None for ``refine_colored_icp``.
-      iterations: RANSAC iterations run (0 for FGR / ICP only).
-      refinement: the refinement that ran: one of ``REFINEMENTS`` (``"gicp"`` where the default
-        met xyz-only points), or ``"none"`` (``refine=False``, or a non-finite global estimate).
-      hypothesis: the rank of the global hypothesis among ``register_hypotheses``' (0: the
-        best, which is the one ``register`` refines).
-    """
-
-    transform: np.ndarray
-    fitness: float
-    inlier_rmse: float
-    correspondences: int
-    success: bool
-    seconds: dict
-    spacing: float
-    eval_distance: float
-    method: str
-    global_transform: np.ndarray
-    global_inliers: int = 0
-    support: int | None = None
-    iterations: int = 0
-    refinement: str = "none"
-    hypothesis: int = 0
 
 
 def register(
@@ -449,85 +405,3 @@ def register_voxel(
         raise ValueError(f"voxel_size must be a positive number of metres; got {voxel_size!r}")
     options["voxel_size"] = float(voxel_size)
     return register(source_cloud, target_cloud, seed=seed, config=config, **options)
-
-
-def refine_colored_icp(
-    source,
-    target,
-    init,
-    *,
-    distance: float,
-    max_iterations: int = 100,
-    scales=(1.0,),
-    lambda_geometric: float = LAMBDA_GEOMETRIC,
-    normal_neighbours: int = 30,
-    source_viewpoint=None,
-    target_viewpoint=None,
-    threads: int | None = 1,
-    refinement: str | None = None,
-) -> RegistrationResult:
-    """Colored ICP (Park et al. 2017, Open3D) of two clouds or maps from ``init``.
-
-    For refining a pose on merged multi-camera maps, or on the voxel clouds behind two maps.
-
-    Args:
-      source: f32[n, 6] xyz + rgb, or f32[n, 3] xyz only; target: f32[m, 6] (or [m, 3]).
-      init: f64[4, 4] initial source -> target transform.
-      distance: correspondence distance (same units as the points); also the distance at which
-        the returned fitness / RMSE are measured.
-      max_iterations: ICP iterations per scale.
-      scales: multiples of ``distance`` run coarse to fine (e.g. ``(2.0, 1.0)``).
-      normal_neighbours: nodes per normal (normals are estimated here).
-      source_viewpoint, target_viewpoint: f[3] sensor positions the normals face.
-      lambda_geometric: Colored ICP's weight of the geometric term (1 - weight of colour).
-      threads: Open3D threads while it runs (1: bit-identical results; None: Open3D's default).
-      refinement: None (default): ``"colored_icp"`` on coloured points, ``"gicp"`` on xyz-only
-        ones; or one of ``REFINEMENTS`` (``"gicp_colored_icp"``: Generalized ICP, then Colored
-        ICP from its pose; docs/registration.md gives what each measured).
-
-    Returns:
-      A ``RegistrationResult`` (``method="icp"``); ``spacing`` is the larger median nearest-point
-      distance of the two inputs, ``success`` is ``judge`` at ``eval_distance=distance``, and
-      ``refinement`` says which refinement ran.
-    """
-    source, target = check_pair(source, target)
-    init = check_transform(init)
-    coloured = has_colour(source)
-    refinement = resolve_refinement(refinement or ("colored_icp" if coloured else "gicp"), coloured)
-    if not (isinstance(distance, (int, float)) and math.isfinite(distance) and distance > 0):
-        raise ValueError(f"distance must be a positive number; got {distance!r}")
-    viewpoints = (
-        check_viewpoint(source_viewpoint, "source_viewpoint"),
-        check_viewpoint(target_viewpoint, "target_viewpoint"),
-    )
-    with open3d_threads(threads):
-        start = time.perf_counter()
-        clouds = [
-            cloud_with_normals(points, normal_neighbours, viewpoint)
-            for points, viewpoint in zip((source, target), viewpoints)
-        ]
-        transform = refine_icp(
-            *clouds,
-            init,
-            [distance * s for s in scales],
-            max_iterations,
-            lambda_geometric,
-            refinement,
-        )
-        refined = time.perf_counter()
-        spacing = max(node_spacing(source), node_spacing(target))
-        fitness, rmse, matched = evaluate(source, target, transform, distance)
-        end = time.perf_counter()
-        return RegistrationResult(
-            transform=transform,
-            fitness=fitness,
-            inlier_rmse=rmse,
-            correspondences=matched,
-            success=judge(fitness, rmse, distance / EVAL_DISTANCE, transform=transform),
-            seconds={"refine": refined - start, "verify": end - refined, "total": end - start},
-            spacing=spacing,
-            eval_distance=float(distance),
-            method="icp",
-            global_transform=init,
-            refinement=refinement,
-        )

@@ -473,9 +473,45 @@ def test_xyz_only_maps_are_registered_geometrically(room_maps):
     assert features.shape == (len(source), 33)
 
 
-def test_cli_registers_xyz_only_plys_and_refuses_colored_icp_before_fitting(
-    tmp_path, capsys, monkeypatch
-):
+def test_cli_registers_xyz_only_maps(tmp_path, capsys, room_maps):
+    from jaxgng import cli
+    from jaxgng.io import save_map
+
+    truth = rigid(130.0, [0.3, -1.0, 0.5], [0.6, -0.4, 0.5])
+    source, target = room_maps[0][:, :3], reg.transform_points(room_maps[1][:, :3], truth)
+    paths = [tmp_path / "a.npz", tmp_path / "b.npz"]
+    for path, nodes in zip(paths, (source, target)):
+        save_map(path, (nodes.astype(np.float32), np.zeros((0, 2), np.int32)))
+    code = cli.main(["register", *map(str, paths), "--json"])
+    out, err = capsys.readouterr()
+    assert code == 0, err
+    summary = json.loads(out)
+    assert summary["success"] and summary["refinement"] == "gicp"
+    # the sensor sits at the origin of both frames here, unlike the viewpoints of the API test
+    rotation_error, translation_error = pose_errors(np.array(summary["transform"]), truth)
+    assert rotation_error < 2.0 and translation_error < 0.03, (rotation_error, translation_error)
+
+
+def test_cli_refuses_what_xyz_only_plys_cannot_do_before_fitting(tmp_path, capsys, monkeypatch):
+    from jaxgng import cli
+    from jaxgng.io import write_cloud
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted before refusing")
+
+    monkeypatch.setattr(jaxgng, "fit", no_fit)
+    source = write_cloud(tmp_path / "a.ply", room_cloud(6000, seed=5)[:, :3])
+    coloured = write_cloud(tmp_path / "c.ply", room_cloud(6000, seed=6))
+    code = cli.main(["register", str(source), str(source), "--refinement", "colored_icp"])
+    _, err = capsys.readouterr()
+    assert code == 1 and "--refinement colored_icp needs colours" in err
+    code = cli.main(["register", str(source), str(coloured)])
+    _, err = capsys.readouterr()
+    assert code == 1 and "both have colours or both have none" in err
+
+
+@pytest.mark.slow
+def test_cli_registers_xyz_only_plys(tmp_path, capsys):
     from jaxgng import cli
     from jaxgng.io import write_cloud
 
@@ -490,18 +526,6 @@ def test_cli_registers_xyz_only_plys_and_refuses_colored_icp_before_fitting(
     assert summary["success"] and summary["refinement"] == "gicp"
     rotation_error, translation_error = pose_errors(np.array(summary["transform"]), truth)
     assert rotation_error < 2.0 and translation_error < 0.03, (rotation_error, translation_error)
-
-    def no_fit(*args, **kwargs):
-        raise AssertionError("fitted before refusing")
-
-    monkeypatch.setattr(jaxgng, "fit", no_fit)
-    code = cli.main(["register", str(source), str(target), "--refinement", "colored_icp"])
-    _, err = capsys.readouterr()
-    assert code == 1 and "--refinement colored_icp needs colours" in err
-    coloured = write_cloud(tmp_path / "c.ply", room_cloud(6000, seed=6))
-    code = cli.main(["register", str(source), str(coloured)])
-    _, err = capsys.readouterr()
-    assert code == 1 and "both have colours or both have none" in err
 
 
 # --- options: RegistrationConfig and its presets ---------------------------------------------
