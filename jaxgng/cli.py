@@ -257,8 +257,8 @@ def command_register(args) -> int:
     # read (and check) both inputs before fitting either, so a bad second input costs no fit
     inputs = [_read_map_or_cloud(source_path), _read_map_or_cloud(target_path)]
     _config(args)  # --max-nodes is checked before any fit too
-    if inputs[0][1].shape[1] != inputs[1][1].shape[1]:
-        raise UserError("source and target must both have colours or both have none")
+    widths = [read[1].shape[1] for read in inputs]
+    _check_register_pair(widths, source_path, target_path, args.refinement)
     bar = Progress(not args.json)
     source, target = [_nodes_of(read, args, bar) for read in inputs]
     result = register(
@@ -269,7 +269,7 @@ def command_register(args) -> int:
         "source": str(source_path),
         "target": str(target_path),
         "method": args.method,
-        "refinement": args.refinement,
+        "refinement": result.refinement,  # the one that ran (gicp on xyz-only input)
         "transform": np.asarray(result.transform).tolist(),
         "fitness": float(result.fitness),
         "inlier_rmse": float(result.inlier_rmse),
@@ -289,6 +289,23 @@ def command_register(args) -> int:
         ],
     )
     return EXIT_OK if result.success else EXIT_FAILED
+
+
+def _check_register_pair(widths, source_path: Path, target_path: Path, refinement: str) -> None:
+    """Refuse, before the fits, a pair ``register`` cannot take: mixed colour, or Colored ICP
+    on xyz-only input (``widths``: the two inputs' feature counts)."""
+    from jaxgng.refinement import GEOMETRIC
+
+    if widths[0] != widths[1]:
+        raise UserError(
+            f"source and target must both have colours or both have none; {source_path.name} "
+            f"has {widths[0]} columns, {target_path.name} has {widths[1]}"
+        )
+    if widths[0] == 3 and refinement not in GEOMETRIC:
+        raise UserError(
+            f"--refinement {refinement} needs colours, but the inputs are xyz-only; use "
+            "--refinement gicp or point_to_plane (or the default, which runs gicp on them)"
+        )
 
 
 def _read_rgbd_views(args):
