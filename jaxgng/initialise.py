@@ -18,10 +18,13 @@ def smallest_k_mask(dist: jax.Array, k: jax.Array) -> jax.Array:
       dist: f32[D] non-negative distances, ``+inf`` where a point must not be taken.
       k: i32[], ``0 <= k <=`` the number of finite entries.
 
-    The threshold is found by bisection on the value, stopping as soon as exactly ``k`` values
-    lie at or below it (15-25 counting passes for a million distinct values): on XLA:CPU that is
-    ten times cheaper than sorting. Only values tied across the threshold need the running
-    count that takes the first of them.
+    A strided sample of 8192 distances brackets the k-th smallest (``_bracket``, three counting
+    passes); the at most 65536 values inside the bracket are gathered and sorted, which gives
+    the k-th exactly. Where the bracket misses or holds more (many ties), the threshold is found
+    by bisection on the value, stopping as soon as exactly ``k`` values lie at or below it
+    (15-25 counting passes for a million distinct values). Either way only values tied across
+    the threshold need the running count that takes the first of them. On XLA:CPU both are far
+    cheaper than sorting all ``D`` values.
     """
     k = jnp.asarray(k, jnp.int32)
 
@@ -42,8 +45,23 @@ def smallest_k_mask(dist: jax.Array, k: jax.Array) -> jax.Array:
         return jnp.where(enough, lo, mid), jnp.where(enough, mid, hi), jnp.where(enough, n, n_hi)
 
     top = jnp.max(jnp.where(jnp.isfinite(dist), dist, -1.0))
-    start = (jnp.float32(-1.0), top, count(top))
-    _, threshold, n_hi = lax.while_loop(unresolved, halve, start)
+    lo, hi, n_lo, n_hi = _bracket(dist, k, top, count)
+    sure = (n_lo < k) & (k <= n_hi) & (n_hi - n_lo <= _BRACKET_CAP)
+
+    def from_bracket(_):
+        # Every value in (lo, hi], at most _BRACKET_CAP of them, sorted: the k-th is exact.
+        inside = (dist > lo) & (dist <= hi)
+        (rows,) = jnp.nonzero(inside, size=_BRACKET_CAP, fill_value=dist.shape[0])
+        values = jnp.sort(jnp.where(rows < dist.shape[0], dist[rows % dist.shape[0]], jnp.inf))
+        threshold = values[jnp.maximum(k - n_lo - 1, 0)]
+        return threshold, count(threshold)
+
+    def by_bisection(_):
+        start = (jnp.float32(-1.0), top, count(top))
+        _, threshold, n_hi = lax.while_loop(unresolved, halve, start)
+        return threshold, n_hi
+
+    threshold, n_hi = lax.cond(sure, from_bracket, by_bisection, None)
 
     def with_ties(_):
         below = dist < threshold
@@ -53,6 +71,33 @@ def smallest_k_mask(dist: jax.Array, k: jax.Array) -> jax.Array:
 
     mask = lax.cond(n_hi == k, lambda _: dist <= threshold, with_ties, None)
     return mask & (k > 0)
+
+
+_BRACKET_SAMPLE = 8192  # distances sampled to bracket the k-th smallest
+_BRACKET_CAP = 65536  # the most values a bracket may hold for its exact sort
+
+
+def _bracket(dist, k, top, count):
+    """(lo, hi, count(lo), count(hi)): a value range that very likely holds the k-th smallest.
+
+    From a strided sample of ``dist``: the sample's order statistics around the k-th value's
+    expected rank, widened by 5 binomial standard deviations. Three counting passes (the
+    finite values, lo, hi); the caller checks ``count(lo) < k <= count(hi)``.
+    """
+    n = dist.shape[0]
+    stride = max(1, n // _BRACKET_SAMPLE)
+    sample = jnp.sort(dist[::stride])
+    n_sample = jnp.sum(jnp.isfinite(sample), dtype=jnp.int32).astype(jnp.float32)
+    n_finite = jnp.maximum(jnp.sum(jnp.isfinite(dist), dtype=jnp.int32), 1).astype(jnp.float32)
+    rank = k.astype(jnp.float32) * n_sample / n_finite
+    share = jnp.maximum(1.0 - rank / jnp.maximum(n_sample, 1.0), 0.0)
+    spread = 5.0 * jnp.sqrt(rank * share) + 2.0
+    below = jnp.floor(rank - spread).astype(jnp.int32) - 1
+    above = jnp.ceil(rank + spread).astype(jnp.int32)
+    last = sample.shape[0] - 1
+    lo = jnp.where(below >= 0, sample[jnp.clip(below, 0, last)], jnp.float32(-1.0))
+    hi = jnp.where(above.astype(jnp.float32) < n_sample, sample[jnp.clip(above, 0, last)], top)
+    return lo, hi, count(lo), count(hi)
 
 
 def farthest_k_mask(dist: jax.Array, remaining: jax.Array, k: jax.Array) -> jax.Array:

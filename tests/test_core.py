@@ -172,6 +172,18 @@ def test_smallest_k_mask_on_smooth_and_clumped_distances(seed):
         np.testing.assert_array_equal(got, want, err_msg=f"k={k}")
 
 
+def test_bracket_holds_the_kth_value_on_smooth_distances():
+    """The fast path of smallest_k_mask: its sampled bracket holds the k-th smallest."""
+    from jaxgng.initialise import _BRACKET_CAP, _bracket
+
+    rng = np.random.default_rng(5)
+    dist = jnp.asarray(rng.exponential(size=300_000).astype(np.float32))
+    count = lambda v: jnp.sum(dist <= v, dtype=jnp.int32)  # noqa: E731
+    for k in (6000, 150_000, 294_000):
+        lo, hi, n_lo, n_hi = _bracket(dist, jnp.int32(k), jnp.max(dist), count)
+        assert int(n_lo) < k <= int(n_hi) and int(n_hi) - int(n_lo) <= _BRACKET_CAP
+
+
 def test_initialise_regions_and_pairs():
     rng = np.random.default_rng(1)
     points = rng.uniform(0, 1, (2003, 3)).astype(np.float32)
