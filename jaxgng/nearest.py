@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+
+from jaxgng.assign import check_xyz, nearest_nodes
 
 _NO_KEY = np.uint32(0xFFFFFFFF)
 
@@ -64,60 +64,27 @@ def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
     return s1, s2, d1
 
 
-_QE_CHUNK = 2048
-_QE_NODE_PAD = 256
-
-
-@functools.partial(jax.jit, static_argnames=())
-def _nearest_distances(points: jax.Array, nodes: jax.Array, node_valid: jax.Array) -> jax.Array:
-    chunks = points.reshape(-1, _QE_CHUNK, 3)
-
-    def one(chunk):
-        d = jnp.where(node_valid[None, :], squared_distances(chunk, nodes), jnp.inf)
-        return jnp.sqrt(jnp.min(d, axis=1))
-
-    return lax.map(one, chunks).reshape(-1)
-
-
 def nearest_distances(points_xyz, nodes_xyz) -> np.ndarray:
     """f32[D]: the exact Euclidean distance from each point to its nearest node.
 
-    Memory stays at ``2048 * m`` distances at a time; shapes are padded (points to a multiple
-    of 2048, nodes to a multiple of 256) so clouds of similar sizes share a compiled program.
+    The search is ``jaxgng.assign``'s (one kernel): memory stays bounded and shapes are
+    padded to size buckets so clouds of similar sizes share a compiled program.
     """
-    points = _as_xyz(points_xyz, "points_xyz")
-    nodes = _as_xyz(nodes_xyz, "nodes_xyz")
+    points = check_xyz(points_xyz, "points_xyz")
+    nodes = check_xyz(nodes_xyz, "nodes_xyz")
     if len(nodes) == 0:
         raise ValueError("nodes_xyz is empty: a quantization error needs at least one node")
-    n, m = len(points), len(nodes)
-    points_pad = np.zeros((-(-n // _QE_CHUNK) * _QE_CHUNK, 3), np.float32)
-    points_pad[:n] = points
-    nodes_pad = np.zeros((-(-m // _QE_NODE_PAD) * _QE_NODE_PAD, 3), np.float32)
-    nodes_pad[:m] = nodes
-    valid = np.arange(len(nodes_pad)) < m
-    return np.asarray(_nearest_distances(points_pad, nodes_pad, valid))[:n]
+    return nearest_nodes(points, nodes)[1]
 
 
 def quantization_error(points_xyz, nodes_xyz) -> float:
     """The paper's eq. 36: mean Euclidean distance from each point to its nearest node.
 
     Args:
-      points_xyz: f32[D, 3] (or [D, 6]; only xyz is used).
+      points_xyz: f32[D, 3] (or [D, 6]; only xyz is used), or an Open3D PointCloud.
       nodes_xyz: f32[m, 3] (or [m, 6]), e.g. the nodes of ``export_graph``.
 
     Returns:
       The mean distance, accumulated in float64.
     """
     return float(np.mean(nearest_distances(points_xyz, nodes_xyz), dtype=np.float64))
-
-
-def _as_xyz(array, name: str) -> np.ndarray:
-    array = np.asarray(array)
-    if array.ndim != 2 or array.shape[1] < 3:
-        raise ValueError(f"{name} must be [N, 3] or [N, 6]; got shape {array.shape}")
-    if not np.issubdtype(array.dtype, np.floating):
-        raise TypeError(f"{name} must hold floats; got {array.dtype}")
-    xyz = np.ascontiguousarray(array[:, :3], dtype=np.float32)
-    if not np.isfinite(xyz).all():
-        raise ValueError(f"{name} holds NaN or Inf; drop those rows first")
-    return xyz

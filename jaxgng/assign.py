@@ -1,0 +1,213 @@
+"""Point-to-node assignment: the exact nearest node of every point, the kernel of the QE too.
+
+A brute-force search of a million points against 2000 nodes costs 2e9 distances. Most of them
+are pointless: a node far from a patch of points cannot be the nearest to any of them. So the
+points are put in Morton (Z-order) order, which keeps each run of ``_CHUNK`` of them in a small
+box, and each chunk searches only the nodes that can win one of its points:
+
+* ``bound``: the largest distance from a point of the chunk to the node nearest the box
+  centre. Every point's nearest node lies within ``bound`` of it, hence within ``bound`` of
+  the box.
+* the candidates are the nodes whose distance to the box is at most ``bound`` (plus a relative
+  margin for float rounding); when more than ``_CANDIDATES`` nodes qualify (a chunk straddling
+  a jump of the Z-order curve), that chunk searches all nodes instead.
+
+The search is exact: every node that ties for the minimum is a candidate, candidates are taken
+in index order, and the first minimum wins, so a tie goes to the lower index as ``argmin``
+does. The distances are the same float32 ``sum((p - w)^2)`` a brute-force search computes.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from jaxgng._open3d import as_points
+from jaxgng.scale import bucket_length
+from jaxgng.state import GNGState
+
+_CHUNK = 512  # points per chunk: few enough that a chunk's box is a small patch
+_GROUP = 8  # chunks searched together, so each step is one wide, vectorised block
+_TIERS = (128, 512)  # candidate counts tried in turn; a chunk with more searches all nodes
+_NODE_PAD = 256  # node counts are padded to a multiple of this, so maps share programs
+_MARGIN = 1e-5  # relative slack on the box test, far above float32 rounding of a distance
+
+
+def assign(points, nodes) -> tuple[np.ndarray, np.ndarray]:
+    """The nearest node of every point: which node each point belongs to.
+
+    Args:
+      points: f32[D, 3] or f32[D, 6] (only xyz is used), or an ``open3d.geometry.PointCloud``.
+      nodes: f32[m, 3] or f32[m, 6] (only xyz is used), e.g. the nodes of
+        ``jaxgng.export_graph``; m >= 1.
+
+    Returns:
+      index: i32[D] the exact nearest node of each point, ties to the lower index.
+      distance: f32[D] the Euclidean distance to it (``quantization_error`` is its mean).
+
+    Memory stays bounded (a few thousand points at a time) and chunk counts are padded to size
+    buckets, so clouds of similar sizes share the compiled programs.
+    """
+    return nearest_nodes(check_xyz(points, "points"), check_nodes(nodes, "nodes"))
+
+
+def check_xyz(array, name: str) -> np.ndarray:
+    """f32[N, 3] C-contiguous xyz of ``array`` [N, 3 | 6]; ValueError / TypeError naming the fix."""
+    array = as_points(array)
+    if isinstance(array, GNGState):
+        raise TypeError(
+            f"{name} is a GNGState; pass its nodes: nodes, edges = jaxgng.export_graph(state)"
+        )
+    if isinstance(array, (list, tuple)):
+        array = np.asarray(array)
+    if not hasattr(array, "shape") or not hasattr(array, "dtype"):
+        raise TypeError(f"{name} must be a numpy or jax array; got {type(array).__name__}")
+    array = np.asarray(array)
+    if array.ndim != 2 or array.shape[1] < 3:
+        raise ValueError(f"{name} must be [N, 3] or [N, 6]; got shape {array.shape}")
+    if not np.issubdtype(array.dtype, np.floating):
+        raise TypeError(f"{name} must hold floats; got {array.dtype}")
+    xyz = np.ascontiguousarray(array[:, :3], dtype=np.float32)
+    if not np.isfinite(xyz).all():
+        bad = int((~np.isfinite(xyz).all(axis=1)).sum())
+        raise ValueError(f"{name} holds {bad} rows with NaN or Inf; drop those rows first")
+    return xyz
+
+
+def check_nodes(nodes, name: str) -> np.ndarray:
+    """``check_xyz`` for a map's nodes, which must not be empty."""
+    xyz = check_xyz(nodes, name)
+    if len(xyz) == 0:
+        raise ValueError(f"{name} is empty: assigning points needs at least one node")
+    return xyz
+
+
+def nearest_nodes(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The exact nearest node of each point, for checked inputs.
+
+    Args:
+      points: f32[D, 3] finite, C-contiguous.
+      nodes: f32[m, 3] finite, m >= 1.
+
+    Returns:
+      index: i32[D] the nearest node, ties to the lower index.
+      distance: f32[D] the Euclidean distance to it.
+    """
+    n, m = len(points), len(nodes)
+    if n == 0:
+        return np.zeros(0, np.int32), np.zeros(0, np.float32)
+    order = np.argsort(_morton_codes(points))
+    n_chunks = -(-n // _CHUNK)
+    ordered = np.empty((n_chunks * _CHUNK, 3), np.float32)
+    np.take(points, order, axis=0, out=ordered[:n])
+    ordered[n:] = ordered[n - 1]  # padding repeats the last point: it cannot widen a box
+    chunks = ordered.reshape(n_chunks, _CHUNK, 3)
+    nodes_pad = np.zeros((-(-m // _NODE_PAD) * _NODE_PAD, 3), np.float32)
+    nodes_pad[:m] = nodes
+    valid = np.arange(len(nodes_pad)) < m
+
+    index = np.empty((n_chunks, _CHUNK), np.int32)
+    distance = np.empty((n_chunks, _CHUNK), np.float32)
+    todo = np.arange(n_chunks)
+    tiers = [k for k in _TIERS if k < len(nodes_pad)] + [len(nodes_pad)]
+    for candidates in tiers:
+        # Each tier searches the chunks the last one could not; the last tier searches all.
+        got_index, got_distance, n_near = _search(chunks[todo], nodes_pad, valid, candidates)
+        done = n_near <= candidates
+        index[todo[done]] = got_index[done]
+        distance[todo[done]] = got_distance[done]
+        todo = todo[~done]
+        if not len(todo):
+            break
+    result_index = np.empty(n, np.int32)
+    result_distance = np.empty(n, np.float32)
+    result_index[order] = index.reshape(-1)[:n]
+    result_distance[order] = distance.reshape(-1)[:n]
+    return result_index, result_distance
+
+
+def _search(chunks: np.ndarray, nodes, valid, candidates: int):
+    """Search ``chunks`` f32[c, _CHUNK, 3] among up to ``candidates`` nodes each.
+
+    The chunk count is padded to a size bucket of whole groups, so that few programs serve
+    all sizes. Returns numpy index i32[c, _CHUNK], distance f32[c, _CHUNK] and the number of
+    candidate nodes of each chunk i32[c] (the results of a chunk with more are not valid).
+    """
+    count = len(chunks)
+    groups = bucket_length(-(-count // _GROUP))
+    padded = np.empty((groups * _GROUP,) + chunks.shape[1:], np.float32)
+    padded[:count] = chunks
+    padded[count:] = chunks[-1]
+    index, distance, n_near = _search_groups(
+        padded.reshape(groups, _GROUP, *chunks.shape[1:]), nodes, valid, candidates
+    )
+    shape = (groups * _GROUP, chunks.shape[1])
+    return (
+        np.asarray(index).reshape(shape)[:count],
+        np.asarray(distance).reshape(shape)[:count],
+        np.asarray(n_near).reshape(-1)[:count],
+    )
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """uint32 with the 10 low bits of ``v`` moved to every third bit (Morton interleave)."""
+    v = (v | (v << 16)) & np.uint32(0x030000FF)
+    v = (v | (v << 8)) & np.uint32(0x0300F00F)
+    v = (v | (v << 4)) & np.uint32(0x030C30C3)
+    return (v | (v << 2)) & np.uint32(0x09249249)
+
+
+def _morton_codes(points: np.ndarray) -> np.ndarray:
+    """u32[D]: 30-bit Z-order codes of the points on a 1024^3 grid over their bounding box."""
+    low = points.min(axis=0)
+    extent = np.maximum(points.max(axis=0) - low, np.float32(1e-30))
+    cells = ((points - low) * (np.float32(1023.0) / extent)).astype(np.uint32)
+    return _spread_bits(cells[:, 0]) | (_spread_bits(cells[:, 1]) << 1) | (
+        _spread_bits(cells[:, 2]) << 2
+    )
+
+
+def _planes_squared(points: jax.Array, nodes: jax.Array) -> jax.Array:
+    """f32[G, C, K] squared distances of f32[G, C, 3] points to f32[G, K, 3] nodes.
+
+    One coordinate plane at a time: XLA fuses the sum into one loop, and the float32 value of
+    each pair is the ``sum((p - w)^2)`` of a brute-force search, so distances agree bit for bit.
+    """
+    total = None
+    for k in range(3):
+        plane = (points[:, :, None, k] - nodes[:, None, :, k]) ** 2
+        total = plane if total is None else total + plane
+    return total
+
+
+@functools.partial(jax.jit, static_argnames="candidates")
+def _search_groups(groups, nodes, valid, candidates: int):
+    """Nearest candidate node of every point of f32[g, G, C, 3], one group per step."""
+
+    def group(chunks):
+        low, high = jnp.min(chunks, axis=1), jnp.max(chunks, axis=1)  # [G, 3]
+        centre = 0.5 * (low + high)
+        to_centre = _planes_squared(centre[:, None, :], nodes[None])[:, 0, :]
+        anchor = nodes[jnp.argmin(jnp.where(valid[None, :], to_centre, jnp.inf), axis=1)]
+        bound = jnp.max(_planes_squared(chunks, anchor[:, None, :])[:, :, 0], axis=1)  # [G]
+        # Squared distance from each node to each chunk's box: a lower bound on its distance
+        # to any point of the chunk.
+        gap = jnp.maximum(jnp.maximum(low[:, None, :] - nodes, nodes - high[:, None, :]), 0.0)
+        near = valid[None, :] & (jnp.sum(gap**2, axis=2) <= (bound * (1.0 + _MARGIN))[:, None])
+        n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
+        # Candidates in index order, so the first minimum is the lowest-index tie.
+        slots = jax.vmap(lambda row: jnp.nonzero(row, size=candidates, fill_value=0)[0])(near)
+        dist = _planes_squared(chunks, nodes[slots])
+        usable = jnp.arange(candidates, dtype=jnp.int32)[None, :] < n_near[:, None]
+        dist = jnp.where(usable[:, None, :], dist, jnp.inf)
+        best = jnp.min(dist, axis=2)
+        columns = jnp.arange(candidates, dtype=jnp.int32)
+        first = jnp.min(jnp.where(dist == best[..., None], columns, candidates), axis=2)
+        index = jnp.take_along_axis(slots, first, axis=1).astype(jnp.int32)
+        return index, jnp.sqrt(best), n_near
+
+    return lax.map(group, groups)
