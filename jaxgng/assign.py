@@ -166,8 +166,10 @@ def _morton_codes(points: np.ndarray) -> np.ndarray:
     low = points.min(axis=0)
     extent = np.maximum(points.max(axis=0) - low, np.float32(1e-30))
     cells = ((points - low) * (np.float32(1023.0) / extent)).astype(np.uint32)
-    return _spread_bits(cells[:, 0]) | (_spread_bits(cells[:, 1]) << 1) | (
-        _spread_bits(cells[:, 2]) << 2
+    return (
+        _spread_bits(cells[:, 0])
+        | (_spread_bits(cells[:, 1]) << 1)
+        | (_spread_bits(cells[:, 2]) << 2)
     )
 
 
@@ -196,7 +198,9 @@ def _search_groups(groups, nodes, valid, candidates: int):
         bound = jnp.max(_planes_squared(chunks, anchor[:, None, :])[:, :, 0], axis=1)  # [G]
         # Squared distance from each node to each chunk's box: a lower bound on its distance
         # to any point of the chunk.
-        gap = jnp.maximum(jnp.maximum(low[:, None, :] - nodes, nodes - high[:, None, :]), 0.0)
+        gap = jnp.maximum(
+            jnp.maximum(low[:, None, :] - nodes[None], nodes[None] - high[:, None, :]), 0.0
+        )
         near = valid[None, :] & (jnp.sum(gap**2, axis=2) <= (bound * (1.0 + _MARGIN))[:, None])
         n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
         # Candidates in index order, so the first minimum is the lowest-index tie.

@@ -12,8 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxgng._open3d import as_points
 from jaxgng.batches import phase_batch, shuffle_regions
 from jaxgng.config import GNGConfig
+from jaxgng.continuation import check_init, continued_epoch, continued_phases
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn, slot_bounds, update
 from jaxgng.scale import bucket_length, camera_sharding, check_mesh, over_cameras
@@ -154,12 +156,14 @@ def fit(
     progress: Progress | None = None,
     return_info: bool = False,
     bucket: bool = True,
+    init: GNGState | None = None,
 ) -> GNGState | tuple[GNGState, FitInfo]:
     """Learn a Fast MS-DBL-GNG topological map of one point cloud.
 
     Args:
       points: f32[D, 3] xyz or f32[D, 6] xyz + rgb in [0, 1] (numpy or jax, any float dtype;
-        computed in float32). Rows holding NaN or Inf are dropped with a warning.
+        computed in float32), or an ``open3d.geometry.PointCloud`` (its colours are used when
+        it has them). Rows holding NaN or Inf are dropped with a warning.
       seed: integer seed (default 0); or give ``key`` instead.
       key: a ``jax.random`` key.
       config: ``GNGConfig()`` by default (the paper's parameters).
@@ -170,6 +174,13 @@ def fit(
         ``2^k * {1, 1.25, 1.5, 1.75}``), so that clouds of other sizes in the same bucket reuse
         the compiled programs. The padding does not change the map; ``False`` compiles for
         the exact size instead (up to 25 % fewer rows to compute, one compilation per size).
+      init: continue from this map (a ``GNGState`` of one cloud, fitted with the same
+        ``max_nodes`` and feature width) instead of the distributed initialisation: its nodes
+        learn the new cloud, nodes where the cloud has no point fade by the deletion rule, and
+        growth goes on up to ``max_nodes``. The regions of the balanced batches come from the
+        initialisation's partition of the new cloud (``jaxgng.continuation``). Epochs run as
+        in a fresh fit (at least one, until the map is full), each running only the phases
+        ``L-3 .. L-1`` (``continuation.continued_phases``); nothing new is compiled.
 
     Returns:
       The network (unbatched ``GNGState``); with ``return_info``, ``(state, info)``.
@@ -182,16 +193,23 @@ def fit(
     cloud = prepare_points(points, cfg)
     key = _resolve_key(seed, key)
     length = bucket_length(len(cloud)) if bucket else len(cloud)
+    if init is not None:
+        init = check_init(init, cfg, cloud.shape[1])
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
     state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
+    state = state if init is None else init  # a continued fit keeps only the regions
+    phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
     epoch = 0
     for epoch in range(1, cfg.max_epochs + 1):
-        order = _shuffle_jit(labels, key, epoch)
-        for phase in range(1, cfg.n_phases + 1):
-            state = _phase_jit(state, points_j, order, per_region, key, epoch, phase=phase, cfg=cfg)
+        number = epoch if init is None else continued_epoch(epoch, cfg)
+        order = _shuffle_jit(labels, key, number)
+        for phase in phases:
+            state = _phase_jit(
+                state, points_j, order, per_region, key, number, phase=phase, cfg=cfg
+            )
             _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=state.n_active())
         if int(state.n_active()) >= cfg.max_nodes:
             break
@@ -218,6 +236,7 @@ def fit_batch(
     return_info: bool = False,
     bucket: bool = True,
     mesh=None,
+    init: GNGState | None = None,
 ) -> GNGState | tuple[GNGState, FitInfo]:
     """Learn one map per camera in single compiled calls (``fit``'s phases over a camera axis).
 
@@ -237,6 +256,8 @@ def fit_batch(
         split over its devices, each device fitting its own block with no communication. When
         C is not a multiple of the device count, the batch is topped up with copies of camera
         0 whose maps are dropped. The maps are those of the unsharded call.
+      init: continue from these maps (a batched ``GNGState`` with C maps, e.g. a previous
+        ``fit_batch`` result), each as ``fit(..., init=select(init, c))`` does.
 
     Returns:
       A ``GNGState`` whose arrays have a leading camera axis (``jaxgng.select(state, c)``).
@@ -265,6 +286,8 @@ def fit_batch(
     length = bucket_length(n_rows) if bucket else n_rows
     padded, masks = pad_clouds(clouds, length=length)
     keys = _resolve_keys(seeds, keys, n_cams)
+    if init is not None:
+        init = check_init(init, cfg, padded.shape[2], n_cams=n_cams)
     n_total = n_cams
     if mesh is not None and n_cams % mesh.size:
         # Top up to a multiple of the device count with copies of camera 0 (dropped below).
@@ -273,6 +296,8 @@ def fit_batch(
         padded = np.concatenate([padded, padded[extra]])
         masks = np.concatenate([masks, masks[extra]])
         keys = jnp.concatenate([keys, keys[extra]])
+        if init is not None:
+            init = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, a[extra]]), init)
 
     place = (
         jnp.asarray
@@ -281,21 +306,25 @@ def fit_batch(
     )
     points_j, valid_j, keys = place(padded), place(masks), place(keys)
     state, labels, per_region = _start_batch(points_j, valid_j, keys, cfg=cfg, mesh=mesh)
+    if init is not None:  # a continued fit keeps only the regions
+        state = init if mesh is None else jax.device_put(init, camera_sharding(mesh))
+    phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     report = lambda state: state.n_active()[:n_cams]
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=report(state))
     done = np.zeros(n_total, bool)
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
-        order = _shuffle_batch(labels, keys, epoch, mesh=mesh)
+        number = epoch if init is None else continued_epoch(epoch, cfg)
+        order = _shuffle_batch(labels, keys, number, mesh=mesh)
         epochs[~done] = epoch
-        for phase in range(1, cfg.n_phases + 1):
+        for phase in phases:
             state = _phase_batch(
                 state,
                 points_j,
                 order,
                 per_region,
                 keys,
-                epoch,
+                number,
                 place(done),
                 phase=phase,
                 cfg=cfg,
@@ -324,10 +353,11 @@ def pad_clouds(clouds, length: int | None = None) -> tuple[np.ndarray, np.ndarra
     """Stack clouds of different sizes into f32[C, D, F] with a bool[C, D] valid mask.
 
     Args:
-      clouds: a list of f32[D_i, F] arrays with one common F.
+      clouds: a list of f32[D_i, F] arrays (or ``open3d.geometry.PointCloud``s) with one
+        common F.
       length: D, at least the largest D_i (default: the largest D_i).
     """
-    clouds = [np.asarray(c, np.float32) for c in clouds]
+    clouds = [np.asarray(as_points(c), np.float32) for c in clouds]
     if not clouds:
         raise ValueError("pad_clouds needs at least one cloud")
     widths = {c.shape[1] if c.ndim == 2 else None for c in clouds}
@@ -355,6 +385,7 @@ def prepare_points(points, cfg: GNGConfig | None = None, name: str = "points") -
       ValueError: wrong rank or width, colours outside [0, 1], too few points.
     """
     cfg = cfg if cfg is not None else GNGConfig()
+    points = as_points(points)
     if isinstance(points, (list, tuple)):
         points = np.asarray(points)
     if not hasattr(points, "shape") or not hasattr(points, "dtype"):

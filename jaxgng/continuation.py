@@ -1,0 +1,123 @@
+"""Maps that keep learning: continue a fit from an existing map on a new cloud.
+
+A camera keeps streaming frames, a robot comes back to a room: refitting from scratch throws
+the map away. ``fit(points, init=state)`` keeps the nodes and edges of ``state`` and runs the
+multi-scale phases on the new cloud; nodes where the new cloud has no point win nothing and
+fade by the usual deletion rule (eq. 29), growth refills up to ``max_nodes``.
+
+What continuing needs from the initialisation. The balanced mini-batches (Alg. 2) draw every
+phase's points region by region, from ``n_starts`` regions of exactly ``B = D // n_starts``
+points each. Without the distributed initialisation there are no regions, so a continued fit
+still runs the initialisation's region partition on the new cloud, with the same compiled
+program as a fresh fit, and drops the ``2 * n_starts`` nodes it places. We chose this over
+grouping the points by their nearest node of the old map: that grouping gives regions of
+unequal size, which the fixed-shape batches cannot take without a second program (and a
+region the old map barely covers would get almost no points, the opposite of what a map
+catching up with new ground needs). The partition costs what it costs in a fresh fit, a small
+part of it (docs/algorithm.md, "Continuing a map").
+
+Which phases. A fresh map needs every phase: the small early batches spread its first nodes
+quickly, the last phase (half the cloud) refines them. A continued map is already in place, so
+each continued epoch runs only the middle phases ``L-3 .. L-1`` (3, 4, 5 of the paper's six),
+whose batches read 28 of the 64 blocks (44 %) of the cloud: on 7-Scenes frames ten apart
+that reaches the QE of a fresh fit (0.99-1.01x) in about 0.4x its time, where the full
+epoch gains 2 % more QE for twice the time (experiments/live_update.py, docs/algorithm.md).
+
+The continued epochs are numbered after the ``max_epochs`` a fresh fit may use: their slot
+bound (``learning.slot_bounds``) is then all ``M`` slots, as the old map's nodes may sit in
+any slot, and their random keys never repeat a fresh fit's.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxgng.config import GNGConfig
+from jaxgng.state import GNGState
+
+
+def continued_epoch(epoch: int, cfg: GNGConfig) -> int:
+    """The epoch number the jitted phases get for epoch ``epoch`` (1-based) of a continued fit."""
+    return cfg.max_epochs + epoch
+
+
+def continued_phases(cfg: GNGConfig) -> list[int]:
+    """The 1-based phases each epoch of a continued fit runs: ``L-3 .. L-1`` (at least phase 1)."""
+    last = max(1, cfg.n_phases - 1)
+    return list(range(max(1, cfg.n_phases - 3), last + 1))
+
+
+def check_init(init, cfg: GNGConfig, n_features: int, n_cams: int | None = None) -> GNGState:
+    """``init`` as a state the jitted phases take without compiling anything new.
+
+    Args:
+      init: a ``GNGState`` from ``fit`` (or, with ``n_cams``, from ``fit_batch``).
+      cfg: the config of the continued fit; its ``max_nodes`` must be the state's capacity.
+      n_features: F of the new cloud(s).
+      n_cams: the batch size C for ``fit_batch``; None for one map.
+
+    Raises:
+      TypeError: not a GNGState.
+      ValueError: capacity, feature width or batch axis differ from the new fit's; a map with
+        fewer than two nodes; non-finite node weights.
+    """
+    if not isinstance(init, GNGState):
+        raise TypeError(
+            f"init must be a jaxgng.GNGState (the map fit returned); got {type(init).__name__}"
+        )
+    batch = () if n_cams is None else (n_cams,)
+    weights = np.asarray(init.weights)
+    if weights.ndim != len(batch) + 2:
+        if n_cams is None:
+            raise ValueError(
+                f"init has a batch axis (weights {weights.shape}): continue one map with "
+                "fit(points, init=jaxgng.select(state, c)), or a batch with fit_batch"
+            )
+        raise ValueError(
+            f"init must be a batch of {n_cams} maps (weights [{n_cams}, M, F], from fit_batch); "
+            f"got weights {weights.shape}"
+        )
+    if weights.shape[: len(batch)] != batch:
+        raise ValueError(
+            f"init holds {weights.shape[0]} maps but the batch has {n_cams} clouds: give one "
+            "map per cloud"
+        )
+    if weights.dtype != np.float32:
+        raise ValueError(f"init.weights must be float32; got {weights.dtype}")
+    capacity, width = weights.shape[-2:]
+    if capacity != cfg.max_nodes:
+        raise ValueError(
+            f"init has capacity {capacity} but config.max_nodes is {cfg.max_nodes}: continue "
+            f"with GNGConfig(max_nodes={capacity}, ...), the config the map was fitted with"
+        )
+    if width != n_features:
+        raise ValueError(
+            f"init has {width} features per node but the new cloud has {n_features}: continue "
+            f"a {'xyz + rgb' if width == 6 else 'xyz'} map with a cloud of the same columns"
+        )
+    m = cfg.max_nodes
+    want = {
+        "error": (batch + (m,), np.float32),
+        "active": (batch + (m,), np.bool_),
+        "edges": (batch + (m, m), np.bool_),
+        "fresh": (batch + (m,), np.bool_),
+    }
+    for name, (shape, dtype) in want.items():
+        leaf = np.asarray(getattr(init, name))
+        if leaf.shape != shape or leaf.dtype != dtype:
+            raise ValueError(
+                f"init.{name} must be {np.dtype(dtype).name}{list(shape)}; got "
+                f"{leaf.dtype}{list(leaf.shape)}: pass a state made by fit / fit_batch"
+            )
+    if not np.isfinite(weights).all() or not np.isfinite(np.asarray(init.error)).all():
+        raise ValueError("init holds NaN or Inf weights or errors: continue from a fitted map")
+    nodes = np.asarray(init.active).sum(axis=-1)
+    if np.any(nodes < 2):
+        raise ValueError(
+            f"init has maps with {int(np.min(nodes))} node(s); continuing needs at least two "
+            "(a map with an edge): fit afresh instead"
+        )
+    # Fresh device arrays of exactly the dtypes the phases were compiled for.
+    return jax.tree_util.tree_map(lambda leaf: jnp.array(leaf, dtype=leaf.dtype), init)
