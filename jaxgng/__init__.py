@@ -1,8 +1,11 @@
 """jaxgng: Fast MS-DBL-GNG topological maps of point clouds in JAX.
 
 The core (this namespace) imports without Open3D; registration and I/O load it on first use.
+Every entry point that takes a cloud also takes an ``open3d.geometry.PointCloud``.
 """
 
+from jaxgng._open3d import to_open3d
+from jaxgng.assignment import assign
 from jaxgng.config import GNGConfig
 from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
 from jaxgng.io import Intrinsics, load_map, read_cloud, read_rgbd_frame, save_map
@@ -23,6 +26,7 @@ from jaxgng.scale import (
     fit_batch_distributed,
     initialize_distributed,
 )
+from jaxgng.segments import clusters, segment_colors
 from jaxgng.state import GNGState, export_graph, select
 from jaxgng.walkable import WalkableArea, walkable_area
 
@@ -33,6 +37,10 @@ __all__ = [
     "Intrinsics",
     "MultiViewResult",
     "WalkableArea",
+    "assign",
+    "clusters",
+    "segment_colors",
+    "to_open3d",
     "bucket_length",
     "build_map",
     "camera_mesh",

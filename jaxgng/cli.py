@@ -180,11 +180,15 @@ def command_fit(args) -> int:
     output = Path(args.output)
     if output.suffix.lower() != ".npz":
         raise UserError(f"-o {output}: a map file ends in .npz")
-    outputs = [output] + [Path(p) for p in (args.png, args.ply) if p]
+    outputs = [output] + [Path(p) for p in (args.png, args.ply, args.segments) if p]
     if args.png and Path(args.png).suffix.lower() != ".png":
         raise UserError(f"--png {args.png}: give a .png file name")
     if args.ply and Path(args.ply).suffix.lower() != ".ply":
         raise UserError(f"--ply {args.ply}: give a .ply file name")
+    if args.segments and Path(args.segments).suffix.lower() not in CLOUD_SUFFIXES:
+        raise UserError(
+            f"--segments {args.segments}: give a cloud file name ({', '.join(CLOUD_SUFFIXES)})"
+        )
     _check_outputs(outputs, args.force)
     cfg = _config(args)
     cloud = _read_points(source)
@@ -196,15 +200,28 @@ def command_fit(args) -> int:
     bar.close()
     seconds = time.perf_counter() - start
     nodes, edges = jaxgng.export_graph(state)
-    qe = jaxgng.quantization_error(cloud[:, :3], nodes[:, :3])
+    owner, distance = jaxgng.assign(cloud, nodes)
+    qe = float(np.mean(distance, dtype=np.float64))
+    labels = jaxgng.clusters(nodes, edges) if args.segments else None
     meta = {"source": str(source), "seed": args.seed, "max_nodes": cfg.max_nodes}
     save_map(output, state, overwrite=args.force, meta=meta)
     if args.ply:
         export_graph_ply(args.ply, nodes, edges, overwrite=args.force)
+    if args.segments:
+        from jaxgng.io import write_cloud
+
+        # each point takes the segment (connected component) of its nearest node
+        colours = jaxgng.segment_colors(labels)
+        write_cloud(args.segments, np.hstack([cloud[:, :3], colours[owner]]), overwrite=args.force)
     if args.png:
         from jaxgng.render import render_map
 
-        render_map(args.png, nodes, edges, title=f"{source.name}: {len(nodes)} nodes")
+        title = f"{source.name}: {len(nodes)} nodes"
+        drawn = nodes
+        if labels is not None:  # the nodes drawn in their segment's colour
+            drawn = np.hstack([nodes[:, :3], jaxgng.segment_colors(labels)])
+            title += f", {labels.max() + 1} segments"
+        render_map(args.png, drawn, edges, title=title)
     summary = {
         "command": "fit",
         "cloud": str(source),
@@ -213,6 +230,7 @@ def command_fit(args) -> int:
         "edges": int(len(edges)),
         "epochs": int(info.epochs),
         "quantization_error_m": float(qe),
+        "segments": None if labels is None else int(labels.max() + 1),
         "seconds": seconds,
         "outputs": [str(p) for p in outputs],
     }
@@ -629,6 +647,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("-o", "--output", required=True, help="the map to write (.npz)")
     fit.add_argument("--png", help="also draw the map into this .png")
     fit.add_argument("--ply", help="also export nodes + edges as this .ply")
+    fit.add_argument(
+        "--segments", help="also write the cloud coloured by segment (connected component)"
+    )
     common(fit)
     fit.set_defaults(handler=command_fit)
 

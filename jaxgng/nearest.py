@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxgng.assign import check_xyz, nearest_nodes
+from jaxgng.assignment import check_xyz, nearest_nodes
 
 _NO_KEY = np.uint32(0xFFFFFFFF)
 
@@ -67,8 +67,8 @@ def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
 def nearest_distances(points_xyz, nodes_xyz) -> np.ndarray:
     """f32[D]: the exact Euclidean distance from each point to its nearest node.
 
-    The search is ``jaxgng.assign``'s (one kernel): memory stays bounded and shapes are
-    padded to size buckets so clouds of similar sizes share a compiled program.
+    The search is ``jaxgng.assign``'s (one kernel, ``jaxgng.assignment``): memory stays bounded
+    and shapes are padded to size buckets so clouds of similar sizes share a compiled program.
     """
     points = check_xyz(points_xyz, "points_xyz")
     nodes = check_xyz(nodes_xyz, "nodes_xyz")

@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from jaxgng._open3d import open3d
+from jaxgng._open3d import as_points, open3d
 
 METHODS = ("ransac", "open3d_ransac", "fgr")
 # Local refinements (Open3D): Generalized ICP then Colored ICP (the default of ``register``),
@@ -109,12 +109,12 @@ class RegistrationResult:
 
 
 def check_cloud(points, name: str = "points", *, min_points: int = MIN_POINTS) -> np.ndarray:
-    """``points`` as f64[n, 6] (xyz + rgb in [0, 1]); ValueError / TypeError naming the fix."""
-    if hasattr(points, "points") and not isinstance(points, np.ndarray):
-        raise TypeError(
-            f"{name} must be an array f32[n, 6] (xyz + rgb), not an Open3D point cloud; "
-            "pass np.concatenate([np.asarray(pcd.points), np.asarray(pcd.colors)], axis=1)"
-        )
+    """``points`` as f64[n, 6] (xyz + rgb in [0, 1]); ValueError / TypeError naming the fix.
+
+    An ``open3d.geometry.PointCloud`` is taken with its colours (one without colours is refused
+    below, as an xyz array is).
+    """
+    points = as_points(points)
     try:
         array = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as error:

@@ -38,15 +38,8 @@ def clusters(nodes, edges, *, min_size: int = 1) -> np.ndarray:
       i32[m]: 0 for the largest component, 1 for the next, ...; equal sizes are ordered by
       their lowest node index; -1 for nodes of components smaller than ``min_size``.
     """
-    nodes = np.asarray(nodes)
-    if nodes.ndim != 2 or nodes.shape[1] < 3:
-        raise ValueError(f"nodes must be [m, 3] or [m, 6]; got shape {nodes.shape}")
-    if len(nodes) == 0:
-        raise ValueError("nodes is empty: a map with no node has no segment; fit a map first")
-    if not np.issubdtype(nodes.dtype, np.floating) or not np.isfinite(nodes).all():
-        raise ValueError("nodes must be finite floats; drop the rows holding NaN or Inf")
+    nodes, edges = check_map(nodes, edges)
     m = len(nodes)
-    edges = _check_edges(edges, m)
     if isinstance(min_size, bool) or not isinstance(min_size, (int, np.integer)) or min_size < 1:
         raise ValueError(f"min_size must be a positive int; got {min_size!r}")
     graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(m, m))
@@ -70,6 +63,20 @@ def segment_colors(labels) -> np.ndarray:
     colors = _PALETTE[np.maximum(labels, 0) % len(_PALETTE)]
     colors[labels < 0] = _UNLABELLED
     return colors
+
+
+def check_map(nodes, edges) -> tuple[np.ndarray, np.ndarray]:
+    """A map's nodes f32[m, F] and edges i64[k, 2], checked (errors name the fix)."""
+    if hasattr(nodes, "active") and hasattr(nodes, "edges"):
+        raise TypeError("nodes is a GNGState; pass nodes, edges = jaxgng.export_graph(state)")
+    nodes = np.asarray(nodes)
+    if nodes.ndim != 2 or nodes.shape[1] < 3:
+        raise ValueError(f"nodes must be [m, 3] or [m, 6]; got shape {nodes.shape}")
+    if len(nodes) == 0:
+        raise ValueError("nodes is empty: a map with no node has no segment; fit a map first")
+    if not np.issubdtype(nodes.dtype, np.floating) or not np.isfinite(nodes).all():
+        raise ValueError("nodes must be finite floats; drop the rows holding NaN or Inf")
+    return nodes.astype(np.float32), _check_edges(edges, len(nodes))
 
 
 def _check_edges(edges, m: int) -> np.ndarray:

@@ -275,8 +275,8 @@ def test_bad_options_raise_clear_errors():
         reg.refine_colored_icp(points, points, np.eye(4), distance=0.1, refinement="colour")
     with pytest.raises(ValueError, match="voxel_size"):
         reg.voxel_downsample(points, 0.0)
-    pcd = reg.to_point_cloud(points)
-    with pytest.raises(TypeError, match="Open3D point cloud"):
+    pcd = reg.to_point_cloud(points[:, :3])  # an Open3D cloud is taken, but needs colours
+    with pytest.raises(ValueError, match="no colours"):
         register(pcd, points)
 
 

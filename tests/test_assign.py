@@ -1,0 +1,152 @@
+"""assign (exact nearest node) against a brute-force numpy search; clusters on hand-built graphs."""
+
+import numpy as np
+import pytest
+
+import jaxgng
+from jaxgng import assignment as assign_module
+
+
+def brute_force(points, nodes):
+    """Nearest node by a plain numpy search in float32, the lowest index winning ties.
+
+    XLA may evaluate a squared distance with a fused multiply-add, one rounding less than
+    numpy: distances agree to 1e-6, and random points have no near-ties that could flip.
+    """
+    p, w = points[:, :3].astype(np.float32), nodes[:, :3].astype(np.float32)
+    d2 = np.zeros((len(p), len(w)), np.float32)
+    for k in range(3):
+        d2 += (p[:, k, None] - w[None, :, k]) ** 2
+    return d2.argmin(axis=1), np.sqrt(d2.min(axis=1))
+
+
+@pytest.mark.parametrize(
+    "n_points, n_nodes, spread",
+    [(1, 1, 1.0), (5000, 40, 1.0), (12000, 250, 0.05)],  # node counts share one padding
+)
+def test_assign_matches_brute_force(n_points, n_nodes, spread):
+    rng = np.random.default_rng(n_points + n_nodes)
+    # clustered points (most chunks search few candidates) plus scattered ones (fallback tiers)
+    centres = rng.uniform(-3, 3, (20, 3))
+    points = centres[rng.integers(0, 20, n_points)] + rng.normal(0, spread, (n_points, 3))
+    points = np.c_[points, rng.uniform(0, 1, (n_points, 3))].astype(np.float32)
+    nodes = points[rng.choice(n_points, n_nodes, replace=n_nodes > n_points), :3]
+    nodes = (nodes + rng.normal(0, 0.01, nodes.shape)).astype(np.float32)
+    index, distance = jaxgng.assign(points, nodes)
+    want_index, want_distance = brute_force(points, nodes)
+    assert index.dtype == np.int32 and distance.dtype == np.float32
+    np.testing.assert_array_equal(index, want_index)
+    np.testing.assert_allclose(distance, want_distance, rtol=1e-6)  # XLA may fuse to FMA
+    qe = jaxgng.quantization_error(points, nodes)
+    assert qe == pytest.approx(float(np.mean(want_distance, dtype=np.float64)), rel=1e-6)
+
+
+def test_ties_go_to_the_lower_index_and_colour_is_ignored():
+    grid = np.stack(np.meshgrid(*[np.arange(4.0)] * 3), -1).reshape(-1, 3)
+    nodes = np.concatenate([grid, grid, grid + 0.5]).astype(np.float32)  # exact duplicates
+    nodes = np.c_[nodes, np.random.default_rng(0).uniform(0, 1, (len(nodes), 3))]
+    points = np.concatenate([grid, grid + 0.25]).astype(np.float32)  # on nodes, and midway
+    index, distance = jaxgng.assign(points, nodes.astype(np.float32))
+    want_index, want_distance = brute_force(points, nodes)
+    np.testing.assert_array_equal(index, want_index)
+    np.testing.assert_allclose(distance, want_distance, rtol=1e-6)
+    assert (index[: len(grid)] < len(grid)).all()  # the first copy of a duplicated node wins
+
+
+def test_all_tiers_are_exercised_and_exact(monkeypatch):
+    # tiny tiers force chunks through every fallback, including the search of all nodes
+    monkeypatch.setattr(assign_module, "_TIERS", (1, 4))
+    rng = np.random.default_rng(3)
+    points = rng.uniform(-1, 1, (5000, 3)).astype(np.float32)
+    nodes = rng.uniform(-1, 1, (200, 3)).astype(np.float32)
+    index, distance = jaxgng.assign(points, nodes)
+    want_index, want_distance = brute_force(points, nodes)
+    np.testing.assert_array_equal(index, want_index)
+    np.testing.assert_allclose(distance, want_distance, rtol=1e-6)
+
+
+def test_assign_bad_input():
+    points = np.zeros((10, 3), np.float32)
+    nodes = np.ones((4, 3), np.float32)
+    with pytest.raises(ValueError, match=r"\[N, 3\] or \[N, 6\]"):
+        jaxgng.assign(np.zeros((10, 2), np.float32), nodes)
+    with pytest.raises(ValueError, match=r"\[N, 3\] or \[N, 6\]"):
+        jaxgng.assign(points, np.zeros(3, np.float32))
+    with pytest.raises(TypeError, match="floats"):
+        jaxgng.assign(np.zeros((10, 3), np.int32), nodes)
+    bad = points.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="1 rows with NaN"):
+        jaxgng.assign(bad, nodes)
+    with pytest.raises(ValueError, match="nodes holds 1 rows with NaN"):
+        jaxgng.assign(points, np.r_[nodes, [[np.inf, 0, 0]]].astype(np.float32))
+    with pytest.raises(ValueError, match="empty"):
+        jaxgng.assign(points, np.zeros((0, 3), np.float32))
+    with pytest.raises(TypeError, match="export_graph"):
+        jaxgng.assign(points, jaxgng.state.empty_state(8, 3))
+    with pytest.raises(TypeError, match="numpy or jax array"):
+        jaxgng.assign("cloud.ply", nodes)
+    index, distance = jaxgng.assign(np.zeros((0, 3), np.float32), nodes)
+    assert index.shape == distance.shape == (0,)
+
+
+def test_clusters_of_a_hand_built_graph():
+    nodes = np.zeros((10, 3), np.float32)
+    # components: {0, 1, 2, 3} (size 4), {4, 5, 6} (3), {7, 8} (2), {9} (1); given unordered
+    edges = np.array([[1, 0], [2, 1], [3, 2], [6, 4], [5, 6], [8, 7], [2, 3]])
+    np.testing.assert_array_equal(jaxgng.clusters(nodes, edges), [0, 0, 0, 0, 1, 1, 1, 2, 2, 3])
+    np.testing.assert_array_equal(
+        jaxgng.clusters(nodes, edges, min_size=3), [0, 0, 0, 0, 1, 1, 1, -1, -1, -1]
+    )
+    # equal sizes: the component holding the lower node index comes first
+    tie = np.array([[2, 3], [0, 1]])
+    np.testing.assert_array_equal(jaxgng.clusters(nodes[:4], tie), [0, 0, 1, 1])
+    np.testing.assert_array_equal(jaxgng.clusters(nodes[:3], np.zeros((0, 2), int)), [0, 1, 2])
+
+
+def test_clusters_match_a_union_find_on_random_graphs():
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        m = int(rng.integers(5, 60))
+        edges = rng.integers(0, m, (int(rng.integers(0, m)), 2))
+        parent = list(range(m))
+
+        def root(i, parent=parent):
+            while parent[i] != i:
+                i = parent[i]
+            return i
+
+        for a, b in edges:
+            parent[root(a)] = root(b)
+        roots = np.array([root(i) for i in range(m)])
+        labels = jaxgng.clusters(np.zeros((m, 3), np.float32), edges)
+        # same partition, and labels ordered by size (largest first)
+        for i in range(m):
+            np.testing.assert_array_equal(labels == labels[i], roots == roots[i])
+        sizes = np.bincount(labels)
+        assert (np.diff(sizes) <= 0).all()
+
+
+def test_clusters_and_colors_bad_input():
+    nodes = np.zeros((4, 3), np.float32)
+    with pytest.raises(ValueError, match="outside 0..3"):
+        jaxgng.clusters(nodes, [[0, 4]])
+    with pytest.raises(ValueError, match=r"\[k, 2\]"):
+        jaxgng.clusters(nodes, [[0, 1, 2]])
+    with pytest.raises(TypeError, match="integer"):
+        jaxgng.clusters(nodes, np.array([[0.0, 1.0]]))
+    with pytest.raises(ValueError, match="empty"):
+        jaxgng.clusters(np.zeros((0, 3), np.float32), [])
+    with pytest.raises(ValueError, match="NaN"):
+        jaxgng.clusters(np.full((4, 3), np.nan, np.float32), [[0, 1]])
+    with pytest.raises(ValueError, match="min_size"):
+        jaxgng.clusters(nodes, [[0, 1]], min_size=0)
+    with pytest.raises(TypeError, match="export_graph"):
+        jaxgng.clusters(jaxgng.state.empty_state(8, 3), [])
+    colours = jaxgng.segment_colors(np.array([0, 1, -1, 0, 21]))
+    assert colours.shape == (5, 3) and ((0 <= colours) & (colours <= 1)).all()
+    np.testing.assert_array_equal(colours[0], colours[3])
+    assert not np.array_equal(colours[0], colours[1])
+    np.testing.assert_allclose(colours[2], 0.6)
+    with pytest.raises(ValueError, match="labels"):
+        jaxgng.segment_colors(np.array([0.5]))

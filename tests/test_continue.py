@@ -1,0 +1,115 @@
+"""Maps that keep learning: fit(..., init=state) and fit_batch(..., init=states)."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+import jaxgng
+from jaxgng.continuation import continued_phases
+
+SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
+
+
+def patch(shift, seed, n=3100):
+    """A coloured, gently curved 2 x 2 m patch starting at x = shift."""
+    rng = np.random.default_rng(seed)
+    a = rng.uniform(0, 2, (n, 2)) + [shift, 0.0]
+    xyz = np.c_[a, 0.2 * np.sin(2 * a[:, 0])]
+    rgb = np.clip((xyz - [-1, 0, -0.2]) / [5, 2, 0.4], 0, 1)
+    return np.c_[xyz, rgb].astype(np.float32)
+
+
+def check_invariants(state):
+    edges, active = np.asarray(state.edges), np.asarray(state.active)
+    assert (edges == edges.T).all() and not edges.diagonal().any()
+    assert not edges[~active].any()
+    assert np.isfinite(np.asarray(state.weights)).all()
+
+
+@pytest.fixture(scope="module")
+def maps():
+    old = patch(0.0, 0)
+    new = patch(1.0, 1)  # half of it overlaps the old patch, half is new ground
+    first = jaxgng.fit(old, seed=0, config=SMALL)
+    return old, new, first
+
+
+def test_continued_map_moves_to_the_new_cloud(maps):
+    old, new, first = maps
+    state, info = jaxgng.fit(new, seed=2, config=SMALL, init=first, return_info=True)
+    check_invariants(state)
+    assert int(info.epochs) >= 1 and int(info.nodes) == SMALL.max_nodes
+    nodes, _ = jaxgng.export_graph(state)
+    fresh, _ = jaxgng.export_graph(jaxgng.fit(new, seed=2, config=SMALL))
+    qe_new = jaxgng.quantization_error(new, nodes)
+    qe_fresh = jaxgng.quantization_error(new, fresh)
+    # half of the cloud is new ground: one continued pass lags a fresh fit (1.26x measured),
+    # a second one catches up (1.05x)
+    assert qe_new <= 1.35 * qe_fresh
+    again, _ = jaxgng.export_graph(jaxgng.fit(new, seed=3, config=SMALL, init=state))
+    assert jaxgng.quantization_error(new, again) <= 1.12 * qe_fresh
+    # the old map, not refitted, covers the new ground far worse than the continued one
+    assert qe_new < 0.6 * jaxgng.quantization_error(new, jaxgng.export_graph(first)[0])
+    # nodes left on the old-only ground (x < 0.9, no new point within 10 cm) faded away
+    assert (nodes[:, 0] < 0.9).sum() <= 2
+
+
+def test_continuing_is_seeded_and_compiles_nothing_new(maps):
+    _, new, first = maps
+    a = jaxgng.fit(new, seed=3, config=SMALL, init=first)
+    # the fresh fit of the fixture compiled the programs of this size bucket: continuing uses
+    # exactly those (the same partition, shuffle and phase programs), so it compiles nothing
+    with jaxgng.count_compilations() as compiled:
+        b = jaxgng.fit(new, seed=3, config=SMALL, init=first)
+        c = jaxgng.fit(new, seed=4, config=SMALL, init=a)
+    assert compiled.count == 0
+    for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+    assert not np.array_equal(np.asarray(c.weights), np.asarray(a.weights))
+
+
+def test_fit_batch_continues_each_camera_as_fit_does():
+    # the shapes of test_core's fit_batch test, so that a full run shares its programs
+    clouds = [patch(0.5, 5, n=3000), patch(0.2, 6, n=3600), patch(0.8, 7, n=3300)]
+    padded, valid = jaxgng.pad_clouds(clouds)
+    starts = jaxgng.fit_batch(padded, valid, seeds=[0, 1, 2], config=SMALL)
+    batch = jaxgng.fit_batch(padded, valid, seeds=[7, 8, 9], config=SMALL, init=starts)
+    for c, seed in enumerate([7, 8, 9]):
+        one = jaxgng.fit(clouds[c], seed=seed, config=SMALL, init=jaxgng.select(starts, c))
+        np.testing.assert_array_equal(jaxgng.select(batch, c).weights, one.weights)
+        np.testing.assert_array_equal(jaxgng.select(batch, c).edges, one.edges)
+
+
+def test_bad_init_names_the_fix(maps):
+    _, new, first = maps
+    with pytest.raises(TypeError, match="GNGState"):
+        jaxgng.fit(new, config=SMALL, init=jaxgng.export_graph(first))
+    other = jaxgng.GNGConfig(max_nodes=72, n_starts=4, n_phases=3, chunk_size=128)
+    with pytest.raises(ValueError, match="capacity 64 but config.max_nodes is 72"):
+        jaxgng.fit(new, config=other, init=first)
+    with pytest.raises(ValueError, match="6 features per node but the new cloud has 3"):
+        jaxgng.fit(new[:, :3], config=SMALL, init=first)
+    batched = jax.tree_util.tree_map(lambda a: np.stack([a, a]), first)
+    with pytest.raises(ValueError, match="batch axis"):
+        jaxgng.fit(new, config=SMALL, init=batched)
+    padded, valid = jaxgng.pad_clouds([new, new, new])
+    with pytest.raises(ValueError, match="holds 2 maps but the batch has 3"):
+        jaxgng.fit_batch(padded, valid, config=SMALL, init=batched)
+    with pytest.raises(ValueError, match="batch of 3 maps"):
+        jaxgng.fit_batch(padded, valid, config=SMALL, init=first)
+    empty = jaxgng.state.empty_state(64, 6)
+    with pytest.raises(ValueError, match="at least two"):
+        jaxgng.fit(new, config=SMALL, init=empty)
+    broken = dataclasses.replace(first, weights=first.weights.at[0, 0].set(np.nan))
+    with pytest.raises(ValueError, match="NaN"):
+        jaxgng.fit(new, config=SMALL, init=broken)
+    with pytest.raises(ValueError, match="init.edges"):
+        jaxgng.fit(new, config=SMALL, init=dataclasses.replace(first, edges=first.edges[:8]))
+
+
+def test_continued_phases():
+    assert continued_phases(jaxgng.GNGConfig()) == [3, 4, 5]
+    assert continued_phases(SMALL) == [1, 2]
+    assert continued_phases(jaxgng.GNGConfig(n_phases=1, n_starts=2, max_nodes=8)) == [1]
