@@ -150,3 +150,17 @@ def test_clusters_and_colors_bad_input():
     np.testing.assert_allclose(colours[2], 0.6)
     with pytest.raises(ValueError, match="labels"):
         jaxgng.segment_colors(np.array([0.5]))
+
+
+def test_bench_assign_smoke(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "experiments" / "bench_assign.py"
+    command = [sys.executable, str(script), "--smoke", "--repeats", "1", "--out", str(tmp_path)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    row = json.loads((tmp_path / "bench_assign.json").read_text())
+    assert row["same_index"] and row["same_distance"] and row["assign_s"] > 0

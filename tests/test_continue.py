@@ -113,3 +113,21 @@ def test_continued_phases():
     assert continued_phases(jaxgng.GNGConfig()) == [3, 4, 5]
     assert continued_phases(SMALL) == [1, 2]
     assert continued_phases(jaxgng.GNGConfig(n_phases=1, n_starts=2, max_nodes=8)) == [1]
+
+
+def test_live_update_smoke(tmp_path):
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "experiments" / "live_update.py"
+    command = [sys.executable, str(script), "--smoke", "--frames", "3", "--out", str(tmp_path)]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads((tmp_path / "live_update.json").read_text())
+    assert len(result["records"]) == 3 and result["compilations"] == 0
+    later = result["records"][1:]
+    assert all(r["pair_qe"] > 0 and r["carried_qe"] > 0 and r["pair_s"] > 0 for r in later)
+    assert (tmp_path / "live_update.png").stat().st_size > 0
+    assert "carried along 3 frames" in (tmp_path / "live_update.md").read_text()
