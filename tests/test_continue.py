@@ -115,6 +115,7 @@ def test_continued_phases():
     assert continued_phases(jaxgng.GNGConfig(n_phases=1, n_starts=2, max_nodes=8)) == [1]
 
 
+@pytest.mark.slow  # a minute of fits: python -m pytest -q -m slow
 def test_live_update_smoke(tmp_path):
     import json
     import subprocess
