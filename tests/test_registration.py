@@ -275,7 +275,8 @@ def test_bad_options_raise_clear_errors():
         reg.refine_colored_icp(points, points, np.eye(4), distance=0.1, refinement="colour")
     with pytest.raises(ValueError, match="voxel_size"):
         reg.voxel_downsample(points, 0.0)
-    pcd = reg.to_point_cloud(points[:, :3])  # an Open3D cloud is taken, but needs colours
+    o3d = reg.open3d()  # an Open3D cloud is taken, but needs colours
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[:, :3].astype(np.float64)))
     with pytest.raises(ValueError, match="no colours"):
         register(pcd, points)
 
