@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxgng._open3d import open3d
+from jaxgng._open3d import as_points, open3d
 
 MIN_POINTS = 3  # a 3-point RANSAC sample
 
@@ -17,16 +17,13 @@ MIN_POINTS = 3  # a 3-point RANSAC sample
 def check_cloud(points, name: str = "points", *, min_points: int = MIN_POINTS) -> np.ndarray:
     """``points`` as f64[n, 3] (xyz) or f64[n, 6] (xyz + rgb in [0, 1]).
 
+    An ``open3d.geometry.PointCloud`` is taken with its colours when it has them.
+
     Raises:
-      TypeError / ValueError naming the fix: not numeric, an Open3D cloud, a wrong width, fewer
-      than ``min_points`` rows, NaN / Inf rows, colours outside [0, 1].
+      TypeError / ValueError naming the fix: not numeric, a wrong width, fewer than
+      ``min_points`` rows, NaN / Inf rows, colours outside [0, 1].
     """
-    if hasattr(points, "points") and not isinstance(points, np.ndarray):
-        raise TypeError(
-            f"{name} must be an array f32[n, 3 | 6] (xyz, or xyz + rgb), not an Open3D point "
-            "cloud; pass np.asarray(pcd.points), or np.concatenate([np.asarray(pcd.points), "
-            "np.asarray(pcd.colors)], axis=1)"
-        )
+    points = as_points(points)
     try:
         array = np.asarray(points, dtype=np.float64)
     except (TypeError, ValueError) as error:
@@ -62,6 +59,7 @@ def check_cloud(points, name: str = "points", *, min_points: int = MIN_POINTS) -
 
 def check_pair(source, target, min_points: int = MIN_POINTS):
     """Both point sets checked (``check_cloud``); they must both have colour or both not."""
+    source, target = as_points(source), as_points(target)
     source_shape, target_shape = np.shape(source), np.shape(target)
     if len(source_shape) == 2 and len(target_shape) == 2 and source_shape[1] != target_shape[1]:
         raise ValueError(

@@ -277,8 +277,11 @@ def test_bad_options_raise_clear_errors():
         reg.refine_colored_icp(points, points, np.eye(4), distance=0.1, refinement="colour")
     with pytest.raises(ValueError, match="voxel_size"):
         reg.voxel_downsample(points, 0.0)
-    pcd = reg.to_point_cloud(points)
-    with pytest.raises(TypeError, match="Open3D point cloud"):
+    from jaxgng._open3d import open3d
+
+    o3d = open3d()  # an Open3D cloud is taken; without colours it pairs with xyz only
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[:, :3].astype(np.float64)))
+    with pytest.raises(ValueError, match="same width"):
         register(pcd, points)
 
 
