@@ -5,7 +5,7 @@
     python experiments/posegraph_variants.py --smoke --out /tmp/pgv   # 3 small synthetic maps
 
 For each set and seed this fits the maps once and runs the paper's greedy merging once
-(``jaxgng.multiview._GreedyMerger``, the object ``build_map`` uses), then optimises a pose graph
+(``jaxgng.greedy.GreedyMerger``, the object ``build_map`` uses), then optimises a pose graph
 over several choices of constraints, all from the same greedy start:
 
 - ``greedy``: no pose graph (the paper's strategy).
@@ -73,7 +73,7 @@ def trials(name: str, seeds: int, cameras: int = 4):
 
 def variant_edges(merger, fine):
     """Constraint lists ``(source, target, T, trusted, source_points, target_points)``."""
-    from jaxgng.multiview import _spacing
+    from jaxgng._clouds import spacing as _spacing
     from jaxgng.registration import evaluate
 
     nodes = merger.camera_maps
@@ -116,19 +116,22 @@ def variant_edges(merger, fine):
 
 
 def run(args):
+    import jaxgng.greedy as merging
     import jaxgng.multiview as multiview
+    from jaxgng._clouds import voxel
+    from jaxgng.posegraph import optimise_pose_graph
 
     rows = []
     for name in args.sets:
         for seed, clouds, trial, reference in trials(name, args.seeds, args.cameras):
             fit = multiview.build_map(
-                clouds, seed=seed, config=args.config, icp=False, max_rounds=0
+                clouds, seed=seed, config=args.config, icp=False, max_rounds=0, refine="greedy"
             )
             nodes = [m for m, _ in fit.maps]
-            merger = multiview._GreedyMerger(
+            merger = merging.GreedyMerger(
                 nodes,
-                multiview._DefaultRegister("ransac"),
-                multiview._default_refine(),
+                merging.DefaultRegister("ransac"),
+                merging.default_refine(),
                 seed,
                 None,
                 0.0,
@@ -137,10 +140,10 @@ def run(args):
             merger.run(len(clouds) - 1)
             ref = merger.reference_camera(reference)
             greedy = merger.poses_to(ref)
-            fine = [multiview._voxel(multiview._voxel(c, 0.01), 0.02) for c in clouds]
+            fine = [voxel(voxel(c, 0.01), 0.02) for c in clouds]
             results = {"greedy": greedy}
             for label, edges in variant_edges(merger, fine).items():
-                results[label] = multiview.optimise_pose_graph(greedy, edges, reference=ref)
+                results[label] = optimise_pose_graph(greedy, edges, reference=ref)
             for label, poses in results.items():
                 # scored between the views' own frames, as Table 7 does
                 cameras = table7.score(poses, seconds=0.0, reference=ref, **trial)["cameras"]

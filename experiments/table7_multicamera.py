@@ -33,12 +33,17 @@ from pathlib import Path
 import numpy as np
 
 import jaxgng
-from jaxgng.multiview import build_map
+from jaxgng._clouds import voxel
+from jaxgng.joint import joint_refine
+from jaxgng.multiview import MapOptions, build_map, cycle_joint_poses
+from jaxgng.posegraph import refine_dense
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _poses import add_error, pose_errors  # noqa: E402
 
 SET_7SCENES, SET_SLAMBOOK, SET_SYNTHETIC = "7scenes_redkitchen", "slambook", "synthetic"
+GREEDY = "GNG + RANSAC, greedy (paper; colour-gated score)"
+JOINT = "GNG + RANSAC, cycles + joint dense refinement (default)"
 
 
 def random_rigid(rng, max_translation=1.0):
@@ -163,14 +168,14 @@ def score(result_poses, order, moves, truths, clouds, seconds, reference=0):
     return {"cameras": rows, "seconds": seconds, "reference_view": int(ref)}
 
 
-def ground_truth_floor(inputs, order, moves, truths, reference, voxel=0.02):
+def ground_truth_floor(inputs, order, moves, truths, reference, size=0.02, joint=None):
     """The poses a dense refinement reaches when started at the ground truth.
 
-    ``refine_dense`` (Colored ICP of each camera's ``voxel`` cloud against all the others)
-    from the true poses: how far the clouds' own best alignment sits from the imperfect
-    ground truth, i.e. the part of the error no registration can remove.
+    ``refine_dense`` (Colored ICP of each camera's ``size`` cloud against all the others), or
+    with ``joint`` (a ``JointConfig``) the joint refinement, from the true poses: how far the
+    clouds' own best alignment sits from the imperfect ground truth, i.e. the part of the error
+    no registration can remove.
     """
-    from jaxgng.multiview import refine_dense
     from jaxgng.registration import voxel_downsample
 
     ref = order[reference]
@@ -178,7 +183,9 @@ def ground_truth_floor(inputs, order, moves, truths, reference, voxel=0.02):
         moves[ref] @ np.linalg.inv(truths[ref]) @ truths[view] @ np.linalg.inv(moves[view])
         for view in order
     ]
-    fine = [voxel_downsample(cloud, voxel) for cloud in inputs]
+    fine = [voxel_downsample(cloud, size) for cloud in inputs]
+    if joint is not None:
+        return joint_refine(fine, poses, reference=reference, config=joint).poses
     return refine_dense(fine, poses, reference=reference)
 
 
@@ -221,19 +228,70 @@ def run(args):
                 inputs, seed=seed, config=config, refine="posegraph", reference=args.reference
             )
             total = time.perf_counter() - start
+            ref = gng.reference
             greedy_seconds = total - gng.seconds.get("posegraph", 0.0)
             runs = {
-                "GNG + RANSAC, greedy (paper)": score(
-                    gng.greedy_poses, order, moves, truths, clouds, greedy_seconds, gng.reference
-                ),
+                GREEDY: score(gng.greedy_poses, order, moves, truths, clouds, greedy_seconds, ref),
                 "GNG + RANSAC, pose graph": score(
-                    gng.poses, order, moves, truths, clouds, total, gng.reference
+                    gng.poses, order, moves, truths, clouds, total, ref
                 ),
             }
+            # the new default (refine="joint") from the same registrations: cycles, then joint
+            options = MapOptions(config=config)
+            fine = [voxel(voxel(cloud, options.voxel_size), options.fine_voxel) for cloud in inputs]
+            stages = {}
             start = time.perf_counter()
-            floor = ground_truth_floor(inputs, order, moves, truths, gng.reference)
+            cycles, joint = cycle_joint_poses(fine, gng.pairs, ref, options, stages)
+            joint_seconds = greedy_seconds + time.perf_counter() - start
+            runs["GNG + RANSAC, cycles (no dense refinement)"] = score(
+                cycles.poses, order, moves, truths, clouds, greedy_seconds + stages["cycles"], ref
+            )
+            runs[JOINT] = score(joint.poses, order, moves, truths, clouds, joint_seconds, ref)
+            runs[JOINT]["cameras_report"] = {
+                "overlap": joint.overlap,
+                "residual_m": joint.residual,
+                "confirmed": cycles.confirmed,
+            }
+            if not args.skip_paper_score:
+                # issue 12 item 7: the paper ranks matches by RANSAC fitness
+                start = time.perf_counter()
+                paper = build_map(
+                    inputs,
+                    seed=seed,
+                    options=MapOptions.paper(config=config, score="ransac_fitness"),
+                    maps=gng.maps,
+                    reference=args.reference,
+                )
+                runs["GNG + RANSAC, greedy, RANSAC-fitness score (paper's rule)"] = score(
+                    paper.greedy_poses,
+                    order,
+                    moves,
+                    truths,
+                    clouds,
+                    time.perf_counter() - start + gng.seconds["fit"],
+                    paper.reference,
+                )
+            if not args.skip_final_icp:
+                start = time.perf_counter()
+                polished = refine_dense(fine, gng.greedy_poses, reference=ref)
+                runs["GNG + RANSAC, greedy + final_icp"] = score(
+                    polished,
+                    order,
+                    moves,
+                    truths,
+                    clouds,
+                    greedy_seconds + time.perf_counter() - start,
+                    ref,
+                )
+            start = time.perf_counter()
+            floor = ground_truth_floor(inputs, order, moves, truths, ref)
             runs["GT floor: dense ICP from the truth"] = score(
-                floor, order, moves, truths, clouds, time.perf_counter() - start, gng.reference
+                floor, order, moves, truths, clouds, time.perf_counter() - start, ref
+            )
+            start = time.perf_counter()
+            floor = ground_truth_floor(inputs, order, moves, truths, ref, joint=options.joint)
+            runs["GT floor: joint refinement from the truth"] = score(
+                floor, order, moves, truths, clouds, time.perf_counter() - start, ref
             )
             pictures.setdefault(data_set["name"], gng)
             if not args.skip_baselines:
@@ -241,8 +299,7 @@ def run(args):
                 fgr = build_map(
                     inputs,
                     seed=seed,
-                    config=config,
-                    method="fgr",
+                    options=MapOptions.fgr_baseline(config=config),
                     maps=gng.maps,
                     reference=args.reference,
                 )
@@ -256,21 +313,20 @@ def run(args):
                     fgr.reference,
                 )
                 start = time.perf_counter()
-                voxel = build_map(
+                baseline = build_map(
                     inputs,
                     seed=seed,
-                    representation="voxel",
-                    voxel_size=args.baseline_voxel,
+                    options=MapOptions.voxel_baseline(args.baseline_voxel),
                     reference=args.reference,
                 )
                 runs[f"voxel {args.baseline_voxel:g} m + RANSAC, greedy"] = score(
-                    voxel.poses,
+                    baseline.poses,
                     order,
                     moves,
                     truths,
                     clouds,
                     time.perf_counter() - start,
-                    voxel.reference,
+                    baseline.reference,
                 )
             for method, trial in runs.items():
                 trial.update(
@@ -373,7 +429,11 @@ def main(argv=None):
         help="build_map's reference camera: 'largest' (default: the lowest camera of the "
         "largest connected group) or an input index (0: the first shuffled camera)",
     )
-    parser.add_argument("--skip-baselines", action="store_true")
+    parser.add_argument("--skip-baselines", action="store_true", help="no FGR / voxel rows")
+    parser.add_argument(
+        "--skip-paper-score", action="store_true", help="no greedy run ranked by RANSAC fitness"
+    )
+    parser.add_argument("--skip-final-icp", action="store_true", help="no greedy + final_icp row")
     parser.add_argument("--smoke", action="store_true", help="3 synthetic cameras, 1 seed")
     args = parser.parse_args(argv)
     if args.smoke:

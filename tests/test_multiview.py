@@ -7,7 +7,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from jaxgng.multiview import build_map, colour_fitness, optimise_pose_graph, pair_seed
+from jaxgng.greedy import colour_fitness, pair_seed
+from jaxgng.multiview import build_map
+from jaxgng.posegraph import optimise_pose_graph
 
 
 def random_pose(rng, shift=2.0):
@@ -100,6 +102,7 @@ def strip_cameras(seed, order):
 
 
 def build_oracle(clouds, register_fn=oracle_register, **options):
+    options.setdefault("refine", "greedy")  # the bookkeeping of Fig. 11, unrefined
     return build_map(
         clouds,
         maps=[(c, np.zeros((0, 2), np.int32)) for c in clouds],

@@ -1,0 +1,194 @@
+"""Camera poses chosen by cycle consistency of pairwise hypotheses (beyond the paper).
+
+A pairwise registration can win with a wrong pose: in a near-symmetric room a 90- or 180-degree
+flip can have the higher fitness. Another camera exposes it: the true poses compose around a
+cycle of cameras (a -> b -> c -> a) to the identity, a flip does not. ``choose_poses`` keeps every
+hypothesis of every pair (both registration directions, and any further distinct hypotheses),
+and places cameras one at a time from the reference, each time taking the candidate pose that
+the most other paths agree with:
+
+* a candidate pose of camera c comes from a placed camera p and a hypothesis c -> p;
+* it is *confirmed* when an independent path agrees with it within the tolerances: a hypothesis
+  c -> q to another placed camera q, or a two-step path c -> d -> q through any other camera d;
+* it is *contradicted* by each placed camera q whose accepted hypotheses with c all disagree.
+
+A confirmed candidate (more confirmations than contradictions) beats an unconfirmed one; an
+unconfirmed candidate is taken only when its registration passed the label-free verdict and no
+placed camera contradicts it. A camera with neither stays unplaced (None): never a guessed pose.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Hypothesis:
+    """One pairwise estimate.
+
+    Attributes:
+      source, target: camera indices.
+      transform: f64[4, 4] mapping source points into the target camera's frame.
+      fitness: the registration's fitness (fraction of source nodes matched).
+      success: whether the registration passed its label-free verdict.
+    """
+
+    source: int
+    target: int
+    transform: np.ndarray
+    fitness: float
+    success: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class CyclePoses:
+    """The outcome of ``choose_poses``.
+
+    Attributes:
+      poses: per camera f64[4, 4] camera -> reference, or None (not placed).
+      confirmed: per camera bool: a cycle of cameras confirmed the chosen pose (the reference:
+        True).
+      agreeing: per camera the other cameras having a hypothesis that agrees with the chosen
+        relative pose (within the tolerances).
+      via: per camera the placed camera and the hypothesis index it was placed through (None for
+        the reference and unplaced cameras).
+    """
+
+    poses: list
+    confirmed: list
+    agreeing: list
+    via: list
+
+
+def choose_poses(
+    n_cams: int,
+    hypotheses,
+    *,
+    reference: int = 0,
+    rotation_tolerance: float = 5.0,
+    translation_tolerance: float = 0.2,
+) -> CyclePoses:
+    """Place cameras from the reference with the cycle-consistent pairwise hypotheses.
+
+    Args:
+      n_cams: C, the number of cameras.
+      hypotheses: ``Hypothesis`` items (any number per pair, either direction).
+      reference: the camera whose pose is the identity.
+      rotation_tolerance: degrees within which two poses of one camera agree.
+      translation_tolerance: metres within which their camera centres agree.
+
+    Returns:
+      A ``CyclePoses``.
+    """
+    if not 0 <= reference < n_cams:
+        raise ValueError(f"reference must be a camera in 0..{n_cams - 1}; got {reference}")
+    if not (rotation_tolerance > 0 and translation_tolerance > 0):
+        raise ValueError("rotation_tolerance and translation_tolerance must be positive")
+    hypotheses = list(hypotheses)
+    links = _links(n_cams, hypotheses)
+    tolerance = (float(rotation_tolerance), float(translation_tolerance))
+    poses: list = [None] * n_cams
+    confirmed = [False] * n_cams
+    via: list = [None] * n_cams
+    poses[reference], confirmed[reference] = np.eye(4), True
+    while True:
+        best = None
+        for c in range(n_cams):
+            if poses[c] is not None:
+                continue
+            for p, to_p, index in links[c]:
+                if poses[p] is None:
+                    continue
+                candidate = poses[p] @ to_p
+                key = _rank(c, p, index, candidate, hypotheses, links, poses, tolerance)
+                if key is not None and (best is None or key > best[0]):
+                    best = (key, c, p, index, candidate)
+        if best is None:
+            break
+        key, c, p, index, candidate = best
+        poses[c], confirmed[c], via[c] = candidate, key[0], (p, index)
+    agreeing = _agreeing(links, poses, tolerance)
+    for c in range(n_cams):
+        # two other cameras agreeing with c close a cycle through c as well
+        if poses[c] is not None and len(agreeing[c]) >= 2:
+            confirmed[c] = True
+    return CyclePoses(poses=poses, confirmed=confirmed, agreeing=agreeing, via=via)
+
+
+def _links(n_cams, hypotheses):
+    """Per camera c: ``(other, f64[4, 4] c -> other, hypothesis index)`` both ways round."""
+    links = [[] for _ in range(n_cams)]
+    for index, h in enumerate(hypotheses):
+        transform = np.asarray(h.transform, np.float64)
+        if h.source == h.target or not np.all(np.isfinite(transform)):
+            continue
+        links[h.source].append((h.target, transform, index))
+        links[h.target].append((h.source, np.linalg.inv(transform), index))
+    return links
+
+
+def _agree(a, b, tolerance) -> bool:
+    rotation, translation = tolerance
+    cosine = np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.degrees(np.arccos(cosine))
+    return bool(angle <= rotation and np.linalg.norm(a[:3, 3] - b[:3, 3]) <= translation)
+
+
+def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
+    """The candidate's rank key (confirmed, success, margin, support), or None if not allowed."""
+    hypothesis = hypotheses[index]
+    confirmations = 0
+    support = float(hypothesis.fitness)
+    verdicts: dict[int, bool] = {}  # placed camera q -> does any accepted hypothesis agree
+    for q, to_q, other in links[c]:
+        if poses[q] is None or other == index:
+            continue
+        agrees = _agree(poses[q] @ to_q, candidate, tolerance)
+        if q != p and agrees:
+            confirmations += 1
+            support += float(hypotheses[other].fitness)
+        if hypotheses[other].success:
+            verdicts[q] = verdicts.get(q, False) or agrees
+    contradictions = sum(1 for q, agrees in verdicts.items() if not agrees and q != p)
+    for d, to_d, first in links[c]:  # two-step paths c -> d -> q, d not yet placed
+        if poses[d] is not None or first == index:
+            continue
+        for q, d_to_q, _ in links[d]:
+            if poses[q] is None or q == c:
+                continue
+            if _agree(poses[q] @ d_to_q @ to_d, candidate, tolerance):
+                confirmations += 1
+                break
+    confirmed = confirmations > contradictions and confirmations > 0
+    if not confirmed and not (hypothesis.success and contradictions == 0):
+        return None
+    return (confirmed, bool(hypothesis.success), confirmations - contradictions, support)
+
+
+def agreeing_cameras(n_cams: int, hypotheses, poses, tolerance=(5.0, 0.2)) -> list:
+    """Per camera the other cameras with a hypothesis that agrees with the given poses.
+
+    Args:
+      n_cams: C.
+      hypotheses: ``Hypothesis`` items.
+      poses: per camera f64[4, 4] camera -> reference, or None.
+      tolerance: ``(degrees, metres)`` within which a hypothesis agrees.
+
+    Returns:
+      A list of C sorted lists of camera indices (empty for an unplaced camera).
+    """
+    return _agreeing(_links(n_cams, list(hypotheses)), poses, tolerance)
+
+
+def _agreeing(links, poses, tolerance):
+    out = []
+    for c, pose in enumerate(poses):
+        agreeing = set()
+        if pose is not None:
+            for q, to_q, _ in links[c]:
+                if poses[q] is not None and _agree(poses[q] @ to_q, pose, tolerance):
+                    agreeing.add(q)
+        out.append(sorted(agreeing))
+    return out

@@ -1,0 +1,465 @@
+"""Joint dense refinement of all camera poses at once (beyond the paper).
+
+After the poses are known to a few degrees / centimetres, every overlapping pair of cameras is
+aligned at once on the dense clouds (1-2 cm voxels; the maps find correspondences, the clouds give
+accuracy): a Gauss-Newton (Levenberg-Marquardt damped) minimisation of the robust point-to-plane
+residuals of all pairs, over the 6 (C - 1) pose unknowns of the non-reference cameras.
+
+Safeguards (a naive camera-by-camera multi-view ICP can drift the whole set away:
+/work/shared/notes/joint-refinement.md): all pairs enter one system, the reference stays fixed,
+and a step is taken only when the truncated robust cost of *all* pairs falls and their overlap (the
+matched points) does not shrink; otherwise the damping grows and the step is retried.
+
+Correspondences: each camera's cloud is held in a KD-tree in its own frame (built once); a step
+moves the other cameras' points into it. The normal equations of one step are one jitted JAX
+function over the padded correspondences.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class JointConfig:
+    """Options of ``joint_refine``.
+
+    Attributes:
+      distances: correspondence distances (metres), coarse to fine; also the robust loss's scale
+        at each stage (Tukey's biweight with ``c = distance``).
+      iterations: Gauss-Newton steps per distance.
+      min_overlap: a pair of cameras is constrained when at least this fraction of the smaller
+        cloud's points has a neighbour in the other within the first distance at the start.
+      max_points: points per camera that act as sources (an even subsample; all points stay
+        targets), bounding the cost of a step.
+      normal_neighbours: points in each normal's covariance (and colour gradient's fit).
+      loss_scale: Tukey's scale as a fraction of each stage's distance.
+      colour_weight: the weight (1 - lambda of Colored ICP, Park et al. 2017) of the colour
+        residual, the intensity difference along the target's tangent plane; 0 turns colour off
+        (clouds without rgb never use it).
+    """
+
+    distances: tuple = (0.08, 0.04, 0.02)
+    iterations: int = 8
+    min_overlap: float = 0.05
+    max_points: int = 6000
+    normal_neighbours: int = 16
+    colour_weight: float = 0.032
+    loss_scale: float = 1.0
+
+    def __post_init__(self):
+        distances = tuple(float(d) for d in self.distances)
+        if not distances or not all(np.isfinite(d) and d > 0 for d in distances):
+            raise ValueError(f"JointConfig.distances must be positive metres; got {self.distances}")
+        object.__setattr__(self, "distances", distances)
+        for name in ("iterations", "max_points", "normal_neighbours"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"JointConfig.{name} must be a positive int; got {value!r}")
+        if self.normal_neighbours < 3:
+            raise ValueError("JointConfig.normal_neighbours must be >= 3")
+        if not 0.0 <= float(self.colour_weight) < 1.0:
+            raise ValueError(
+                f"JointConfig.colour_weight must lie in [0, 1); got {self.colour_weight}"
+            )
+        if not 0.0 <= float(self.min_overlap) < 1.0:
+            raise ValueError(f"JointConfig.min_overlap must lie in [0, 1); got {self.min_overlap}")
+
+
+@dataclasses.dataclass(frozen=True)
+class JointResult:
+    """The outcome of ``joint_refine``.
+
+    Attributes:
+      poses: per camera f64[4, 4] camera -> reference, or None (as given).
+      pairs: the constrained camera pairs ``(i, j)``, i < j.
+      overlap: per camera the fraction of its points with a neighbour in another placed camera
+        within the finest distance at the final poses (None for an unplaced camera).
+      residual: per camera the RMS point-to-plane residual (metres) of its matched points at the
+        finest distance, final poses (None when unplaced or unmatched).
+      cost: ``(start, end)`` truncated robust cost of all pairs at the finest distance.
+      steps: Gauss-Newton steps taken (accepted) and tried.
+    """
+
+    poses: list
+    pairs: list
+    overlap: list
+    residual: list
+    cost: tuple
+    steps: dict
+
+
+def joint_refine(clouds, poses, *, reference: int = 0, config: JointConfig | None = None):
+    """Refine all placed cameras at once on their dense clouds.
+
+    Args:
+      clouds: per camera f[D_c, >=3] points in its own frame (e.g. 0.02 m voxel clouds).
+      poses: per camera f64[4, 4] camera -> reference, or None (left out).
+      reference: the camera whose pose stays fixed.
+      config: a ``JointConfig`` (default ``JointConfig()``).
+
+    Returns:
+      A ``JointResult``. Poses of cameras in no constrained pair are returned unchanged.
+    """
+    cfg = config if config is not None else JointConfig()
+    if not isinstance(cfg, JointConfig):
+        raise TypeError(f"config must be a JointConfig; got {type(cfg).__name__}")
+    if len(clouds) != len(poses):
+        raise ValueError(f"clouds ({len(clouds)}) and poses ({len(poses)}) must pair up")
+    poses = [None if p is None else np.asarray(p, np.float64) for p in poses]
+    if not 0 <= reference < len(poses) or poses[reference] is None:
+        raise ValueError(f"reference {reference} must be a placed camera")
+    placed = [c for c, p in enumerate(poses) if p is not None]
+    views = {c: _View.build(np.asarray(clouds[c]), cfg) for c in placed}
+    pairs = _overlapping_pairs(views, poses, placed, cfg.distances[0], cfg.min_overlap)
+    steps = {"accepted": 0, "tried": 0}
+    colour = cfg.colour_weight if all(v.intensity is not None for v in views.values()) else 0.0
+    start_cost = _Evaluation.of(views, poses, pairs, cfg.distances[-1], colour).cost
+    if pairs:
+        for distance in cfg.distances:
+            poses = _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps)
+    final = _Evaluation.of(views, poses, pairs, cfg.distances[-1], colour)
+    overlap, residual = _per_camera(views, poses, placed, cfg.distances[-1])
+    return JointResult(
+        poses=poses,
+        pairs=pairs,
+        overlap=overlap,
+        residual=residual,
+        cost=(float(start_cost), float(final.cost)),
+        steps=steps,
+    )
+
+
+def measure_overlap(clouds, poses, *, distance: float = 0.02, max_points: int = 6000):
+    """Per camera its overlap with the other placed cameras and its point-to-plane residual.
+
+    Args:
+      clouds: per camera f[D_c, >=3] in its own frame; poses: per camera f64[4, 4] or None.
+      distance: the neighbour distance (metres).
+      max_points: source points per camera (an even subsample).
+
+    Returns:
+      ``(overlap, residual)``: per camera the fraction of its points with a neighbour in another
+      placed camera within ``distance``, and the RMS point-to-plane distance (metres) of those
+      matches; None for an unplaced camera (or, for the residual, one without matches).
+    """
+    cfg = JointConfig(distances=(distance,), max_points=max_points, colour_weight=0.0)
+    placed = [c for c, p in enumerate(poses) if p is not None]
+    views = {c: _View.build(np.asarray(clouds[c]), cfg) for c in placed}
+    return _per_camera(views, poses, placed, distance)
+
+
+# --- one camera's cloud: subsampled sources, normals, colour gradients, a KD-tree ------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _View:
+    points: np.ndarray  # f64[D, 3] own frame
+    normals: np.ndarray  # f64[D, 3] own frame, towards the camera centre
+    intensity: np.ndarray | None  # f64[D] mean of rgb, or None without colour
+    gradient: np.ndarray | None  # f64[D, 3] intensity gradient in the tangent plane, own frame
+    sources: np.ndarray  # i64[S] the subsample that acts as source
+    tree: object
+
+    @classmethod
+    def build(cls, cloud, cfg):
+        from scipy.spatial import cKDTree
+
+        cloud = np.asarray(cloud, np.float64)
+        xyz = cloud[:, :3]
+        tree = cKDTree(xyz)
+        k = min(cfg.normal_neighbours, len(xyz))
+        _, neighbours = tree.query(xyz, k=k)
+        normals = _normals(xyz, neighbours)
+        intensity = gradient = None
+        if cloud.shape[1] >= 6 and cfg.colour_weight > 0:
+            intensity = cloud[:, 3:6].mean(axis=1)
+            gradient = _gradients(xyz, normals, intensity, neighbours)
+        step = max(1, -(-len(xyz) // cfg.max_points))
+        return cls(xyz, normals, intensity, gradient, np.arange(0, len(xyz), step), tree)
+
+
+def _normals(xyz, neighbours):
+    """f64[D, 3] PCA normals of each point's neighbours i64[D, k], turned to the origin."""
+    local = xyz[neighbours] - xyz[neighbours].mean(axis=1, keepdims=True)
+    covariance = np.einsum("nki,nkj->nij", local, local)
+    _, vectors = np.linalg.eigh(covariance)
+    normals = vectors[:, :, 0]
+    flip = np.einsum("ni,ni->n", normals, -xyz) < 0  # the camera sits at its frame's origin
+    normals[flip] *= -1
+    return normals
+
+
+def _gradients(xyz, normals, intensity, neighbours):
+    """f64[D, 3]: least-squares intensity gradient on each point's tangent plane (Park et al.).
+
+    Fits ``I_k - I_p = d . (proj(p_k) - p)`` over the neighbours, ``proj`` onto the tangent
+    plane, with ``d . n = 0`` added as one more (heavily weighted) equation.
+    """
+    offset = xyz[neighbours] - xyz[:, None, :]
+    offset -= np.einsum("nki,ni->nk", offset, normals)[:, :, None] * normals[:, None, :]
+    change = intensity[neighbours] - intensity[:, None]
+    weight = float(neighbours.shape[1])
+    lhs = np.einsum("nki,nkj->nij", offset, offset) + weight * np.einsum(
+        "ni,nj->nij", normals, normals
+    )
+    rhs = np.einsum("nki,nk->ni", offset, change)
+    lhs += 1e-9 * np.eye(3)
+    return np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
+
+
+def _apply(transform, xyz):
+    return xyz @ transform[:3, :3].T + transform[:3, 3]
+
+
+# --- correspondences and the cost ------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _Evaluation:
+    """Correspondences of all constrained pairs at one distance, in the reference frame."""
+
+    x: np.ndarray  # f64[N, 3] source points
+    q: np.ndarray  # f64[N, 3] their target points
+    n: np.ndarray  # f64[N, 3] target normals
+    d: np.ndarray  # f64[N, 3] target intensity gradients (zeros without colour)
+    colour: np.ndarray  # f64[N] source minus target intensity (zeros without colour)
+    cam_i: np.ndarray  # i32[N] source camera
+    cam_j: np.ndarray  # i32[N] target camera
+    cost: float  # truncated robust cost, unmatched sources counted at the truncation
+    matched: int
+
+    @classmethod
+    def of(cls, views, poses, pairs, distance, colour_weight=0.0, scale=None):
+        scale = distance if scale is None else scale
+        parts = {key: [] for key in ("x", "q", "n", "d", "colour", "cam_i", "cam_j")}
+        unmatched = 0
+        for i, j in pairs:
+            for s, t in ((i, j), (j, i)):
+                source, target = views[s], views[t]
+                relative = np.linalg.inv(poses[t]) @ poses[s]
+                moved = _apply(relative, source.points[source.sources])
+                gap, index = target.tree.query(moved, k=1, distance_upper_bound=distance)
+                hit = np.isfinite(gap)
+                unmatched += int(np.sum(~hit))
+                index = index[hit]
+                rotation = poses[t][:3, :3]
+                parts["x"].append(_apply(poses[t], moved[hit]))
+                parts["q"].append(_apply(poses[t], target.points[index]))
+                parts["n"].append(target.normals[index] @ rotation.T)
+                if source.intensity is not None and target.intensity is not None:
+                    parts["d"].append(target.gradient[index] @ rotation.T)
+                    parts["colour"].append(
+                        source.intensity[source.sources[hit]] - target.intensity[index]
+                    )
+                else:
+                    parts["d"].append(np.zeros((len(index), 3)))
+                    parts["colour"].append(np.zeros(len(index)))
+                parts["cam_i"].append(np.full(len(index), s, np.int32))
+                parts["cam_j"].append(np.full(len(index), t, np.int32))
+        if not parts["x"]:
+            empty = np.zeros((0, 3))
+            none = np.zeros(0, np.int32)
+            return cls(empty, empty, empty, empty, np.zeros(0), none, none, 0.0, 0)
+        joined = {key: np.concatenate(value) for key, value in parts.items()}
+        geometric, photometric = _residuals(joined)
+        cost = float(
+            (1.0 - colour_weight) * np.sum(_tukey(geometric, scale))
+            + colour_weight * np.sum(_tukey(photometric, _COLOUR_SCALE))
+            + unmatched * ((1.0 - colour_weight) * _tukey_max(scale))
+            + unmatched * colour_weight * _tukey_max(_COLOUR_SCALE)
+        )
+        return cls(**joined, cost=cost, matched=len(joined["x"]))
+
+
+_COLOUR_SCALE = 0.2  # Tukey scale of the intensity residual (intensities in [0, 1])
+
+
+def _residuals(parts):
+    """(point-to-plane f64[N], colour f64[N]) residuals of matched pairs."""
+    gap = parts["x"] - parts["q"]
+    geometric = np.einsum("ni,ni->n", parts["n"], gap)
+    photometric = parts["colour"] - np.einsum("ni,ni->n", parts["d"], gap)
+    return geometric, photometric
+
+
+def _tukey(r, c):
+    """Tukey's biweight rho: c^2/6 (1 - (1 - (r/c)^2)^3) inside |r| < c, c^2/6 outside."""
+    u = np.minimum((r / c) ** 2, 1.0)
+    return c * c / 6.0 * (1.0 - (1.0 - u) ** 3)
+
+
+def _tukey_max(c):
+    return c * c / 6.0
+
+
+def _overlapping_pairs(views, poses, placed, distance, min_overlap):
+    pairs = []
+    for a, i in enumerate(placed):
+        for j in placed[a + 1 :]:
+            fractions = []
+            for s, t in ((i, j), (j, i)):
+                relative = np.linalg.inv(poses[t]) @ poses[s]
+                moved = _apply(relative, views[s].points[views[s].sources])
+                gap, _ = views[t].tree.query(moved, k=1, distance_upper_bound=distance)
+                fractions.append(float(np.mean(np.isfinite(gap))))
+            if max(fractions) >= min_overlap:
+                pairs.append((i, j))
+    return pairs
+
+
+def _per_camera(views, poses, placed, distance):
+    overlap, residual = [None] * len(poses), [None] * len(poses)
+    for c in placed:
+        others = [o for o in placed if o != c]
+        if not others:
+            continue
+        source = views[c].points[views[c].sources]
+        best = np.full(len(source), np.inf)
+        squares = []
+        for o in others:
+            moved = _apply(np.linalg.inv(poses[o]) @ poses[c], source)
+            gap, index = views[o].tree.query(moved, k=1, distance_upper_bound=distance)
+            hit = np.isfinite(gap)
+            best = np.minimum(best, gap)
+            plane = np.einsum(
+                "ni,ni->n", views[o].normals[index[hit]], moved[hit] - views[o].points[index[hit]]
+            )
+            squares.append(plane**2)
+        overlap[c] = float(np.mean(np.isfinite(best)))
+        squares = np.concatenate(squares)
+        residual[c] = float(np.sqrt(squares.mean())) if len(squares) else None
+    return overlap, residual
+
+
+# --- Gauss-Newton -----------------------------------------------------------------------------
+
+
+@functools.partial(jax.jit, static_argnames=("n_cams",))
+def _normal_equations(x, q, n, d, colour, mask, cam_i, cam_j, distance, colour_weight, *, n_cams):
+    """The Gauss-Newton system of one step: H f32[6C, 6C], g f32[6C].
+
+    x, q, n, d: f32[N, 3] source point, target point, target normal and intensity gradient
+    (reference frame, centred); colour: f32[N] source minus target intensity; mask: f32[N] 1 for a
+    correspondence, 0 for padding; cam_i, cam_j: i32[N]. Under a left perturbation ``exp(xi_c)``
+    of each camera's pose the point-to-plane residual ``n . (x - q)`` has ``J = [x x n, n]`` for
+    the source camera and ``-J`` for the target camera; the colour residual
+    ``colour - d . (x - q)`` has ``-[x x d, d]`` and its negative. Tukey IRLS weights.
+    """
+    gap = x - q
+    geometric = jnp.sum(n * gap, axis=1)
+    photometric = colour - jnp.sum(d * gap, axis=1)
+
+    def tukey_weight(r, c):
+        return mask * (1.0 - jnp.minimum((r / c) ** 2, 1.0)) ** 2
+
+    w_geo = (1.0 - colour_weight) * tukey_weight(geometric, distance)
+    w_col = colour_weight * tukey_weight(photometric, _COLOUR_SCALE)
+    jac_geo = jnp.concatenate([jnp.cross(x, n), n], axis=1)  # f32[N, 6]
+    jac_col = -jnp.concatenate([jnp.cross(x, d), d], axis=1)
+    outer = (w_geo[:, None, None] * jac_geo[:, :, None] * jac_geo[:, None, :]) + (
+        w_col[:, None, None] * jac_col[:, :, None] * jac_col[:, None, :]
+    )
+    grad = (w_geo * geometric)[:, None] * jac_geo + (w_col * photometric)[:, None] * jac_col
+    blocks = jnp.zeros((n_cams, n_cams, 6, 6), jnp.float32)
+    blocks = blocks.at[cam_i, cam_i].add(outer).at[cam_j, cam_j].add(outer)
+    blocks = blocks.at[cam_i, cam_j].add(-outer).at[cam_j, cam_i].add(-outer)
+    g = jnp.zeros((n_cams, 6), jnp.float32).at[cam_i].add(grad).at[cam_j].add(-grad)
+    hessian = blocks.transpose(0, 2, 1, 3).reshape(6 * n_cams, 6 * n_cams)
+    return hessian, g.reshape(-1)
+
+
+def _padded(size):
+    return max(1024, 1 << int(np.ceil(np.log2(max(size, 1)))))
+
+
+def _system(evaluation, n_cams, distance, centre, colour_weight):
+    size = evaluation.matched
+    pad = _padded(size)
+
+    def fill(array, width):
+        out = np.zeros((pad, width), np.float32)
+        out[:size] = array
+        return out
+
+    mask = np.zeros(pad, np.float32)
+    mask[:size] = 1.0
+    cam_i = np.zeros(pad, np.int32)
+    cam_j = np.zeros(pad, np.int32)
+    cam_i[:size], cam_j[:size] = evaluation.cam_i, evaluation.cam_j
+    hessian, grad = _normal_equations(
+        fill(evaluation.x - centre, 3),
+        fill(evaluation.q - centre, 3),
+        fill(evaluation.n, 3),
+        fill(evaluation.d, 3),
+        fill(evaluation.colour[:, None], 1)[:, 0],
+        mask,
+        cam_i,
+        cam_j,
+        np.float32(distance),
+        np.float32(colour_weight),
+        n_cams=n_cams,
+    )
+    return np.asarray(hessian, np.float64), np.asarray(grad, np.float64)
+
+
+def _exp(xi, centre):
+    """f64[4, 4]: the rigid motion exp(xi) about ``centre`` (xi = rotation vector, translation)."""
+    omega, v = xi[:3], xi[3:]
+    angle = np.linalg.norm(omega)
+    k = np.array([[0, -omega[2], omega[1]], [omega[2], 0, -omega[0]], [-omega[1], omega[0], 0]])
+    if angle < 1e-12:
+        rotation = np.eye(3) + k
+    else:
+        k = k / angle
+        rotation = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+    motion = np.eye(4)
+    motion[:3, :3] = rotation
+    motion[:3, 3] = centre - rotation @ centre + v
+    return motion
+
+
+def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps):
+    scale = cfg.loss_scale * distance
+    n_cams = len(poses)
+    cams = sorted({c for pair in pairs for c in pair} - {reference})
+    if not cams:
+        return poses
+    index = np.concatenate([np.arange(6 * c, 6 * c + 6) for c in cams])
+    current = _Evaluation.of(views, poses, pairs, distance, colour, scale)
+    damping = 1e-4
+    for _ in range(cfg.iterations):
+        if current.matched < 6:
+            break
+        centre = current.x.mean(axis=0)
+        hessian, grad = _system(current, n_cams, scale, centre, colour)
+        h = hessian[np.ix_(index, index)]
+        g = grad[index]
+        accepted = False
+        for _attempt in range(4):
+            steps["tried"] += 1
+            damped = h + damping * np.diag(np.diag(h) + 1e-9)
+            try:
+                delta = -np.linalg.solve(damped, g)
+            except np.linalg.LinAlgError:
+                damping *= 10.0
+                continue
+            trial = list(poses)
+            for k, c in enumerate(cams):
+                trial[c] = _exp(delta[6 * k : 6 * k + 6], centre) @ poses[c]
+            candidate = _Evaluation.of(views, trial, pairs, distance, colour, scale)
+            if candidate.cost < current.cost and candidate.matched >= current.matched:
+                poses, current = trial, candidate
+                damping = max(damping / 3.0, 1e-6)
+                steps["accepted"] += 1
+                accepted = True
+                break
+            damping *= 10.0
+        if not accepted:
+            break
+    return poses
