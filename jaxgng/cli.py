@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgng.multiview import REFINES, MapOptions
 from jaxgng.registration import REFINEMENT, REFINEMENTS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
@@ -350,6 +351,12 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
                 "view": names[c],
                 "connected": bool(pose is not None),
                 "camera_to_reference": None if pose is None else np.asarray(pose).tolist(),
+                # what the pose can be trusted for: overlap, residual, cycle confirmation
+                **{
+                    key: result.cameras[c][key]
+                    for key in ("overlap", "residual_m", "agreeing", "cycle_confirmed")
+                    if c < len(result.cameras)
+                },
             }
             for c, pose in enumerate(result.poses)
         ],
@@ -669,10 +676,11 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--gravity", help="a text file with the gravity direction (reference frame)")
     cal.add_argument(
         "--refine",
-        choices=("greedy", "posegraph"),
-        default="greedy",
-        help="greedy: the paper's merging (default); posegraph: then a pose graph over every "
-        "accepted registration (docs/multiview.md)",
+        choices=REFINES,
+        default=MapOptions().refine,
+        help=f"{MapOptions().refine} (default); joint: poses that camera cycles confirm, then "
+        "all refined at once on the dense clouds; greedy: the paper's merging; posegraph: "
+        "greedy, then a pose graph over every accepted registration (docs/multiview.md)",
     )
     cal.add_argument(
         "--reference",
@@ -696,9 +704,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--cameras", type=_positive_int, default=4, help="virtual cameras (4)")
     demo.add_argument(
         "--refine",
-        choices=("greedy", "posegraph"),
-        default="greedy",
-        help="greedy: the paper's merging (default, as in calibrate); posegraph: then a pose graph",
+        choices=REFINES,
+        default=MapOptions().refine,
+        help=f"as in calibrate (default {MapOptions().refine}): joint, greedy or posegraph",
     )
     demo.add_argument("--no-png", action="store_true", help="skip the pictures")
     workers(demo)

@@ -129,7 +129,9 @@ def _links(n_cams, hypotheses):
     return links
 
 
-def _agree(a, b, tolerance) -> bool:
+def poses_agree(a, b, tolerance=(5.0, 0.2)) -> bool:
+    """Whether two f64[4, 4] poses agree within ``(degrees, metres)`` (rotation angle between
+    them, distance between their translations)."""
     rotation, translation = tolerance
     cosine = np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
     angle = np.degrees(np.arccos(cosine))
@@ -145,7 +147,7 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
     for q, to_q, other in links[c]:
         if poses[q] is None or other == index:
             continue
-        agrees = _agree(poses[q] @ to_q, candidate, tolerance)
+        agrees = poses_agree(poses[q] @ to_q, candidate, tolerance)
         if q != p and agrees:
             confirmations += 1
             support += float(hypotheses[other].fitness)
@@ -158,7 +160,7 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
         for q, d_to_q, _ in links[d]:
             if poses[q] is None or q == c:
                 continue
-            if _agree(poses[q] @ d_to_q @ to_d, candidate, tolerance):
+            if poses_agree(poses[q] @ d_to_q @ to_d, candidate, tolerance):
                 confirmations += 1
                 break
     confirmed = confirmations > contradictions and confirmations > 0
@@ -188,7 +190,7 @@ def _agreeing(links, poses, tolerance):
         agreeing = set()
         if pose is not None:
             for q, to_q, _ in links[c]:
-                if poses[q] is not None and _agree(poses[q] @ to_q, pose, tolerance):
+                if poses[q] is not None and poses_agree(poses[q] @ to_q, pose, tolerance):
                     agreeing.add(q)
         out.append(sorted(agreeing))
     return out

@@ -254,9 +254,11 @@ class _Evaluation:
                 parts["n"].append(target.normals[index] @ rotation.T)
                 if source.intensity is not None and target.intensity is not None:
                     parts["d"].append(target.gradient[index] @ rotation.T)
-                    parts["colour"].append(
-                        source.intensity[source.sources[hit]] - target.intensity[index]
-                    )
+                    change = source.intensity[source.sources[hit]] - target.intensity[index]
+                    # two cameras rarely share an exposure: the pair's median offset is no
+                    # misalignment, and left in it would pull the poses along the gradients
+                    offset = float(np.median(change)) if len(change) else 0.0
+                    parts["colour"].append(change - offset)
                 else:
                     parts["d"].append(np.zeros((len(index), 3)))
                     parts["colour"].append(np.zeros(len(index)))

@@ -30,21 +30,36 @@ import numpy as np
 
 from jaxgng._clouds import report, voxel
 from jaxgng.config import GNGConfig
-from jaxgng.cycles import Hypothesis, agreeing_cameras, choose_poses
+from jaxgng.cycles import Hypothesis, agreeing_cameras, choose_poses, poses_agree
 from jaxgng.fitting import fit_batch, pad_clouds, prepare_points
-from jaxgng.greedy import SCORES, DefaultRegister, GreedyMerger, default_refine
+from jaxgng.greedy import (  # colour_fitness, pair_seed: re-exported (their old home)
+    SCORES,
+    DefaultRegister,
+    GreedyMerger,
+    colour_fitness,
+    default_refine,
+    pair_seed,
+)
 from jaxgng.joint import JointConfig, joint_refine, measure_overlap
 from jaxgng.merged import MultiViewResult, merge_outputs
 from jaxgng.posegraph import optimise_pose_graph, refine_dense
 from jaxgng.state import export_graph, select
 
-REFINES = ("greedy", "posegraph", "joint")
+REFINES = ("greedy", "posegraph", "cycles", "joint")
 REPRESENTATIONS = ("gng", "voxel")
 METHODS = ("ransac", "open3d_ransac", "fgr")
 POOLS = ("thread", "process")
 Progress = Callable[[dict], None]
 
-__all__ = ["MapOptions", "MultiViewResult", "build_map"]
+__all__ = [
+    "MapOptions",
+    "MultiViewResult",
+    "build_map",
+    "colour_fitness",
+    "optimise_pose_graph",
+    "pair_seed",
+    "refine_dense",
+]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -273,6 +288,13 @@ def build_map(
         tick = time.perf_counter()
         poses = optimise_pose_graph(greedy, merger.pose_graph_edges(), reference=ref)
         seconds["posegraph"] = time.perf_counter() - tick
+    elif opts.refine == "cycles":
+        tick = time.perf_counter()
+        cycles = choose_cycle_poses(n_cams, merger.table, ref, opts)
+        seconds["cycles"] = time.perf_counter() - tick
+        tick = time.perf_counter()
+        poses = cycle_pose_graph(cycles.poses, merger.table, [m for m, _ in maps], ref, opts)
+        seconds["posegraph"] = time.perf_counter() - tick
     elif opts.refine == "joint":
         report(progress, stage="joint", done=0, total=1)
         cycles, joint = cycle_joint_poses(fine_clouds(), merger.table, ref, opts, seconds)
@@ -330,19 +352,40 @@ def cycle_joint_poses(fine, pairs, reference, options, seconds=None):
       ``(CyclePoses, JointResult)``.
     """
     tick = time.perf_counter()
-    cycles = choose_poses(
-        len(fine),
-        pair_hypotheses(pairs),
-        reference=reference,
-        rotation_tolerance=options.cycle_rotation,
-        translation_tolerance=options.cycle_translation,
-    )
+    cycles = choose_cycle_poses(len(fine), pairs, reference, options)
     middle = time.perf_counter()
     joint = joint_refine(fine, cycles.poses, reference=reference, config=options.joint)
     if seconds is not None:
         seconds["cycles"] = middle - tick
         seconds["joint"] = time.perf_counter() - middle
     return cycles, joint
+
+
+def choose_cycle_poses(n_cams, pairs, reference, options):
+    """``jaxgng.cycles.choose_poses`` on the table's single-camera registrations."""
+    return choose_poses(
+        n_cams,
+        pair_hypotheses(pairs),
+        reference=reference,
+        rotation_tolerance=options.cycle_rotation,
+        translation_tolerance=options.cycle_translation,
+    )
+
+
+def cycle_pose_graph(poses, pairs, nodes, reference, options):
+    """The ``refine="cycles"`` stage: a pose graph over the registrations the cycle-checked
+    poses agree with (both directions), from those poses; information from the maps ``nodes``
+    (per camera f32[m_c, F]). A registration that disagrees (a flip) does not enter."""
+    tolerance = (options.cycle_rotation, options.cycle_translation)
+    edges = []
+    for h in pair_hypotheses(pairs):
+        s, t = h.source, h.target
+        if poses[s] is None or poses[t] is None:
+            continue
+        # camera s -> reference through the registration, against s's chosen pose
+        if poses_agree(poses[t] @ h.transform, poses[s], tolerance):
+            edges.append((s, t, h.transform, False, nodes[s], nodes[t]))
+    return optimise_pose_graph(poses, edges, reference=reference)
 
 
 def pair_hypotheses(pairs) -> list:

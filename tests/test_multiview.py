@@ -1,5 +1,6 @@
 """build_map: the greedy bookkeeping (oracle registration), the pose graph, the synthetic room."""
 
+import dataclasses
 import threading
 import time
 from types import SimpleNamespace
@@ -286,6 +287,12 @@ def test_pose_graph_averages_noisy_registrations_better_than_greedy():
         ([np.zeros((100, 3), np.float32)], {"workers": 0}, ValueError, "workers"),
         ([np.zeros((100, 3), np.float32)], {"workers": 1.5}, TypeError, "workers"),
         ([np.zeros((100, 3), np.float32)], {"pool": "fork"}, ValueError, "pool"),
+        ([np.zeros((100, 3), np.float32)], {"refnie": "greedy"}, TypeError, "MapOptions fields"),
+        ([np.zeros((100, 3), np.float32)], {"score": "best"}, ValueError, "score"),
+        ([np.zeros((100, 3), np.float32)], {"options": "paper"}, TypeError, "MapOptions"),
+        ([np.zeros((100, 3), np.float32)], {"fine_voxel": -1.0}, ValueError, "fine_voxel"),
+        ([np.zeros((100, 3), np.float32)], {"cycle_rotation": 0}, ValueError, "cycle_rotation"),
+        ([np.zeros((100, 3), np.float32)], {"joint": {"iterations": 2}}, TypeError, "JointConfig"),
         (
             [np.zeros((100, 3), np.float32)],
             {"pool": "process", "workers": 2, "register_fn": lambda s, t, seed: None},
@@ -297,6 +304,21 @@ def test_pose_graph_averages_noisy_registrations_better_than_greedy():
 def test_build_map_rejects_bad_input(clouds, kwargs, error, match):
     with pytest.raises(error, match=match):
         build_map(clouds, **kwargs)
+
+
+def test_map_options_presets_and_overrides():
+    from jaxgng.multiview import MapOptions
+
+    assert MapOptions().refine == "joint"
+    assert MapOptions.paper().refine == "greedy" and MapOptions.paper().method == "ransac"
+    assert MapOptions.posegraph().refine == "posegraph"
+    assert MapOptions.fgr_baseline().method == "fgr"
+    voxel = MapOptions.voxel_baseline(0.05)
+    assert voxel.representation == "voxel" and voxel.voxel_size == 0.05
+    assert MapOptions.paper(reference="largest").reference == "largest"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        MapOptions().refine = "greedy"
+    assert hash(MapOptions()) == hash(MapOptions())  # frozen and hashable, like GNGConfig
 
 
 # --- the synthetic room: real fits, real registration ----------------------------------------
