@@ -8,13 +8,17 @@ and places cameras one at a time from the reference, each time taking the candid
 the most other paths agree with:
 
 * a candidate pose of camera c comes from a placed camera p and a hypothesis c -> p;
-* it is *confirmed* when an independent path agrees with it within the tolerances: a hypothesis
-  c -> q to another placed camera q, or a two-step path c -> d -> q through any other camera d;
-* it is *contradicted* by each placed camera q whose accepted hypotheses with c all disagree.
+* every other camera votes on it once: for, when one of its paths to the placed cameras (a
+  hypothesis c -> q to a placed camera q, or a two-step path c -> d -> q through an unplaced
+  camera d) agrees with the candidate within the tolerances; against, when none agrees and one
+  made of accepted registrations disagrees;
+* it is *confirmed* when another camera votes for it: the cycle c -> p -> ... -> q -> c closes.
 
-A confirmed candidate (more confirmations than contradictions) beats an unconfirmed one; an
-unconfirmed candidate is taken only when its registration passed the label-free verdict and no
-placed camera contradicts it. A camera with neither stays unplaced (None): never a guessed pose.
+A candidate needs more votes for than against (its own hypothesis counts as one), and either a
+confirmation or an accepted registration of its own; confirmed candidates are placed first. A
+camera with no such candidate stays unplaced (None): never a guessed pose. Three cameras whose
+three registrations disagree (one of them a flip) cannot say which one is wrong, and stay
+unplaced; a fourth camera, or the right pose among a pair's lower-ranked hypotheses, decides.
 """
 
 from __future__ import annotations
@@ -139,34 +143,55 @@ def poses_agree(a, b, tolerance=(5.0, 0.2)) -> bool:
 
 
 def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
-    """The candidate's rank key (confirmed, success, margin, support), or None if not allowed."""
+    """The candidate's rank key ``(confirmed, margin, success, support)``, or None.
+
+    Every other camera votes once: a placed camera q through its hypotheses with c, an unplaced
+    camera d through the two-step paths c -> d -> q (q placed). It votes *for* when one of its
+    paths agrees with the candidate (any hypothesis: a wrong pose rarely agrees by chance), and
+    *against* when none does and one path is made of accepted registrations only (a failed
+    registration is no evidence). The candidate's own hypothesis is one vote for. Allowed when
+    the votes for outnumber those against, and either another camera confirms it or its own
+    registration was accepted.
+    """
     hypothesis = hypotheses[index]
-    confirmations = 0
+    votes_for, votes_against = 1, 0
     support = float(hypothesis.fitness)
-    verdicts: dict[int, bool] = {}  # placed camera q -> does any accepted hypothesis agree
-    for q, to_q, other in links[c]:
-        if poses[q] is None or other == index:
-            continue
-        agrees = poses_agree(poses[q] @ to_q, candidate, tolerance)
-        if q != p and agrees:
-            confirmations += 1
-            support += float(hypotheses[other].fitness)
-        if hypotheses[other].success:
-            verdicts[q] = verdicts.get(q, False) or agrees
-    contradictions = sum(1 for q, agrees in verdicts.items() if not agrees and q != p)
-    for d, to_d, first in links[c]:  # two-step paths c -> d -> q, d not yet placed
-        if poses[d] is not None or first == index:
-            continue
-        for q, d_to_q, _ in links[d]:
-            if poses[q] is None or q == c:
-                continue
-            if poses_agree(poses[q] @ d_to_q @ to_d, candidate, tolerance):
-                confirmations += 1
-                break
-    confirmed = confirmations > contradictions and confirmations > 0
-    if not confirmed and not (hypothesis.success and contradictions == 0):
+    for q in sorted({q for q, _, _ in links[c]} - {c, p}):
+        agrees, accepted_disagree = False, False
+        if poses[q] is not None:
+            paths = [
+                (poses[q] @ to_q, hypotheses[k].success, hypotheses[k].fitness)
+                for other, to_q, k in links[c]
+                if other == q
+            ]
+        else:
+            paths = [
+                (
+                    poses[r] @ d_to_r @ to_q,
+                    hypotheses[k].success and hypotheses[j].success,
+                    0.0,
+                )
+                for other, to_q, k in links[c]
+                if other == q
+                for r, d_to_r, j in links[q]
+                if r != c and poses[r] is not None
+            ]
+        for pose, accepted, fitness in paths:
+            if poses_agree(pose, candidate, tolerance):
+                if not agrees:
+                    support += float(fitness)
+                agrees = True
+            elif accepted:
+                accepted_disagree = True
+        if agrees:
+            votes_for += 1
+        elif accepted_disagree:
+            votes_against += 1
+    confirmed = votes_for >= 2
+    margin = votes_for - votes_against
+    if margin < 1 or not (confirmed or hypothesis.success):
         return None
-    return (confirmed, bool(hypothesis.success), confirmations - contradictions, support)
+    return (confirmed, margin, bool(hypothesis.success), support)
 
 
 def agreeing_cameras(n_cams: int, hypotheses, poses, tolerance=(5.0, 0.2)) -> list:

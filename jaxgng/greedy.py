@@ -56,12 +56,14 @@ class GreedyMerger:
         workers: int = 1,
         pool: str = "thread",
         score: str = "colour_fitness",
+        hypotheses: int = 1,
     ):
         if score not in SCORES:
             raise ValueError(f"score must be one of {SCORES}; got {score!r}")
         self.register_fn, self.refine_fn = register_fn, refine_fn
         self.min_agreement = float(min_agreement)
         self.score = score
+        self.hypotheses = int(hypotheses)
         self.seed, self.progress = int(seed), progress
         self.workers, self.pool = int(workers), pool
         self.camera_maps = [np.asarray(m, np.float32) for m in maps]
@@ -91,6 +93,8 @@ class GreedyMerger:
                 source.nodes,
                 target.nodes,
                 pair_seed(self.seed, source.members, target.members),
+                # further hypotheses for the cycle check: pairs of single cameras only
+                self.hypotheses if len(source.members) == len(target.members) == 1 else 1,
             )
             for source, target in jobs
         ]
@@ -128,6 +132,7 @@ class GreedyMerger:
                     "accepted": accepted,
                     "transform": transform.tolist(),
                     "seconds": outcome["seconds"],
+                    "alternatives": outcome["alternatives"],
                 }
             )
             self.cache[(source.key, target.key)] = (
@@ -385,6 +390,19 @@ class DefaultRegister:
 
         return register(source, target, seed=int(seed), method=self.method)
 
+    def hypotheses(self, source, target, seed, k):
+        """Up to ``k`` distinct refined RANSAC hypotheses, the first one ``self(...)``'s."""
+        try:
+            from jaxgng.registration import register_hypotheses
+        except ImportError:  # the registration layer before its top-k function
+            raise ValueError(
+                "pair_hypotheses > 1 needs jaxgng.registration.register_hypotheses; "
+                "use pair_hypotheses=1"
+            ) from None
+        if self.method != "ransac":
+            raise ValueError(f'pair_hypotheses > 1 needs method="ransac"; got {self.method!r}')
+        return register_hypotheses(source, target, k, seed=int(seed))
+
 
 def pair_seed(seed: int, source_cameras, target_cameras) -> int:
     """The seed of one pairwise registration, from the pair's identity alone.
@@ -415,11 +433,29 @@ def _start_worker() -> None:
     open3d()
 
 
-def _register_pair(register_fn, source_nodes, target_nodes, seed) -> dict:
-    """One registration and its colour check; module-level so that process pools can run it."""
+def _register_pair(register_fn, source_nodes, target_nodes, seed, hypotheses=1) -> dict:
+    """One registration and its colour check; module-level so that process pools can run it.
+
+    With ``hypotheses`` > 1 and a ``register_fn.hypotheses(source, target, seed, k)`` method
+    (``DefaultRegister``'s), the first result is the registration and the others, further
+    distinct hypotheses of the pair, are kept as ``alternatives`` for the cycle check.
+    """
     tick = time.perf_counter()
-    result = register_fn(source_nodes, target_nodes, seed)
+    others = []
+    if hypotheses > 1 and hasattr(register_fn, "hypotheses"):
+        result, *others = register_fn.hypotheses(source_nodes, target_nodes, seed, hypotheses)
+    else:
+        result = register_fn(source_nodes, target_nodes, seed)
     took = time.perf_counter() - tick
+    alternatives = [
+        {
+            "transform": np.asarray(other.transform, np.float64).tolist(),
+            "fitness": float(other.fitness),
+            "success": bool(other.success),
+        }
+        for other in others
+        if np.all(np.isfinite(other.transform))
+    ]
     transform = np.asarray(result.transform, np.float64)
     finite = bool(np.all(np.isfinite(transform)))
     score, agreement = float(result.fitness), 1.0
@@ -440,6 +476,7 @@ def _register_pair(register_fn, source_nodes, target_nodes, seed) -> dict:
         "inlier_rmse": float(result.inlier_rmse),
         "success": bool(result.success),
         "seconds": took,
+        "alternatives": alternatives,
     }
 
 

@@ -95,6 +95,10 @@ class MapOptions:
       fine_voxel: the voxel edge (metres) of the clouds the dense refinements and the per-camera
         overlap work on; 0 uses the ``voxel_size`` clouds.
       joint: the ``JointConfig`` of the joint dense refinement (``refine="joint"``).
+      pair_hypotheses: distinct RANSAC hypotheses kept per pair of cameras for the cycle check
+        (``refine="cycles"`` / ``"joint"``): the registration and up to ``pair_hypotheses - 1``
+        lower-ranked ones (``register_fn.hypotheses``; the default registration's needs
+        ``jaxgng.registration.register_hypotheses``). 1 (default): the registrations alone.
       cycle_rotation, cycle_translation: degrees and metres within which two paths around a
         cycle of cameras agree (``jaxgng.cycles``).
       final_icp: after everything, Colored ICP of every camera's ``fine_voxel`` cloud against
@@ -117,6 +121,7 @@ class MapOptions:
     min_colour_agreement: float = 0.0
     fine_voxel: float = 0.02
     joint: JointConfig = JointConfig()  # noqa: RUF009 (frozen, hashable)
+    pair_hypotheses: int = 1
     cycle_rotation: float = 5.0
     cycle_translation: float = 0.2
     final_icp: bool = False
@@ -161,6 +166,12 @@ class MapOptions:
             and self.max_rounds >= 0
         ):
             raise ValueError(f"max_rounds must be an int >= 0 or None; got {self.max_rounds!r}")
+        if not (
+            isinstance(self.pair_hypotheses, (int, np.integer))
+            and not isinstance(self.pair_hypotheses, bool)
+            and self.pair_hypotheses >= 1
+        ):
+            raise ValueError(f"pair_hypotheses must be an int >= 1; got {self.pair_hypotheses!r}")
         _check_reference_type(self.reference)
         _check_workers_type(self.workers)
 
@@ -264,6 +275,7 @@ def build_map(
         workers=workers,
         pool=opts.pool,
         score=opts.score,
+        hypotheses=opts.pair_hypotheses if opts.refine in ("cycles", "joint") else 1,
     )
     try:
         merger.run(rounds)
@@ -394,15 +406,26 @@ def pair_hypotheses(pairs) -> list:
     hypotheses = []
     for row in pairs:
         if len(row["source"]) == 1 and len(row["target"]) == 1:
+            source, target = row["source"][0], row["target"][0]
             hypotheses.append(
                 Hypothesis(
-                    source=row["source"][0],
-                    target=row["target"][0],
+                    source=source,
+                    target=target,
                     transform=np.asarray(row["transform"], np.float64),
                     fitness=float(row["fitness"]),
                     success=bool(row["accepted"]),
                 )
             )
+            for other in row.get("alternatives", ()):  # lower-ranked RANSAC hypotheses
+                hypotheses.append(
+                    Hypothesis(
+                        source=source,
+                        target=target,
+                        transform=np.asarray(other["transform"], np.float64),
+                        fitness=float(other["fitness"]),
+                        success=bool(other["success"]),
+                    )
+                )
     return hypotheses
 
 

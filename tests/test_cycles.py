@@ -162,3 +162,49 @@ def test_build_map_cycles_reject_a_flipped_pair_that_greedy_merges():
     for c in range(4):
         np.testing.assert_allclose(joint.cycle_poses[c], relative(c, 0), atol=1e-5)
     assert [row["cycle_confirmed"] for row in joint.cameras] == [True] * 4
+
+
+def test_lower_ranked_hypotheses_enter_the_cycle_check():
+    """With ``pair_hypotheses=2`` the registration's second hypothesis (here the true pose
+    behind a flip) is kept in the table and offered to the cycle check."""
+    world = np.random.default_rng(1).uniform(-1, 1, size=(300, 3))
+    clouds = []
+    for pose in TRUTH[:3]:
+        own = (world - pose[:3, 3]) @ pose[:3, :3]
+        clouds.append(np.concatenate([own, np.full((len(world), 3), 0.5)], axis=1))
+    clouds = [c.astype(np.float32) for c in clouds]
+
+    class Register:
+        def camera(self, points):
+            return next(c for c in range(3) if np.array_equal(points, clouds[c]))
+
+        def __call__(self, source, target, seed):
+            return self.hypotheses(source, target, seed, 1)[0]
+
+        def hypotheses(self, source, target, seed, k):
+            s, t = self.camera(source), self.camera(target)
+            truth = relative(s, t)
+            true = SimpleNamespace(transform=truth, fitness=0.4, inlier_rmse=0.0, success=True)
+            if {s, t} != {0, 1}:
+                return [true][:k]
+            flip = FLIP @ truth if s == 1 else truth @ np.linalg.inv(FLIP)
+            wrong = SimpleNamespace(transform=flip, fitness=0.9, inlier_rmse=0.0, success=True)
+            return [wrong, true][:k]
+
+    common = dict(
+        maps=[(c, np.zeros((0, 2), np.int32)) for c in clouds],
+        voxel_size=0.0,
+        register_fn=Register(),
+        icp=False,
+        workers=1,
+        refine="cycles",
+    )
+    result = build_map(clouds, pair_hypotheses=2, **common)
+    rows = {(r["source"][0], r["target"][0]): r for r in result.pairs if r["round"] == 1}
+    assert len(rows[(1, 0)]["alternatives"]) == 1 and rows[(1, 2)]["alternatives"] == []
+    for c in range(3):
+        np.testing.assert_allclose(result.cycle_poses[c], relative(c, 0), atol=1e-6)
+    assert 0 in result.cameras[1]["agreeing"]  # the lower-ranked hypothesis of (1, 0) agrees
+    single = build_map(clouds, pair_hypotheses=1, **common)
+    assert all(r["alternatives"] == [] for r in single.pairs)
+    assert 0 not in single.cameras[1]["agreeing"]  # only the flip was kept for (1, 0)
