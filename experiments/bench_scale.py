@@ -194,11 +194,11 @@ def bench_registration(args) -> dict:
     sizes = [int(c) for c in args.reg_cameras.split(",")]
     repeats = args.reg_repeats
     settings = REG_SETTINGS
-    options = {}
+    options = {"refine": "greedy"}  # the registration stage is what this measures
     if args.smoke:
         # two cameras, their voxel clouds as the maps (no fits), threads only: seconds
         sizes, repeats, settings = [2], 1, REG_SETTINGS[:2]
-        options = {"representation": "voxel", "voxel_size": 0.05}
+        options.update(representation="voxel", voxel_size=0.05)
     scene = demo_scene(n_cameras=max(sizes), seed=0)
     tick = time.perf_counter()
     maps = build_map(scene["clouds"], seed=0, max_rounds=0, **options).maps

@@ -7,7 +7,7 @@ from jaxgng.config import GNGConfig
 from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
 from jaxgng.io import Intrinsics, load_map, read_cloud, read_rgbd_frame, save_map
 from jaxgng.learning import Accumulators, grow, growth_count, learn, update
-from jaxgng.multiview import MultiViewResult, build_map
+from jaxgng.multiview import MapOptions, MultiViewResult, build_map
 from jaxgng.nearest import nearest_distances, quantization_error
 from jaxgng.registration import (
     RegistrationResult,
@@ -31,6 +31,7 @@ __version__ = "0.1.0"
 __all__ = [
     "Accumulators",
     "Intrinsics",
+    "MapOptions",
     "MultiViewResult",
     "WalkableArea",
     "bucket_length",
