@@ -1,25 +1,26 @@
 """Multi-camera 3D environmental map building (section 4.2, Fig. 11): ``build_map``.
 
 ``build_map(clouds, seed=0)`` fits one map per camera, registers every map against every other
-and places the cameras by one of three strategies (``MapOptions.refine``):
+and places the cameras by one of four strategies (``MapOptions.refine``):
 
 * ``"greedy"``: the paper's greedy merging (``jaxgng.greedy``);
 * ``"posegraph"``: greedy, then Open3D's pose graph over every accepted registration
   (``jaxgng.posegraph``);
-* ``"joint"`` (default): the cameras placed through pairwise hypotheses that cameras cycles confirm
-  (``jaxgng.cycles``: a flip that wins a pair loses the cycle), then all poses refined at once on
-  the dense clouds (``jaxgng.joint``).
+* ``"cycles"``: the cameras placed through the pairwise hypotheses that camera cycles confirm
+  (``jaxgng.cycles``: a flip that wins a pair loses the cycle), then a pose graph over the
+  registrations those poses agree with;
+* ``"joint"`` (default): the cycle-checked poses, then all refined at once on the dense clouds
+  (``jaxgng.joint``).
 
 Cameras that cannot be placed reliably are reported with ``pose=None`` and ``connected=False``:
 a camera is never placed at a guessed pose. ``MultiViewResult.cameras`` says per camera how far to
 trust its pose: its overlap with the others, its residual, and whether a cycle confirms it.
-Options live in the frozen ``MapOptions`` (presets for the paper and the baselines of Table 7);
-the result type and the merged output are in ``jaxgng.merged``.
+Options live in the frozen ``MapOptions`` (``jaxgng.map_options``: presets for the paper and the
+baselines of Table 7); the result type and the merged output are in ``jaxgng.merged``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import pickle
 import time
@@ -33,25 +34,32 @@ from jaxgng.config import GNGConfig
 from jaxgng.cycles import Hypothesis, agreeing_cameras, choose_poses, poses_agree
 from jaxgng.fitting import fit_batch, pad_clouds, prepare_points
 from jaxgng.greedy import (  # colour_fitness, pair_seed: re-exported (their old home)
-    SCORES,
     DefaultRegister,
     GreedyMerger,
     colour_fitness,
     default_refine,
     pair_seed,
 )
-from jaxgng.joint import JointConfig, joint_refine, measure_overlap
+from jaxgng.joint import joint_refine, measure_overlap
+from jaxgng.map_options import (  # the option names: re-exported (their old home)
+    METHODS,
+    POOLS,
+    REFINES,
+    REPRESENTATIONS,
+    MapOptions,
+    resolve_options,
+)
 from jaxgng.merged import MultiViewResult, merge_outputs
 from jaxgng.posegraph import optimise_pose_graph, refine_dense
 from jaxgng.state import export_graph, select
 
-REFINES = ("greedy", "posegraph", "cycles", "joint")
-REPRESENTATIONS = ("gng", "voxel")
-METHODS = ("ransac", "open3d_ransac", "fgr")
-POOLS = ("thread", "process")
 Progress = Callable[[dict], None]
 
 __all__ = [
+    "METHODS",
+    "POOLS",
+    "REFINES",
+    "REPRESENTATIONS",
     "MapOptions",
     "MultiViewResult",
     "build_map",
@@ -60,143 +68,6 @@ __all__ = [
     "pair_seed",
     "refine_dense",
 ]
-
-
-@dataclasses.dataclass(frozen=True)
-class MapOptions:
-    """Options of ``build_map``, grouped by what they choose. Frozen and validated.
-
-    The strategy:
-      refine: ``"joint"`` (default: cycle-checked poses, then joint dense refinement),
-        ``"greedy"`` (the paper's merging alone) or ``"posegraph"`` (greedy, then a pose graph
-        over the merges and every accepted single-camera registration, both directions).
-      reference: the camera whose frame the poses are in: an index (default 0), or
-        ``"largest"``: the lowest camera of the largest connected group of the greedy merging.
-
-    The maps (section 4.2):
-      config: the ``GNGConfig`` of the per-camera maps.
-      voxel_size: the voxel edge (metres) the clouds are averaged at before fitting (the
-        paper's 0.01), also that of the merged cloud.
-      representation: ``"gng"`` (the maps) or ``"voxel"`` (the voxel clouds themselves: the
-        voxel-only baseline).
-
-    The pairwise registrations and the greedy merging:
-      method: ``"ransac"``, ``"open3d_ransac"`` or ``"fgr"``.
-      icp: fine-tune every greedy merge with Colored ICP on the two merged maps.
-      max_rounds: stop merging after this many rounds (None: C - 1, the most needed).
-      score: what ranks a group's accepted matches: ``"colour_fitness"`` (default: the fraction
-        of source nodes matched within the evaluation distance *and* in colour, after the
-        refinement), ``"fitness"`` (the same without the colour test) or ``"ransac_fitness"``
-        (the paper: RANSAC's inliers over the source nodes, before the refinement).
-      min_colour_agreement: accept a registration only when at least this fraction of its
-        geometric inliers also match in colour; 0 (default) turns the check off.
-
-    The dense stage:
-      fine_voxel: the voxel edge (metres) of the clouds the dense refinements and the per-camera
-        overlap work on; 0 uses the ``voxel_size`` clouds.
-      joint: the ``JointConfig`` of the joint dense refinement (``refine="joint"``).
-      pair_hypotheses: distinct RANSAC hypotheses kept per pair of cameras for the cycle check
-        (``refine="cycles"`` / ``"joint"``): the registration and up to ``pair_hypotheses - 1``
-        lower-ranked ones (``register_fn.hypotheses``; the default registration's needs
-        ``jaxgng.registration.register_hypotheses``). 1 (default): the registrations alone.
-      cycle_rotation, cycle_translation: degrees and metres within which two paths around a
-        cycle of cameras agree (``jaxgng.cycles``).
-      final_icp: after everything, Colored ICP of every camera's ``fine_voxel`` cloud against
-        all the others' (``refine_dense``, camera by camera; greedy and pose graph).
-
-    Execution (results do not depend on these):
-      workers: pairwise registrations at once (None: the CPU cores this process may use).
-      pool: ``"thread"`` or ``"process"`` (spawned workers; ``register_fn`` must pickle).
-    """
-
-    refine: str = "joint"
-    reference: int | str = 0
-    config: GNGConfig = GNGConfig()  # noqa: RUF009 (frozen, hashable)
-    voxel_size: float = 0.01
-    representation: str = "gng"
-    method: str = "ransac"
-    icp: bool = True
-    max_rounds: int | None = None
-    score: str = "colour_fitness"
-    min_colour_agreement: float = 0.0
-    fine_voxel: float = 0.02
-    joint: JointConfig = JointConfig()  # noqa: RUF009 (frozen, hashable)
-    pair_hypotheses: int = 1
-    cycle_rotation: float = 5.0
-    cycle_translation: float = 0.2
-    final_icp: bool = False
-    workers: int | None = None
-    pool: str = "thread"
-
-    def __post_init__(self):
-        choices = (
-            ("refine", REFINES),
-            ("representation", REPRESENTATIONS),
-            ("method", METHODS),
-            ("score", SCORES),
-            ("pool", POOLS),
-        )
-        for name, allowed in choices:
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}; got {getattr(self, name)!r}")
-        if not isinstance(self.config, GNGConfig):
-            raise TypeError(f"config must be a jaxgng.GNGConfig; got {type(self.config).__name__}")
-        if not isinstance(self.joint, JointConfig):
-            raise TypeError(f"joint must be a jaxgng.joint.JointConfig; got {self.joint!r}")
-        for name in ("voxel_size", "fine_voxel"):
-            value = getattr(self, name)
-            if not (
-                isinstance(value, (int, float))
-                and not isinstance(value, bool)
-                and np.isfinite(value)
-                and value >= 0
-            ):
-                raise ValueError(f"{name} must be a number >= 0 (0: no averaging); got {value!r}")
-        for name in ("cycle_rotation", "cycle_translation"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number; got {value!r}")
-        if not 0.0 <= float(self.min_colour_agreement) <= 1.0:
-            raise ValueError(
-                f"min_colour_agreement must lie in [0, 1]; got {self.min_colour_agreement!r}"
-            )
-        if self.max_rounds is not None and not (
-            isinstance(self.max_rounds, (int, np.integer))
-            and not isinstance(self.max_rounds, bool)
-            and self.max_rounds >= 0
-        ):
-            raise ValueError(f"max_rounds must be an int >= 0 or None; got {self.max_rounds!r}")
-        if not (
-            isinstance(self.pair_hypotheses, (int, np.integer))
-            and not isinstance(self.pair_hypotheses, bool)
-            and self.pair_hypotheses >= 1
-        ):
-            raise ValueError(f"pair_hypotheses must be an int >= 1; got {self.pair_hypotheses!r}")
-        _check_reference_type(self.reference)
-        _check_workers_type(self.workers)
-
-    @classmethod
-    def paper(cls, **changes) -> MapOptions:
-        """The paper's method: GNG maps, RANSAC, greedy merging with Colored ICP."""
-        return cls(refine="greedy", **changes)
-
-    @classmethod
-    def posegraph(cls, **changes) -> MapOptions:
-        """Greedy merging, then the pose graph (session 3's option)."""
-        return cls(refine="posegraph", **changes)
-
-    @classmethod
-    def fgr_baseline(cls, **changes) -> MapOptions:
-        """Table 7's FGR baseline: the maps, Fast Global Registration, greedy merging."""
-        return cls(refine="greedy", method="fgr", **changes)
-
-    @classmethod
-    def voxel_baseline(cls, voxel_size: float = 0.03, **changes) -> MapOptions:
-        """Table 7's voxel-only baseline: the voxel clouds themselves, RANSAC, greedy merging."""
-        return cls(refine="greedy", representation="voxel", voxel_size=voxel_size, **changes)
-
-
-OPTION_NAMES = tuple(field.name for field in dataclasses.fields(MapOptions))
 
 
 def build_map(
@@ -238,7 +109,7 @@ def build_map(
       ValueError / TypeError: bad clouds or options, naming the fix.
     """
     start = time.perf_counter()
-    opts = _options(options, changes)
+    opts = resolve_options(options, changes)
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool):
         raise TypeError(f"seed must be an int; got {type(seed).__name__}")
     clouds = _check_clouds(clouds)
@@ -452,19 +323,6 @@ def _camera_report(fine, poses, hypotheses, cycles, reference, opts) -> list:
     return rows
 
 
-def _options(options, changes) -> MapOptions:
-    if options is None:
-        options = MapOptions()
-    elif not isinstance(options, MapOptions):
-        raise TypeError(f"options must be a jaxgng.multiview.MapOptions; got {options!r}")
-    unknown = sorted(set(changes) - set(OPTION_NAMES))
-    if unknown:
-        raise TypeError(
-            f"build_map got unknown options {unknown}; MapOptions fields are {list(OPTION_NAMES)}"
-        )
-    return dataclasses.replace(options, **changes) if changes else options
-
-
 def _check_clouds(clouds):
     if isinstance(clouds, np.ndarray) or not isinstance(clouds, (list, tuple)):
         raise TypeError(
@@ -517,17 +375,6 @@ def _fit_maps(dense, raw, cfg, seed):
     return [export_graph(select(state, c)) for c in range(len(clouds))]
 
 
-def _check_reference_type(reference) -> None:
-    if isinstance(reference, str):
-        if reference != "largest":
-            raise ValueError(f'reference must be a camera index or "largest"; got {reference!r}')
-        return
-    if not isinstance(reference, (int, np.integer)) or isinstance(reference, bool):
-        raise TypeError(
-            f'reference must be a camera index (int) or "largest"; got {type(reference).__name__}'
-        )
-
-
 def _check_reference(reference, n_cams) -> None:
     if not isinstance(reference, str) and not 0 <= reference < n_cams:
         raise ValueError(
@@ -540,18 +387,6 @@ def _workers(workers, n_cams) -> int:
     if workers is None:
         return max(1, min(_cpu_count(), n_cams * (n_cams - 1)))
     return int(workers)
-
-
-def _check_workers_type(workers) -> None:
-    if workers is None:
-        return
-    if not isinstance(workers, (int, np.integer)) or isinstance(workers, bool):
-        raise TypeError(
-            f"workers must be a positive int (1: one pair at a time) or None; got "
-            f"{type(workers).__name__}"
-        )
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1 (1: one pair at a time); got {workers}")
 
 
 def _cpu_count() -> int:
