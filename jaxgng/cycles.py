@@ -14,8 +14,10 @@ the most other paths agree with:
   made of accepted registrations disagrees;
 * it is *confirmed* when another camera votes for it: the cycle c -> p -> ... -> q -> c closes.
 
-A candidate needs more votes for than against (its own hypothesis counts as one), and either a
-confirmation or an accepted registration of its own; confirmed candidates are placed first. A
+A candidate needs more votes for than against (its own hypothesis counts as one), and an
+accepted registration behind it: its own, or one on a path that confirms it (failed
+registrations can agree with each other when a view resembles a real part of the scene, like a
+ball and the room's sphere). Confirmed candidates are placed first. A
 camera with no such candidate stays unplaced (None): never a guessed pose. Three cameras whose
 three registrations disagree (one of them a flip) cannot say which one is wrong, and stay
 unplaced; a fourth camera, or the right pose among a pair's lower-ranked hypotheses, decides.
@@ -151,10 +153,11 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
     *against* when none does and one path is made of accepted registrations only (a failed
     registration is no evidence). The candidate's own hypothesis is one vote for. Allowed when
     the votes for outnumber those against, and either another camera confirms it or its own
-    registration was accepted.
+    registration was accepted or an agreeing path is made of accepted registrations.
     """
     hypothesis = hypotheses[index]
     votes_for, votes_against = 1, 0
+    accepted_confirmation = False
     support = float(hypothesis.fitness)
     for q in sorted({q for q, _, _ in links[c]} - {c, p}):
         agrees, accepted_disagree = False, False
@@ -181,6 +184,7 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
                 if not agrees:
                     support += float(fitness)
                 agrees = True
+                accepted_confirmation = accepted_confirmation or accepted
             elif accepted:
                 accepted_disagree = True
         if agrees:
@@ -189,7 +193,9 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
             votes_against += 1
     confirmed = votes_for >= 2
     margin = votes_for - votes_against
-    if margin < 1 or not (confirmed or hypothesis.success):
+    # failed registrations can agree with each other when the view resembles a real part of
+    # the scene (a ball on the room's sphere): an accepted registration must stand behind it
+    if margin < 1 or not (hypothesis.success or accepted_confirmation):
         return None
     return (confirmed, margin, bool(hypothesis.success), support)
 

@@ -92,14 +92,25 @@ def test_a_camera_seen_only_through_a_flip_with_a_contradiction_is_not_placed():
     assert chosen.poses[3] is None  # 1 agrees with nobody else about 3, 0 contradicts it
 
 
-def test_a_weak_registration_confirmed_by_a_cycle_places_the_camera():
-    # camera 3's registrations all fail the verdict (weak overlap), but two of them agree
+def test_failed_registrations_that_agree_place_nothing_without_an_accepted_one():
+    # camera 3's registrations all fail the verdict, and two of them agree with each other: a
+    # view that resembles a real part of the scene (a ball on the room's sphere) does that too
+    hypotheses = [h for h in exact_hypotheses() if 3 not in (h.source, h.target)]
+    wrong = rigid([0, 1, 0], 60, [0.3, 0.0, 0.5])  # consistent, and wrong
+    hypotheses.append(Hypothesis(3, 0, wrong @ relative(3, 0), 0.1, False))
+    hypotheses.append(Hypothesis(3, 2, relative(0, 2) @ wrong @ relative(3, 0), 0.1, False))
+    assert choose_poses(4, hypotheses).poses[3] is None
+
+
+def test_a_weak_registration_confirmed_through_an_accepted_one_places_the_camera():
+    # the weak registration 3 -> 0 (fitness under the verdict) is confirmed by the accepted
+    # 3 -> 2: the cycle 3 -> 0 -> 2 -> 3 closes, and camera 3 is placed, confirmed
     hypotheses = [h for h in exact_hypotheses() if 3 not in (h.source, h.target)]
     hypotheses.append(Hypothesis(3, 0, relative(3, 0), 0.1, False))
-    hypotheses.append(Hypothesis(3, 2, relative(3, 2), 0.1, False))
+    hypotheses.append(Hypothesis(3, 2, relative(3, 2), 0.35, True))
     chosen = choose_poses(4, hypotheses)
     assert_true_pose(chosen.poses[3], 3)
-    assert chosen.confirmed[3]
+    assert chosen.confirmed[3] and chosen.agreeing[3] == [0, 2]
     # one weak registration alone is not enough
     alone = [h for h in hypotheses if not (h.source == 3 and h.target == 2)]
     assert choose_poses(4, alone).poses[3] is None
