@@ -358,6 +358,13 @@ def test_a_view_without_overlap_is_reported_unconnected(room):
     with_ball = build_map(clouds, seed=0, maps=maps)
     assert with_ball.connected == [True, True, True, True, False]
     assert with_ball.poses[4] is None
+    # what the poses can be trusted for: the room's cameras overlap, fit and close cycles
+    ball_row = with_ball.cameras[4]
+    assert not ball_row["placed"] and ball_row["overlap"] is None
+    assert not ball_row["cycle_confirmed"]
+    for row in with_ball.cameras[:4]:
+        assert row["placed"] and row["cycle_confirmed"], row
+        assert 0.1 < row["overlap"] <= 1.0 and row["residual_m"] < 0.01, row
 
 
 def test_room_poses_do_not_depend_on_workers_or_pool(room):
