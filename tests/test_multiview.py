@@ -369,17 +369,21 @@ def test_a_view_without_overlap_is_reported_unconnected(room):
 
 def test_room_poses_do_not_depend_on_workers_or_pool(room):
     scene, threads = room
+    joint = []
     for options in ({"workers": 1}, {"workers": 2, "pool": "process"}):
         result = build_map(scene["clouds"], seed=0, maps=threads.maps, **options)
         cost = result.registration
         assert cost["workers"] == options["workers"]
         assert (cost["start_seconds"] > 0) == (options.get("pool") == "process")
         assert cost["start_seconds"] < cost["wall_seconds"] == result.seconds["register"]
-        for a, b in zip(result.poses, threads.greedy_poses):
+        for a, b in zip(result.greedy_poses, threads.greedy_poses):
             np.testing.assert_array_equal(a, b)
         assert [row["transform"] for row in result.pairs] == [
             row["transform"] for row in threads.pairs
         ]
+        joint.append(result.poses)  # the default strategy's poses, from those registrations
+    for a, b in zip(*joint):
+        np.testing.assert_array_equal(a, b)
     assert threads.registration["pairs"] == len(threads.pairs) >= 12
 
 
