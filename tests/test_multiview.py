@@ -1,5 +1,6 @@
 """build_map: the greedy bookkeeping (oracle registration), the pose graph, the synthetic room."""
 
+import dataclasses
 import threading
 import time
 from types import SimpleNamespace
@@ -7,7 +8,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from jaxgng.multiview import build_map, colour_fitness, optimise_pose_graph, pair_seed
+from jaxgng.greedy import colour_fitness, pair_seed
+from jaxgng.multiview import build_map
+from jaxgng.posegraph import optimise_pose_graph
 
 
 def random_pose(rng, shift=2.0):
@@ -100,6 +103,7 @@ def strip_cameras(seed, order):
 
 
 def build_oracle(clouds, register_fn=oracle_register, **options):
+    options.setdefault("refine", "greedy")  # the bookkeeping of Fig. 11, unrefined
     return build_map(
         clouds,
         maps=[(c, np.zeros((0, 2), np.int32)) for c in clouds],
@@ -283,6 +287,12 @@ def test_pose_graph_averages_noisy_registrations_better_than_greedy():
         ([np.zeros((100, 3), np.float32)], {"workers": 0}, ValueError, "workers"),
         ([np.zeros((100, 3), np.float32)], {"workers": 1.5}, TypeError, "workers"),
         ([np.zeros((100, 3), np.float32)], {"pool": "fork"}, ValueError, "pool"),
+        ([np.zeros((100, 3), np.float32)], {"refnie": "greedy"}, TypeError, "MapOptions fields"),
+        ([np.zeros((100, 3), np.float32)], {"score": "best"}, ValueError, "score"),
+        ([np.zeros((100, 3), np.float32)], {"options": "paper"}, TypeError, "MapOptions"),
+        ([np.zeros((100, 3), np.float32)], {"fine_voxel": -1.0}, ValueError, "fine_voxel"),
+        ([np.zeros((100, 3), np.float32)], {"cycle_rotation": 0}, ValueError, "cycle_rotation"),
+        ([np.zeros((100, 3), np.float32)], {"joint": {"iterations": 2}}, TypeError, "JointConfig"),
         (
             [np.zeros((100, 3), np.float32)],
             {"pool": "process", "workers": 2, "register_fn": lambda s, t, seed: None},
@@ -294,6 +304,21 @@ def test_pose_graph_averages_noisy_registrations_better_than_greedy():
 def test_build_map_rejects_bad_input(clouds, kwargs, error, match):
     with pytest.raises(error, match=match):
         build_map(clouds, **kwargs)
+
+
+def test_map_options_presets_and_overrides():
+    from jaxgng.multiview import MapOptions
+
+    assert MapOptions().refine == "joint"
+    assert MapOptions.paper().refine == "greedy" and MapOptions.paper().method == "ransac"
+    assert MapOptions.posegraph().refine == "posegraph"
+    assert MapOptions.fgr_baseline().method == "fgr"
+    voxel = MapOptions.voxel_baseline(0.05)
+    assert voxel.representation == "voxel" and voxel.voxel_size == 0.05
+    assert MapOptions.paper(reference="largest").reference == "largest"
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        MapOptions().refine = "greedy"
+    assert hash(MapOptions()) == hash(MapOptions())  # frozen and hashable, like GNGConfig
 
 
 # --- the synthetic room: real fits, real registration ----------------------------------------
@@ -333,21 +358,32 @@ def test_a_view_without_overlap_is_reported_unconnected(room):
     with_ball = build_map(clouds, seed=0, maps=maps)
     assert with_ball.connected == [True, True, True, True, False]
     assert with_ball.poses[4] is None
+    # what the poses can be trusted for: the room's cameras overlap, fit and close cycles
+    ball_row = with_ball.cameras[4]
+    assert not ball_row["placed"] and ball_row["overlap"] is None
+    assert not ball_row["cycle_confirmed"]
+    for row in with_ball.cameras[:4]:
+        assert row["placed"] and row["cycle_confirmed"], row
+        assert 0.1 < row["overlap"] <= 1.0 and row["residual_m"] < 0.01, row
 
 
 def test_room_poses_do_not_depend_on_workers_or_pool(room):
     scene, threads = room
+    joint = []
     for options in ({"workers": 1}, {"workers": 2, "pool": "process"}):
         result = build_map(scene["clouds"], seed=0, maps=threads.maps, **options)
         cost = result.registration
         assert cost["workers"] == options["workers"]
         assert (cost["start_seconds"] > 0) == (options.get("pool") == "process")
         assert cost["start_seconds"] < cost["wall_seconds"] == result.seconds["register"]
-        for a, b in zip(result.poses, threads.greedy_poses):
+        for a, b in zip(result.greedy_poses, threads.greedy_poses):
             np.testing.assert_array_equal(a, b)
         assert [row["transform"] for row in result.pairs] == [
             row["transform"] for row in threads.pairs
         ]
+        joint.append(result.poses)  # the default strategy's poses, from those registrations
+    for a, b in zip(*joint):
+        np.testing.assert_array_equal(a, b)
     assert threads.registration["pairs"] == len(threads.pairs) >= 12
 
 
