@@ -28,11 +28,13 @@ class GNGConfig:
         active nodes' errors are counted to give the number of nodes to insert.
       prune_probability: chance per update of deleting the nodes that won no point (eq. 29).
       eps: the epsilon of eq. 25 that keeps the averaged deltas finite.
-      node_error: what eq. 19 adds to the winner's error for each point: ``"squared"``, the
-        paper's ``alpha * d^2`` (d^2 the squared distance of eq. 16), or ``"distance"``,
-        ``alpha * sqrt(d^2 + error_eps)`` as in the authors' 2-D DBL-GNG code.
-      error_eps: with ``node_error="distance"``, added to d^2 under the square root (0 gives
-        the plain distance ``alpha * d``); unused with ``"squared"``.
+      node_error: what eq. 19 adds to the winner's error for each point: ``"distance"``,
+        ``alpha * sqrt(d^2 + error_eps)`` (the default, with ``error_eps = 0``: ``alpha * d``),
+        or ``"squared"``, ``alpha * d^2`` as the paper prints it (d^2 the squared distance of
+        eq. 16). The distance gave the lower quantization error on every real frame measured
+        (``experiments/core_choices.py``; docs/algorithm.md, "Node error").
+      error_eps: with ``node_error="distance"``, added to d^2 under the square root; 1e-4 is
+        the authors' 2-D DBL-GNG code (and jaxgng 0.1.0); unused with ``"squared"``.
       spare_new_nodes: whether the nodes inserted by the latest growth are exempt from the
         next inactive-node deletion (eq. 29). The paper has no exemption.
       min_batch_ratio: a mini-batch holding fewer than ``min_batch_ratio`` points per node is
@@ -65,8 +67,8 @@ class GNGConfig:
     growth_percentile: float = 85.0
     prune_probability: float = 0.1
     eps: float = 1e-4
-    node_error: str = "squared"
-    error_eps: float = 1e-4
+    node_error: str = "distance"
+    error_eps: float = 0.0
     spare_new_nodes: bool = False
     min_batch_ratio: float = 1.0
     neighbour_rank: int = 2
