@@ -125,6 +125,8 @@ def test_initialize_distributed_rejects_partial_arguments():
         initialize_distributed("127.0.0.1:1234", 2, 2)
 
 
+# Minutes each (they compile the batched, sharded and accelerator paths): in the slow run.
+@pytest.mark.slow
 @pytest.mark.parametrize("script", ["bench_scale.py", "gpu_check.py"])
 def test_experiment_runs_in_smoke_mode(script, tmp_path):
     result = subprocess.run(
