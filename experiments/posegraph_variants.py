@@ -79,7 +79,7 @@ def variant_edges(merger, fine):
     nodes = merger.camera_maps
     library = merger.pose_graph_edges()
     registrations = {}
-    for (source_key, target_key), (accepted, score, transform) in merger.cache.items():
+    for (source_key, target_key), (accepted, score, transform, _) in merger.cache.items():
         if accepted and len(source_key) == 1 and len(target_key) == 1:
             (s,), (t,) = tuple(source_key), tuple(target_key)
             registrations[(s, t)] = (score, transform)
