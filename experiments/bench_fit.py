@@ -55,8 +55,9 @@ def _fallback_share(points, state, config) -> float:
     padded, valid = jaxgng.pad_clouds([points], length=jaxgng.bucket_length(len(points)))
     points_j, valid_j = jnp.asarray(padded[0]), jnp.asarray(valid[0])
     key = jax.random.key(0)
-    _, labels, per_region = fitting._start_jit(points_j, valid_j, key, cfg=config)
-    order = fitting._shuffle_jit(labels, key, 2)
+    start = fitting._start_jit(points_j, valid_j, key, cfg=config)
+    points_j, valid_j, _, labels, per_region = start
+    order = fitting._shuffle_jit(labels, per_region, key, 2, n_regions=config.n_starts)
     batch, ok = phase_batch(points_j, order, per_region, config.n_phases, config)
     acc = jax.jit(learn, static_argnames="cfg")(state, batch, ok, cfg=config)
     chunks = -(-int(ok.sum()) // config.chunk_size)

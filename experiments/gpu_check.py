@@ -86,7 +86,9 @@ def figures(frame, frames, config, seed: int = 0) -> dict:
     )
     out["init_weights"] = np.asarray(state.weights[: 2 * config.n_starts]).tolist()
     out["init_region_sizes"] = np.bincount(np.asarray(labels)).tolist()
-    order = jax.jit(shuffle_regions)(labels, jax.random.key(seed + 1))
+    order = jax.jit(shuffle_regions, static_argnums=3)(
+        labels, per_region, jax.random.key(seed + 1), config.n_starts
+    )
     batch, ok = jax.jit(phase_batch, static_argnames=("phase", "cfg"))(
         points, order, per_region, phase=config.n_phases, cfg=config
     )

@@ -94,10 +94,10 @@ def trace_ours(cloud, seed, cfg, extra_epochs):
     key = jax.random.key(seed)
     padded, mask = pad_clouds([cloud], length=bucket_length(len(cloud)))
     points, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
-    state, labels, per_region = _start_jit(points, valid, key, cfg=cfg)
+    points, valid, state, labels, per_region = _start_jit(points, valid, key, cfg=cfg)
     phases, stop_epoch, seen = [], None, 0
     for epoch in range(1, cfg.max_epochs + 1 + extra_epochs):
-        order = _shuffle_jit(labels, key, epoch)
+        order = _shuffle_jit(labels, per_region, key, epoch, n_regions=cfg.n_starts)
         for phase in range(1, cfg.n_phases + 1):
             _, in_batch = phase_batch(points, order, per_region, phase, cfg)
             n = int(jnp.sum(in_batch)) * cfg.learnings_per_phase

@@ -3,10 +3,10 @@
 The paper shuffles each region, cuts it into 2^L groups and interleaves them, so that the data
 are laid out block by block, every block holding one group of every region; the mini-batch of
 phase l is a run of whole blocks. A run of blocks holds, from every region, one contiguous run
-of that region's shuffled groups, so we never build the interleaved array: we sort the points
-once by (region, random ticket), which shuffles every region in place, and gather each phase's
-slice of every region directly. Batch learning sums over the mini-batch, so the order of points
-inside it does not matter.
+of that region's shuffled groups, so we never build the interleaved array: we put the points
+in region order, permute every region's slots by a keyed random permutation (a new key each
+epoch), and gather each phase's slice of every region directly. Batch learning sums over the
+mini-batch, so the order of points inside it does not matter.
 
 Phase sizes (the reading chosen, see docs/algorithm.md): eq. 14 as printed, lambda_l =
 D / 2^(L-l) with the second mini-batch taken from tau = lambda_l (l >= 2), would read
@@ -24,6 +24,7 @@ import numpy as np
 from jax import lax
 
 from jaxgng.config import GNGConfig
+from jaxgng.initialise import mix32
 
 
 def phase_groups(phase: int, cfg: GNGConfig) -> tuple[int, int]:
@@ -35,22 +36,73 @@ def phase_groups(phase: int, cfg: GNGConfig) -> tuple[int, int]:
     return 2 ** (phase - 1), 2 ** (phase - 1)
 
 
-def shuffle_regions(labels: jax.Array, key: jax.Array) -> jax.Array:
+def shuffle_regions(labels: jax.Array, per_region: jax.Array, key: jax.Array, n_regions: int):
     """i32[D]: point indices sorted by region, in random order inside each region.
 
-    The tickets are ``jax.random.bits`` of shape [D], whose first values do not depend on D,
-    so a cloud padded with invalid rows (label ``n_starts``, sorted last) is shuffled exactly as
-    the same cloud alone.
+    The points are put in region order once (their index order inside a region, a one-array
+    sort of packed ``label, index`` keys), then every region's ``B = per_region`` slots are
+    permuted by a keyed pseudo-random permutation of ``[0, B)`` (``region_permutation``), a
+    different key per region and epoch: no sort of random tickets, which cost 0.3-1.4 s per
+    epoch on XLA:CPU (a multi-operand sort of every point). Rows past the regions (the
+    ``D mod n_regions`` leftovers and padding, label ``n_regions``) keep their index order
+    at the end. Nothing random has the shape of the cloud, so a cloud padded with invalid rows
+    is shuffled exactly as the same cloud alone.
+
+    Args:
+      labels: i32[D] each point's region (``initialise``), ``n_regions`` for none.
+      per_region: i32[] B, the points of every region.
+      key: the epoch's shuffle key.
+      n_regions: static, ``GNGConfig.n_starts``.
     """
-    if not jax.config.jax_threefry_partitionable:
-        raise ValueError(
-            "jaxgng needs jax_threefry_partitionable=True (JAX's default since 0.5) for padding "
-            "not to change a map: jax.config.update('jax_threefry_partitionable', True)"
-        )
-    ticket = jax.random.bits(key, labels.shape, jnp.uint32)
-    index = jnp.arange(labels.shape[0], dtype=jnp.int32)
-    _, _, order = lax.sort((labels, ticket, index), num_keys=3)
-    return order
+    n_points = labels.shape[0]
+    index = jnp.arange(n_points, dtype=jnp.int32)
+    index_bits = max(1, (n_points - 1).bit_length())
+    if index_bits + n_regions.bit_length() <= 32:
+        packed = (labels.astype(jnp.uint32) << index_bits) | index.astype(jnp.uint32)
+        by_region = (jnp.sort(packed) & np.uint32((1 << index_bits) - 1)).astype(jnp.int32)
+    else:
+        by_region = lax.sort((labels, index), num_keys=1, is_stable=True)[1]
+    size = jnp.maximum(per_region, 1)
+    region, inside = index // size, index % size
+    words = jax.random.bits(key, (n_regions, 4), jnp.uint32)
+    own_words = words[jnp.minimum(region, n_regions - 1)]
+    moved = region_permutation(inside.astype(jnp.uint32), size, own_words)
+    source = jnp.where(region < n_regions, region * size + moved.astype(jnp.int32), index)
+    return by_region[source]
+
+
+def region_permutation(i: jax.Array, n: jax.Array, words: jax.Array) -> jax.Array:
+    """u32[...]: ``i`` (each ``< n``) mapped by a keyed pseudo-random permutation of ``[0, n)``.
+
+    A four-round Feistel network on the ``b`` bits of ``n - 1`` permutes ``[0, 2^b)``: each
+    round splits ``x`` into its low ``s = b // 2`` bits and the rest, and maps it to
+    ``low << (b - s) | (rest ^ mix32(low ^ key word))`` (a bijection, whatever the split).
+    Values that land at or above ``n`` are mapped again until they fall inside ("cycle
+    walking"), which keeps it a permutation of ``[0, n)``; since ``n > 2^(b-1)``, each value
+    needs under two rounds on average.
+
+    Args:
+      i: u32[...] values in ``[0, n)``; n: i32[] or u32[], ``n >= 1``.
+      words: u32[..., 4] the key words of each value's permutation.
+    """
+    n = jnp.asarray(n).astype(jnp.uint32)
+    one = np.uint32(1)
+    bits = 32 - lax.clz(n - one).astype(jnp.uint32)  # bits of n - 1 (0 for n = 1)
+    low_bits = bits // np.uint32(2)
+    high_bits = bits - low_bits
+    low_mask = (one << low_bits) - one
+    high_mask = (one << high_bits) - one
+
+    def rounds(x):
+        for r in range(4):
+            low, rest = x & low_mask, x >> low_bits
+            x = (low << high_bits) | ((rest ^ mix32(low ^ words[..., r])) & high_mask)
+        return x
+
+    def outside(x):
+        return jnp.any(x >= n)
+
+    return lax.while_loop(outside, lambda x: jnp.where(x >= n, rounds(x), x), rounds(i))
 
 
 def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
@@ -80,19 +132,24 @@ def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
     region, offset = row // jnp.maximum(own, 1), row % jnp.maximum(own, 1)
     valid = row < eta * own
     position = region * per_region + first * group + offset
-    index = order[jnp.where(valid, position, 0)]
-    # Learning sums over the batch, so its order is free: Z-order puts each chunk of the
-    # winner search in a small ball, where a few candidate nodes prove its winners.
-    index = index[spatial_order(points[index, :3], valid)]
-    return points[index], valid
+    # Learning sums over the batch, so its order is free: index order, which is Z-order since
+    # fit sorts the cloud by ``spatial_order`` first, puts each chunk of the winner search in a
+    # small ball, where a few candidate nodes prove its winners. Padding sorts last.
+    index = jnp.sort(jnp.where(valid, order[jnp.where(valid, position, 0)], n_points))
+    return points[jnp.minimum(index, n_points - 1)], valid
 
 
 def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
     """i32[N]: the rows sorted by their Morton (Z-order) code, the invalid rows last.
 
     The code interleaves 10 bits per axis on a grid spanning the valid rows' bounding box;
-    equal codes keep their row order (a stable sort), so the order is a function of the data.
+    equal codes keep their row order, so the order is a function of the data. XLA:CPU sorts
+    one array of 32-bit keys 15x faster than keys with a payload, so this is a radix sort by
+    one-array sorts: each pass sorts ``digit << b | position`` (``b`` bits for a row's
+    position, ``32 - b`` bits of the code per pass, least significant digit first; the
+    position makes each pass stable and says where each key came from).
     """
+    n_rows = xyz.shape[0]
     huge = jnp.float32(3e38)
     low = jnp.min(jnp.where(valid[:, None], xyz, huge), axis=0)
     high = jnp.max(jnp.where(valid[:, None], xyz, -huge), axis=0)
@@ -100,9 +157,17 @@ def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
     cell = jnp.clip(cells, 0.0, 1023.0).astype(jnp.uint32)
     code = _spread_bits(cell[:, 0]) | (_spread_bits(cell[:, 1]) << 1)
     code = code | (_spread_bits(cell[:, 2]) << 2)
-    code = jnp.where(valid, code, np.uint32(0xFFFFFFFF))
-    index = jnp.arange(xyz.shape[0], dtype=jnp.int32)
-    _, order = lax.sort((code, index), num_keys=1, is_stable=True)
+    code = jnp.where(valid, code, np.uint32(1 << 30))  # 31 bits: invalid rows after any code
+    position_bits = max(1, (n_rows - 1).bit_length())
+    digit_bits = 32 - position_bits
+    if digit_bits < 1:
+        raise ValueError(f"spatial_order sorts at most 2**31 rows; got {n_rows}")
+    order = jnp.arange(n_rows, dtype=jnp.int32)
+    position_mask = np.uint32((1 << position_bits) - 1)
+    for shift in range(0, 31, digit_bits):
+        digit = (code[order] >> shift) & np.uint32((1 << min(digit_bits, 31 - shift)) - 1)
+        keys = (digit << position_bits) | jnp.arange(n_rows, dtype=jnp.uint32)
+        order = order[(jnp.sort(keys) & position_mask).astype(jnp.int32)]
     return order
 
 

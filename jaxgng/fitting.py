@@ -13,7 +13,7 @@ import numpy as np
 from jax import lax
 
 from jaxgng._open3d import as_points
-from jaxgng.batches import phase_batch, shuffle_regions
+from jaxgng.batches import phase_batch, shuffle_regions, spatial_order
 from jaxgng.config import GNGConfig
 from jaxgng.continuation import check_init, continued_epoch, continued_phases
 from jaxgng.initialise import initialise
@@ -45,8 +45,15 @@ class FitInfo:
 
 
 def _start(points, valid, key, cfg: GNGConfig):
+    """The cloud in Z-order (valid rows first), its initial map, regions and region size.
+
+    Sorting the cloud once lets every phase put its mini-batch in Z-order with a sort of
+    indices (``batches.phase_batch``), which the candidate winner search needs.
+    """
+    order = spatial_order(points[:, :3], valid)
+    points, valid = points[order], valid[order]
     init_key, _ = jax.random.split(key)
-    return initialise(points, valid, init_key, cfg)
+    return (points, valid, *initialise(points, valid, init_key, cfg))
 
 
 def _epoch_keys(key, epoch):
@@ -55,9 +62,9 @@ def _epoch_keys(key, epoch):
     return jax.random.split(epoch_key, 2)
 
 
-def _shuffle(labels, key, epoch):
+def _shuffle(labels, per_region, key, epoch, n_regions: int):
     shuffle_key, _ = _epoch_keys(key, epoch)
-    return shuffle_regions(labels, shuffle_key)
+    return shuffle_regions(labels, per_region, shuffle_key, n_regions)
 
 
 def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGConfig):
@@ -92,7 +99,7 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
 
 
 _start_jit = jax.jit(_start, static_argnames="cfg")
-_shuffle_jit = jax.jit(_shuffle)
+_shuffle_jit = jax.jit(_shuffle, static_argnames="n_regions")
 _phase_jit = jax.jit(_phase, static_argnames=("phase", "cfg"))
 
 
@@ -131,10 +138,10 @@ def _start_batch(points, valid, keys, cfg, mesh=None):
     return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
 
 
-@functools.partial(jax.jit, static_argnames=("mesh",))
-def _shuffle_batch(labels, keys, epoch, mesh=None):
-    shuffle = _each_camera(_shuffle, (0, 0, None))
-    return over_cameras(shuffle, mesh, (True, True, False))(labels, keys, epoch)
+@functools.partial(jax.jit, static_argnames=("n_regions", "mesh"))
+def _shuffle_batch(labels, per_region, keys, epoch, n_regions, mesh=None):
+    shuffle = _each_camera(functools.partial(_shuffle, n_regions=n_regions), (0, 0, 0, None))
+    return over_cameras(shuffle, mesh, (True, True, True, False))(labels, per_region, keys, epoch)
 
 
 @functools.partial(jax.jit, static_argnames=("phase", "cfg", "mesh"))
@@ -206,14 +213,14 @@ def fit(
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
-    state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
+    points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
     state = state if init is None else init  # a continued fit keeps only the regions
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
     epoch = 0
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
-        order = _shuffle_jit(labels, key, number)
+        order = _shuffle_jit(labels, per_region, key, number, n_regions=cfg.n_starts)
         for phase in phases:
             state = _phase_jit(
                 state, points_j, order, per_region, key, number, phase=phase, cfg=cfg
@@ -314,7 +321,9 @@ def fit_batch(
         else functools.partial(jax.device_put, device=camera_sharding(mesh))
     )
     points_j, valid_j, keys = place(padded), place(masks), place(keys)
-    state, labels, per_region = _start_batch(points_j, valid_j, keys, cfg=cfg, mesh=mesh)
+    points_j, valid_j, state, labels, per_region = _start_batch(
+        points_j, valid_j, keys, cfg=cfg, mesh=mesh
+    )
     if init is not None:  # a continued fit keeps only the regions
         state = init if mesh is None else jax.device_put(init, camera_sharding(mesh))
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
@@ -324,7 +333,7 @@ def fit_batch(
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
-        order = _shuffle_batch(labels, keys, number, mesh=mesh)
+        order = _shuffle_batch(labels, per_region, keys, number, n_regions=cfg.n_starts, mesh=mesh)
         epochs[~done] = epoch
         for phase in phases:
             state = _phase_batch(

@@ -8,6 +8,7 @@ import numpy as np
 from jax import lax
 
 from jaxgng.config import GNGConfig
+from jaxgng.nearest import first_min
 from jaxgng.state import GNGState, empty_state
 
 
@@ -17,87 +18,65 @@ def smallest_k_mask(dist: jax.Array, k: jax.Array) -> jax.Array:
     Args:
       dist: f32[D] non-negative distances, ``+inf`` where a point must not be taken.
       k: i32[], ``0 <= k <=`` the number of finite entries.
-
-    A strided sample of 8192 distances brackets the k-th smallest (``_bracket``, three counting
-    passes); the at most 65536 values inside the bracket are gathered and sorted, which gives
-    the k-th exactly. Where the bracket misses or holds more (many ties), the threshold is found
-    by bisection on the value, stopping as soon as exactly ``k`` values lie at or below it
-    (15-25 counting passes for a million distinct values). Either way only values tied across
-    the threshold need the running count that takes the first of them. On XLA:CPU both are far
-    cheaper than sorting all ``D`` values.
     """
-    k = jnp.asarray(k, jnp.int32)
-
-    def count(v):
-        return jnp.sum(dist <= v, dtype=jnp.int32)
-
-    # Invariant: count(lo) < k <= count(hi) = n_hi.
-    def unresolved(bounds):
-        lo, hi, n_hi = bounds
-        mid = 0.5 * (lo + hi)
-        return (n_hi != k) & (mid > lo) & (mid < hi)
-
-    def halve(bounds):
-        lo, hi, n_hi = bounds
-        mid = 0.5 * (lo + hi)
-        n = count(mid)
-        enough = n >= k
-        return jnp.where(enough, lo, mid), jnp.where(enough, mid, hi), jnp.where(enough, n, n_hi)
-
-    top = jnp.max(jnp.where(jnp.isfinite(dist), dist, -1.0))
-    lo, hi, n_lo, n_hi = _bracket(dist, k, top, count)
-    sure = (n_lo < k) & (k <= n_hi) & (n_hi - n_lo <= _BRACKET_CAP)
-
-    def from_bracket(_):
-        # Every value in (lo, hi], at most _BRACKET_CAP of them, sorted: the k-th is exact.
-        inside = (dist > lo) & (dist <= hi)
-        (rows,) = jnp.nonzero(inside, size=_BRACKET_CAP, fill_value=dist.shape[0])
-        values = jnp.sort(jnp.where(rows < dist.shape[0], dist[rows % dist.shape[0]], jnp.inf))
-        threshold = values[jnp.maximum(k - n_lo - 1, 0)]
-        return threshold, count(threshold)
-
-    def by_bisection(_):
-        start = (jnp.float32(-1.0), top, count(top))
-        _, threshold, n_hi = lax.while_loop(unresolved, halve, start)
-        return threshold, n_hi
-
-    threshold, n_hi = lax.cond(sure, from_bracket, by_bisection, None)
-
-    def with_ties(_):
-        below = dist < threshold
-        tied = dist == threshold
-        room = k - jnp.sum(below, dtype=jnp.int32)
-        return below | (tied & (jnp.cumsum(tied, dtype=jnp.int32) <= room))
-
-    mask = lax.cond(n_hi == k, lambda _: dist <= threshold, with_ties, None)
-    return mask & (k > 0)
+    return smallest_k_masks(dist, [k])[0]
 
 
-_BRACKET_SAMPLE = 8192  # distances sampled to bracket the k-th smallest
-_BRACKET_CAP = 65536  # the most values a bracket may hold for its exact sort
+def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
+    """``smallest_k_mask`` for several ``k`` over the same distances, sharing their work.
 
+    A radix select on the float bits: a non-negative float32's bit pattern, read as an
+    unsigned integer, orders as the float does (``+inf`` last). A histogram of the high 16
+    bits (one scatter-add over ``D``) finds the bin holding the k-th smallest, a histogram of
+    the low 16 bits of that bin's values the exact value: two passes over the data per ``k``
+    where sorting ``D`` values, or bisecting on the value (~25 counting passes), costs 5-10x
+    more on XLA:CPU. Only values tied across the threshold need the running count that takes
+    the first of them, and that runs only when such a tie exists.
 
-def _bracket(dist, k, top, count):
-    """(lo, hi, count(lo), count(hi)): a value range that very likely holds the k-th smallest.
+    Args:
+      dist: f32[D] non-negative distances, ``+inf`` where a point must not be taken.
+      ks: a list of i32[], each ``0 <= k <=`` the number of finite entries.
 
-    From a strided sample of ``dist``: the sample's order statistics around the k-th value's
-    expected rank, widened by 5 binomial standard deviations. Three counting passes (the
-    finite values, lo, hi); the caller checks ``count(lo) < k <= count(hi)``.
+    Returns:
+      One bool[D] per ``k``.
     """
-    n = dist.shape[0]
-    stride = max(1, n // _BRACKET_SAMPLE)
-    sample = jnp.sort(dist[::stride])
-    n_sample = jnp.sum(jnp.isfinite(sample), dtype=jnp.int32).astype(jnp.float32)
-    n_finite = jnp.maximum(jnp.sum(jnp.isfinite(dist), dtype=jnp.int32), 1).astype(jnp.float32)
-    rank = k.astype(jnp.float32) * n_sample / n_finite
-    share = jnp.maximum(1.0 - rank / jnp.maximum(n_sample, 1.0), 0.0)
-    spread = 5.0 * jnp.sqrt(rank * share) + 2.0
-    below = jnp.floor(rank - spread).astype(jnp.int32) - 1
-    above = jnp.ceil(rank + spread).astype(jnp.int32)
-    last = sample.shape[0] - 1
-    lo = jnp.where(below >= 0, sample[jnp.clip(below, 0, last)], jnp.float32(-1.0))
-    hi = jnp.where(above.astype(jnp.float32) < n_sample, sample[jnp.clip(above, 0, last)], top)
-    return lo, hi, count(lo), count(hi)
+    bits = lax.bitcast_convert_type(dist, jnp.uint32)
+    high = (bits >> 16).astype(jnp.int32)
+    high_count = jnp.zeros(_BINS, jnp.int32).at[high].add(1)
+    high_cumulative = jnp.cumsum(high_count)
+    ks = [jnp.asarray(k, jnp.int32) for k in ks]
+    # The bin of each k-th smallest: the first whose cumulative count reaches k.
+    tops = [jnp.minimum(jnp.sum(high_cumulative < k, dtype=jnp.int32), _BINS - 1) for k in ks]
+    # One scatter gives the low-bit histograms of every k's bin: a value goes to the first k
+    # whose bin holds it, and a k whose bin an earlier k shares reads that k's histogram.
+    low = (bits & 0xFFFF).astype(jnp.int32)
+    target = jnp.full(bits.shape, len(ks) * _BINS, jnp.int32)
+    for j in reversed(range(len(ks))):
+        target = jnp.where(high == tops[j], j * _BINS + low, target)
+    low_counts = jnp.zeros(len(ks) * _BINS, jnp.int32).at[target].add(1, mode="drop")
+    masks = []
+    for j, (k, top) in enumerate(zip(ks, tops)):
+        source = jnp.int32(j)
+        for i in reversed(range(j)):
+            source = jnp.where(tops[i] == top, i, source)
+        low_count = lax.dynamic_slice(low_counts, (source * _BINS,), (_BINS,))
+        before = high_cumulative[top] - high_count[top]
+        low_cumulative = jnp.cumsum(low_count)
+        bottom = jnp.minimum(jnp.sum(low_cumulative < k - before, dtype=jnp.int32), _BINS - 1)
+        threshold = (top.astype(jnp.uint32) << 16) | bottom.astype(jnp.uint32)
+        at_or_below = before + low_cumulative[bottom]
+
+        def with_ties(threshold=threshold, k=k, below=at_or_below - low_count[bottom]):
+            tied = bits == threshold
+            room = k - below
+            return (bits < threshold) | (tied & (jnp.cumsum(tied, dtype=jnp.int32) <= room))
+
+        mask = lax.cond(at_or_below == k, lambda t=threshold: bits <= t, with_ties)
+        masks.append(mask & (k > 0))
+    return masks
+
+
+_BINS = 1 << 16  # histogram bins of each radix pass (16 bits of the float)
 
 
 def farthest_k_mask(dist: jax.Array, remaining: jax.Array, k: jax.Array) -> jax.Array:
@@ -113,14 +92,17 @@ def farthest_k_mask(dist: jax.Array, remaining: jax.Array, k: jax.Array) -> jax.
 def pick_candidate(candidates: jax.Array, ticket: jax.Array) -> jax.Array:
     """i32[]: the candidate with the largest ticket (u32[D]), ties to the lower index.
 
-    Candidates' tickets get the top bit and everyone else's is 0, so the pick is a candidate
-    even when every candidate's ticket is 0 (a plain argmax would then return index 0).
+    The ticket's top 24 bits are compared, as float32 (exact below 2^24), since XLA:CPU's
+    integer and arg- reductions are several times slower than its float ones; a tie in 24 bits
+    (probability about ``n / 2^24`` for ``n`` candidates) goes to the lower index. Candidates
+    score ``1 + ticket`` and everyone else 0, so the pick is a candidate even when every
+    candidate's ticket is 0.
     """
-    marked = (ticket >> 1) | np.uint32(1 << 31)
-    return jnp.argmax(jnp.where(candidates, marked, np.uint32(0))).astype(jnp.int32)
+    score = jnp.where(candidates, (ticket >> 8).astype(jnp.float32) + 1.0, 0.0)
+    return first_min(-score)[1]
 
 
-def _mix32(x: jax.Array) -> jax.Array:
+def mix32(x: jax.Array) -> jax.Array:
     """A bijective 32-bit integer hash (lowbias32): cheap per-point tickets from one random word."""
     x = x ^ (x >> 16)
     x = x * np.uint32(0x7FEB352D)
@@ -157,31 +139,33 @@ def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConf
     eta = cfg.n_starts
     index = jnp.arange(n_points, dtype=jnp.uint32)
     planes = [points[:, k] for k in range(3)]  # one array per coordinate: faster on XLA:CPU
-    per_region = jnp.sum(valid, dtype=jnp.int32) // eta
+    n_valid = jnp.sum(valid, dtype=jnp.int32)
+    per_region = n_valid // eta
     state = empty_state(cfg.max_nodes, n_features)
 
     def start(t, carry):
         weights, edges, labels, remaining, candidates = carry
         # A uniform pick among the candidates: the largest hashed ticket, the hash seeded by one
-        # random word per start (threefry for every point would cost more than the bisections).
+        # random word per start (threefry for every point would cost more than the selection).
         salt = jax.random.bits(jax.random.fold_in(key, t), (), jnp.uint32)
-        first = pick_candidate(candidates, _mix32(index ^ salt))
+        first = pick_candidate(candidates, mix32(index ^ salt))
         dist = sum((plane - plane[first]) ** 2 for plane in planes)
         # The start is rank 0; drop it and the next ranks below neighbour_rank.
         dist = jnp.where(remaining, dist, jnp.inf)
         masked = dist.at[first].set(jnp.inf)
         for _ in range(cfg.neighbour_rank - 1):
-            masked = masked.at[jnp.argmin(masked)].set(jnp.inf)
-        second = jnp.argmin(masked)
+            masked = masked.at[first_min(masked)[1]].set(jnp.inf)
+        second = first_min(masked)[1]
 
-        region = smallest_k_mask(dist, per_region)
+        # Region t is the B nearest remaining points; the next start's candidates are the B
+        # farthest, i.e. the remaining points outside the n_left - B nearest (the region is
+        # among those). One radix select gives both; after the last start the "candidates" are
+        # just the leftover points, which is what this gives too.
+        n_left = n_valid - t * per_region
+        region, near = smallest_k_masks(dist, [per_region, n_left - per_region])
         labels = jnp.where(region, t, labels)
         remaining = remaining & ~region
-        candidates = lax.cond(
-            t < eta - 1,  # after the last start nothing is drawn: skip the selection
-            lambda: remaining & farthest_k_mask(dist, remaining, per_region),
-            lambda: remaining,
-        )
+        candidates = remaining & ~near
 
         weights = weights.at[2 * t].set(points[first]).at[2 * t + 1].set(points[second])
         edges = edges.at[2 * t, 2 * t + 1].set(True).at[2 * t + 1, 2 * t].set(True)

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxgng.config import GNGConfig
-from jaxgng.nearest import two_nearest, two_nearest_near
+from jaxgng.nearest import two_nearest, two_nearest_chunks
 from jaxgng.state import GNGState
 
 
@@ -31,7 +31,7 @@ class Accumulators:
       error: f32[M] the error added to E (eq. 19): alpha * the sum of ``point_error`` over the
         points a node won (d^2, or sqrt(d^2 + error_eps), by ``GNGConfig.node_error``).
       pair_edges: bool[M, M] c-hat (eq. 24): True where some point had this first/second winner
-        pair; not symmetrised (``update`` does it).
+        pair, in either order (symmetric; no diagonal, since the two winners differ).
       full_searches: i32[] chunks whose winners needed the full search (the candidate search
         could not prove them); a diagnostic, unused by ``update``.
     """
@@ -120,49 +120,38 @@ def learn(
     slots = m if slots is None else min(slots, m)
     nodes_xyz = state.weights[:slots, :3]
     searched = state.active[:slots]
-
-    def winners(xyz, ok):
-        if not 0 < cfg.candidates < slots:
-            return (*two_nearest(xyz, nodes_xyz, searched), jnp.int32(1))
-        s1, s2, d1, proved = two_nearest_near(xyz, ok, nodes_xyz, searched, cfg.candidates)
-        return lax.cond(
-            proved,
-            lambda: (s1, s2, d1, jnp.int32(0)),
-            lambda: (*two_nearest(xyz, nodes_xyz, searched), jnp.int32(1)),
+    chunks = batch[:, :3].reshape(n_chunks, chunk, 3)
+    valid_chunks = valid.reshape(n_chunks, chunk)
+    if 0 < cfg.candidates < slots:
+        s1, s2, d1, fell_back = two_nearest_chunks(
+            chunks, valid_chunks, nodes_xyz, searched, cfg.candidates
         )
+    else:
 
-    def accumulate(carry, xs):
-        sum_x, n_won, error, full = carry
-        points, ok = xs
-        s1, s2, d1, fell_back = winners(points[:, :3], ok)
-        s2 = jnp.where(s2 == slots, m, s2)
-        s1 = jnp.where(ok, s1, m)  # out of range: dropped by the scatters below
-        s2 = jnp.where(ok, s2, m)
-        sum_x = sum_x.at[s1].add(points, mode="drop")
-        n_won = n_won.at[s1].add(1.0, mode="drop")
-        error = error.at[s1].add(point_error(d1, cfg), mode="drop")
-        return (sum_x, n_won, error, full + fell_back), (s1, s2)
+        def full(xs):
+            # Padding sits at the end of the batch (see batches.phase_batch): chunks holding no
+            # point are skipped.
+            points, ok = xs
+            skip = lambda: (  # noqa: E731
+                jnp.zeros(chunk, jnp.int32),
+                jnp.zeros(chunk, jnp.int32),
+                jnp.zeros(chunk, jnp.float32),
+            )
+            return lax.cond(jnp.any(ok), lambda: two_nearest(points, nodes_xyz, searched), skip)
 
-    def skip(carry, xs):
-        none = jnp.full((chunk,), m, jnp.int32)
-        return carry, (none, none)
-
-    def step(carry, xs):
-        # Padding sits at the end of the batch (see batches.phase_batch), so chunks holding no
-        # point are skipped. The winner pairs leave the loop as outputs rather than as an
-        # [M, M] carry, so that under vmap (where this cond becomes a select) the select copies
-        # only the small per-node sums.
-        return lax.cond(jnp.any(xs[1]), accumulate, skip, carry, xs)
-
-    init = (
-        jnp.zeros((m, n_features), jnp.float32),
-        jnp.zeros((m,), jnp.float32),
-        jnp.zeros((m,), jnp.float32),
-        jnp.int32(0),
-    )
-    xs = (batch.reshape(n_chunks, chunk, n_features), valid.reshape(n_chunks, chunk))
-    (sum_x, n_won, error, full), (first, second) = lax.scan(step, init, xs)
-    pairs = jnp.zeros((m, m), bool).at[first.reshape(-1), second.reshape(-1)].set(True, mode="drop")
+        s1, s2, d1 = lax.map(full, (chunks, valid_chunks))
+        fell_back = jnp.any(valid_chunks, axis=1)
+    s1, s2, d1 = s1.reshape(-1), s2.reshape(-1), d1.reshape(-1)
+    s2 = jnp.where(s2 == slots, m, s2)
+    first = jnp.where(valid, s1, m)  # out of range: dropped by the scatters below
+    second = jnp.where(valid, s2, m)
+    # One scatter per sum over the whole batch (per-chunk scatters in a loop cost more).
+    sum_x = jnp.zeros((m, n_features), jnp.float32).at[first].add(batch, mode="drop")
+    n_won = jnp.zeros((m,), jnp.float32).at[first].add(1.0, mode="drop")
+    error = jnp.zeros((m,), jnp.float32).at[first].add(point_error(d1, cfg), mode="drop")
+    full = jnp.sum(fell_back, dtype=jnp.int32)
+    pairs = jnp.zeros((m, m), bool).at[first, second].set(True, mode="drop")
+    pairs = pairs.at[second, first].set(True, mode="drop")  # eq. 26's edges are undirected
 
     weights = state.weights
     adjacency = state.edges.astype(jnp.float32)
@@ -221,26 +210,28 @@ def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -
       key: decides whether inactive nodes are deleted in this update.
       cfg: static config.
     """
-    m = state.capacity
     weights = (
         state.weights
         + acc.delta_winner / (acc.count_winner + cfg.eps)[:, None]
         + acc.delta_neighbour / (acc.count_neighbour + cfg.eps)[:, None]
     )
-    pairs = acc.pair_edges | acc.pair_edges.T
-    pairs = pairs & ~jnp.eye(m, dtype=bool)
+    # The winner pairs join active nodes only (winners are searched among them), and are
+    # symmetric without a diagonal (``learn``): they are the new edges as they are.
     state = dataclasses.replace(
-        state,
-        weights=weights,
-        error=state.error + acc.error,
-        edges=pairs & state.active[:, None] & state.active[None, :],
+        state, weights=weights, error=state.error + acc.error, edges=acc.pair_edges
     )
     state = _without_isolated(state)
     state = dataclasses.replace(state, error=state.error * cfg.delta)
     prune = jax.random.uniform(key) < cfg.prune_probability
     spared = state.fresh if cfg.spare_new_nodes else jnp.zeros_like(state.fresh)
-    keep = (acc.count_winner > 0) | spared | ~prune
-    state = _without_isolated(_without(state, keep))
+    keep = (acc.count_winner > 0) | spared
+
+    def pruned(state):
+        return _without_isolated(_without(state, keep))
+
+    # Without a deletion every active node already has an edge: nothing to do (and no [M, M]
+    # passes to pay for) in the 90 % of updates that do not delete.
+    state = lax.cond(prune, pruned, lambda state: state, state)
     return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh))
 
 

@@ -50,12 +50,34 @@ def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
 def _two_nearest(points, nodes, active):
     m = nodes.shape[0]
     dist = jnp.where(active[None, :], squared_distances(points, nodes), jnp.inf)
-    s1 = jnp.argmin(dist, axis=1).astype(jnp.int32)
-    d1 = jnp.take_along_axis(dist, s1[:, None], axis=1)[:, 0]
+    d1, s1 = first_min(dist)
     others = jnp.where(jnp.arange(m, dtype=jnp.int32)[None, :] == s1[:, None], jnp.inf, dist)
-    s2 = jnp.argmin(others, axis=1).astype(jnp.int32)
-    d2 = jnp.take_along_axis(others, s2[:, None], axis=1)[:, 0]
+    d2, s2 = first_min(others)
     return s1, jnp.where(jnp.isinf(d2), m, s2), d1, d2
+
+
+def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(min, index of its first occurrence) along the last axis: ``argmin``'s answer.
+
+    XLA:CPU lowers ``argmin`` to a (value, index) reduction that does not vectorise, 5-15x
+    slower than two plain ``min`` reductions: the minimum, then the smallest index holding it.
+    The index is reduced as a float32, which is exact below 2^24 (checked statically), since
+    integer reductions vectorise poorly too. A row of ``+inf`` gives index 0, as ``argmin``.
+
+    Args:
+      values: f32[..., n], no NaN.
+
+    Returns:
+      f32[...] the minima and i32[...] their first indices.
+    """
+    n = values.shape[-1]
+    lowest = jnp.min(values, axis=-1)
+    if n >= 2**24:
+        return lowest, jnp.argmin(values, axis=-1).astype(jnp.int32)
+    index = lax.broadcasted_iota(jnp.float32, values.shape, values.ndim - 1)
+    at_min = values == lowest[..., None]
+    first = jnp.min(jnp.where(at_min, index, jnp.float32(n)), axis=-1)
+    return lowest, jnp.where(first < n, first, 0.0).astype(jnp.int32)
 
 
 def two_nearest_near(points: jax.Array, valid: jax.Array, nodes, active, k: int):
@@ -84,10 +106,14 @@ def two_nearest_near(points: jax.Array, valid: jax.Array, nodes, active, k: int)
     high = jnp.max(jnp.where(valid[:, None], points, -huge), axis=0)
     centre = 0.5 * (low + high)
     radius = jnp.sqrt(jnp.max(jnp.where(valid, jnp.sum((points - centre[None]) ** 2, axis=1), 0.0)))
-    to_centre = jnp.where(active, jnp.sum((nodes - centre[None]) ** 2, axis=1), jnp.inf)
-    negated, nearest = lax.top_k(-to_centre, k + 1)
-    left_out = jnp.sqrt(-negated[k])  # inf when at most k nodes are active
-    chosen = jnp.sort(nearest[:k])
+    to_centre = sum((nodes[:, j] - centre[j]) ** 2 for j in range(3))  # planes: fuses on CPU
+    to_centre = jnp.where(active, to_centre, jnp.inf)
+    # Only top_k's indices, used whole: XLA:CPU then runs its fast partial-sort top-k, where
+    # reading top_k's values or one of its entries made the whole search ~10x slower.
+    nearest = lax.top_k(-to_centre, k)[1]
+    taken = jnp.zeros(m, bool).at[nearest].set(True)
+    left_out = jnp.sqrt(jnp.min(jnp.where(taken, jnp.inf, to_centre)))  # inf: <= k active
+    chosen = jnp.sort(nearest)
     s1, s2, d1, d2 = _two_nearest(points, nodes[chosen], active[chosen])
     reach = jnp.sqrt(jnp.max(jnp.where(valid, d2, 0.0)))  # inf: some point lacks a 2nd winner
     scale = radius + reach + jnp.max(jnp.abs(centre))
@@ -97,6 +123,40 @@ def two_nearest_near(points: jax.Array, valid: jax.Array, nodes, active, k: int)
     s1 = chosen[s1]
     s2 = jnp.where(s2 == k, m, chosen[jnp.minimum(s2, k - 1)])
     return s1, s2, d1, proved
+
+
+def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
+    """``two_nearest`` of every chunk: the proved candidate search, the full one where it fails.
+
+    The candidate searches of ``block`` chunks run as one vectorised step (XLA:CPU runs a
+    loop of small steps far below its speed on large ones); the chunks whose proof fails, and
+    only those, are then searched in full, one by one.
+
+    Args:
+      points: f32[n, C, 3] chunks of compact point sets; valid: bool[n, C].
+      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``, candidates per chunk.
+      block: static, chunks per vectorised step.
+
+    Returns:
+      s1, s2: i32[n, C]; d1: f32[n, C] as ``two_nearest``; and fell_back: bool[n], the chunks
+      (holding a valid point) that needed the full search.
+    """
+    n = points.shape[0]
+
+    def near(xs):
+        return two_nearest_near(xs[0], xs[1], nodes, active, k)
+
+    s1, s2, d1, proved = lax.map(near, (points, valid), batch_size=min(block, n))
+    fell_back = ~proved & jnp.any(valid, axis=1)
+    (failed,) = jnp.nonzero(fell_back, size=n, fill_value=0)
+
+    def full(i, found):
+        chunk = failed[i]
+        exact = two_nearest(points[chunk], nodes, active)
+        return tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
+
+    found = lax.fori_loop(0, jnp.sum(fell_back, dtype=jnp.int32), full, (s1, s2, d1))
+    return (*found, fell_back)
 
 
 def nearest_distances(points_xyz, nodes_xyz) -> np.ndarray:

@@ -40,7 +40,7 @@ def learn_reference(weights, active, edges, batch, valid, cfg, *, node_error="sq
                 dw2[j] += cfg.beta * (x - w[j])
                 a2[j] += 1
         if s2 is not None:
-            pairs[s1, s2] = True
+            pairs[s1, s2] = pairs[s2, s1] = True  # eq. 26's edges are undirected
     return dict(
         delta_winner=dw1,
         delta_neighbour=dw2,

@@ -172,16 +172,21 @@ def test_smallest_k_mask_on_smooth_and_clumped_distances(seed):
         np.testing.assert_array_equal(got, want, err_msg=f"k={k}")
 
 
-def test_bracket_holds_the_kth_value_on_smooth_distances():
-    """The fast path of smallest_k_mask: its sampled bracket holds the k-th smallest."""
-    from jaxgng.initialise import _BRACKET_CAP, _bracket
+def test_smallest_k_masks_share_one_histogram_and_match_a_sort():
+    """Several k over one array (equal high-bit bins included) each get the stable sort's k."""
+    from jaxgng.initialise import smallest_k_masks
 
     rng = np.random.default_rng(5)
-    dist = jnp.asarray(rng.exponential(size=300_000).astype(np.float32))
-    count = lambda v: jnp.sum(dist <= v, dtype=jnp.int32)  # noqa: E731
-    for k in (6000, 150_000, 294_000):
-        lo, hi, n_lo, n_hi = _bracket(dist, jnp.int32(k), jnp.max(dist), count)
-        assert int(n_lo) < k <= int(n_hi) and int(n_hi) - int(n_lo) <= _BRACKET_CAP
+    dist = np.concatenate([rng.exponential(size=30_000), np.full(500, 0.25)]).astype(np.float32)
+    dist[rng.uniform(size=len(dist)) < 0.2] = np.inf
+    finite = int(np.isfinite(dist).sum())
+    ranked = np.argsort(dist, kind="stable")
+    for ks in ([600, finite - 600], [9000, 9001], [0, finite], [finite // 2, finite // 2]):
+        got = jax.jit(smallest_k_masks)(jnp.asarray(dist), [jnp.int32(k) for k in ks])
+        for k, mask in zip(ks, got):
+            want = np.zeros(len(dist), bool)
+            want[ranked[:k]] = True
+            np.testing.assert_array_equal(np.asarray(mask), want, err_msg=f"k={k} of {ks}")
 
 
 def test_initialise_regions_and_pairs():
@@ -219,7 +224,7 @@ def test_phase_batches_are_disjoint_and_balanced():
     )
     index = jnp.arange(4099, dtype=jnp.float32)
     tagged = jnp.concatenate([jnp.asarray(points), index[:, None]], axis=1)
-    order = shuffle_regions(labels, jax.random.key(1))
+    order = shuffle_regions(labels, per_region, jax.random.key(1), cfg.n_starts)
     seen = []
     group = int(per_region) // cfg.group_count
     for phase in range(1, cfg.n_phases + 1):
@@ -302,12 +307,14 @@ def test_phase_traces_once():
     traced = chex.assert_max_traces(fit_module._phase, n=SMALL.n_phases)
     jitted = jax.jit(traced, static_argnames=("phase", "cfg"))
     points = jnp.asarray(cloud(4, n=2900))
-    state, labels, per_region = fit_module._start_jit(
+    points, _, state, labels, per_region = fit_module._start_jit(
         points, jnp.ones(2900, bool), jax.random.key(0), cfg=SMALL
     )
     # Epochs 1, 2 and 3 pick other slot bounds, but the epoch is traced: no retrace.
     for epoch in (1, 2, 3):
-        order = fit_module._shuffle_jit(labels, jax.random.key(0), epoch)
+        order = fit_module._shuffle_jit(
+            labels, per_region, jax.random.key(0), epoch, n_regions=SMALL.n_starts
+        )
         for phase in range(1, SMALL.n_phases + 1):
             state = jitted(
                 state, points, order, per_region, jax.random.key(0), epoch, phase=phase, cfg=SMALL
@@ -463,7 +470,9 @@ def test_slot_bounds_hold_during_a_fit():
     assert bounds[0][0][0] == 2 * cfg.n_starts
     points = jnp.asarray(cloud(12, n=20000))
     key = jax.random.key(0)
-    state, labels, per_region = fitting._start_jit(points, jnp.ones(20000, bool), key, cfg=cfg)
+    points, _, state, labels, per_region = fitting._start_jit(
+        points, jnp.ones(20000, bool), key, cfg=cfg
+    )
 
     @functools.partial(jax.jit, static_argnames="phase")
     def batch_of(order, phase):
@@ -474,7 +483,7 @@ def test_slot_bounds_hold_during_a_fit():
         return grow(update(state, learn(state, batch, valid, cfg), step_key, cfg), cfg)
 
     for epoch, epoch_bounds in enumerate(bounds, start=1):
-        order = fitting._shuffle_jit(labels, key, epoch)
+        order = fitting._shuffle_jit(labels, per_region, key, epoch, n_regions=cfg.n_starts)
         for phase in range(1, cfg.n_phases + 1):
             batch, valid = batch_of(order, phase)
             for repeat in range(cfg.learnings_per_phase):

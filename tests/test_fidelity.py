@@ -179,8 +179,9 @@ def test_small_cloud_reaches_max_nodes():
     cfg = jaxgng.GNGConfig(max_nodes=200, n_starts=5, n_phases=6, chunk_size=128)
     paper = dataclasses.replace(cfg, min_batch_ratio=0.0)
     with pytest.warns(UserWarning, match="of max_nodes=200"):
-        _, short = jaxgng.fit(points, seed=1, config=paper, return_info=True)
-    assert not bool(short.reached_capacity)  # eq. 26-27 on a 31-point batch cut it back
+        _, short = jaxgng.fit(points, seed=2, config=paper, return_info=True)
+    # eq. 26-27 on a 31-point batch cut it back (7 of seeds 0-7 stop short, at 26-177 nodes)
+    assert not bool(short.reached_capacity)
     for seed in (1, 2):
         state, info = jaxgng.fit(points, seed=seed, config=cfg, return_info=True)
         assert bool(info.reached_capacity) and int(state.n_active()) == 200
@@ -195,8 +196,10 @@ def test_a_batch_too_small_for_the_map_is_not_learned():
         max_nodes=200, n_starts=5, n_phases=6, chunk_size=128, min_batch_ratio=6.0
     )
     key = jax.random.key(0)
-    state, labels, per_region = fitting._start_jit(points, jnp.ones(3200, bool), key, cfg=cfg)
-    order = fitting._shuffle_jit(labels, key, 1)
+    points, _, state, labels, per_region = fitting._start_jit(
+        points, jnp.ones(3200, bool), key, cfg=cfg
+    )
+    order = fitting._shuffle_jit(labels, per_region, key, 1, n_regions=cfg.n_starts)
     after = fitting._phase_jit(state, points, order, per_region, key, 1, phase=1, cfg=cfg)
     for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(state)):
         np.testing.assert_array_equal(a, b)
@@ -213,18 +216,42 @@ def test_a_batch_too_small_for_the_map_is_not_learned():
     assert not np.array_equal(np.asarray(learned.weights), np.asarray(state.weights))
 
 
-def test_shuffle_of_a_padded_cloud_equals_the_cloud_alone():
-    assert jax.config.jax_threefry_partitionable  # jax >= 0.5 (pyproject's lower bound)
-    labels = jnp.asarray(np.random.default_rng(0).integers(0, 4, 1000).astype(np.int32))
+@pytest.mark.parametrize("partitionable", [True, False])
+def test_shuffle_of_a_padded_cloud_equals_the_cloud_alone(partitionable):
+    """No random draw has the cloud's shape, so padding never changes the shuffle, whatever
+    JAX's threefry mode."""
+    # 4 regions of 240 points and 40 left over (label 4), in random order
+    labels = np.random.default_rng(0).permutation(np.repeat(np.arange(5), [240] * 4 + [40]))
+    labels = jnp.asarray(labels.astype(np.int32))
     padded = jnp.concatenate([labels, jnp.full(280, 4, jnp.int32)])
     key = jax.random.key(3)
-    np.testing.assert_array_equal(shuffle_regions(padded, key)[:1000], shuffle_regions(labels, key))
-    jax.config.update("jax_threefry_partitionable", False)
+    before = jax.config.jax_threefry_partitionable
+    jax.config.update("jax_threefry_partitionable", partitionable)
     try:
-        with pytest.raises(ValueError, match="jax_threefry_partitionable"):
-            shuffle_regions(labels, key)
+        alone = np.asarray(shuffle_regions(labels, jnp.int32(240), key, 4))
+        np.testing.assert_array_equal(shuffle_regions(padded, jnp.int32(240), key, 4)[:1000], alone)
     finally:
-        jax.config.update("jax_threefry_partitionable", True)
+        jax.config.update("jax_threefry_partitionable", before)
+    # Region by region, each a permutation of its own points, the leftovers last.
+    np.testing.assert_array_equal(np.sort(alone), np.arange(1000))
+    assert (np.diff(np.asarray(labels)[alone]) >= 0).all()
+
+
+def test_region_permutation_is_a_permutation_and_depends_on_the_key():
+    from jaxgng.batches import region_permutation
+
+    for n in (1, 2, 3, 255, 256, 257, 5000):
+        values = jnp.arange(n, dtype=jnp.uint32)
+        words = [
+            jnp.broadcast_to(jax.random.bits(jax.random.key(s), (4,), jnp.uint32), (n, 4))
+            for s in (0, 1)
+        ]
+        first, second = (np.asarray(region_permutation(values, jnp.int32(n), w)) for w in words)
+        np.testing.assert_array_equal(np.sort(first), np.arange(n))
+        if n >= 256:
+            assert (first != second).mean() > 0.9
+            # close to uniform: a value's image is spread over the range, not near itself
+            assert abs(np.corrcoef(np.arange(n), first)[0, 1]) < 0.1
 
 
 CACHE_PROBE = """
