@@ -94,3 +94,26 @@ def test_quickstart_writes_a_picture(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "2000 nodes" in done.stdout or "nodes" in done.stdout
     assert (tmp_path / "map.png").stat().st_size > 10_000
+
+
+def test_stage_times_smoke(tmp_path):
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "experiments/stage_times.py"), "--smoke", "--repeats", "1"]
+        + ["--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    record = json.loads((tmp_path / "room_smoke.json").read_text())
+    stages = record["stages_s"]
+    assert list(stages)[:2] == ["initialise", "epoch 1 shuffle"] and "epoch 1 phase 4" in stages
+    # the stages are the whole fit, and the map beats 256 random points of the same cloud
+    import jaxgng
+    from jaxgng.synthetic import room_cloud
+
+    assert abs(sum(stages.values()) - record["fit_s"][0]) < 1e-6
+    cloud = room_cloud(12_000, seed=0)
+    sample = cloud[np.random.default_rng(0).choice(len(cloud), 256, replace=False)]
+    assert record["nodes"] == 256 and 0 < record["qe"] < jaxgng.quantization_error(cloud, sample)
