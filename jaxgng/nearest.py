@@ -47,13 +47,25 @@ def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
     return s1, s2, d1
 
 
-def _two_nearest(points, nodes, active):
+def _two_nearest(points, nodes, active, ids=None, none=None):
+    """``two_nearest`` plus d2; ``ids`` (f32[M], default ``0..M-1``) name the nodes: ties go to
+    the lowest id and the winners are reported as ids; ``none`` (default M) marks a missing
+    second winner."""
     m = nodes.shape[0]
+    if ids is None:
+        ids = jnp.arange(m, dtype=jnp.float32)
+    none = m if none is None else none
     dist = jnp.where(active[None, :], squared_distances(points, nodes), jnp.inf)
-    d1, s1 = first_min(dist)
-    others = jnp.where(jnp.arange(m, dtype=jnp.int32)[None, :] == s1[:, None], jnp.inf, dist)
-    d2, s2 = first_min(others)
-    return s1, jnp.where(jnp.isinf(d2), m, s2), d1, d2
+    d1, s1 = _lowest_id_at_min(dist, ids)
+    others = jnp.where(ids[None, :] == s1[:, None], jnp.inf, dist)
+    d2, s2 = _lowest_id_at_min(others, ids)
+    return s1.astype(jnp.int32), jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32)), d1, d2
+
+
+def _lowest_id_at_min(values, ids):
+    lowest = jnp.min(values, axis=-1)
+    at_min = values == lowest[..., None]
+    return lowest, jnp.min(jnp.where(at_min, ids, jnp.float32(3e38)), axis=-1)
 
 
 def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -84,7 +96,7 @@ def two_nearest_near(points: jax.Array, valid: jax.Array, nodes, active, k: int)
     """``two_nearest`` for a compact chunk of points, searched among ``k`` candidate nodes.
 
     The candidates are the ``k`` active nodes nearest the centre ``c`` of the chunk's valid
-    points, taken in index order (so ties still go to the lower index). Every node left out
+    points; ties among them go to the lower node index, as in the full search. Every node left out
     is at least ``b`` from ``c``, ``b`` the distance of the nearest one left out, hence at least
     ``b - r`` from every point (``r`` the chunk's radius about ``c``). When ``b - r`` exceeds
     every valid point's second-winner distance among the candidates (with a margin for float
@@ -113,15 +125,15 @@ def two_nearest_near(points: jax.Array, valid: jax.Array, nodes, active, k: int)
     nearest = lax.top_k(-to_centre, k)[1]
     taken = jnp.zeros(m, bool).at[nearest].set(True)
     left_out = jnp.sqrt(jnp.min(jnp.where(taken, jnp.inf, to_centre)))  # inf: <= k active
-    chosen = jnp.sort(nearest)
-    s1, s2, d1, d2 = _two_nearest(points, nodes[chosen], active[chosen])
+    # The candidates keep their node indices as ids, so ties go to the lower node index
+    # without sorting the candidates.
+    ids = nearest.astype(jnp.float32)
+    s1, s2, d1, d2 = _two_nearest(points, nodes[nearest], active[nearest], ids=ids, none=m)
     reach = jnp.sqrt(jnp.max(jnp.where(valid, d2, 0.0)))  # inf: some point lacks a 2nd winner
     scale = radius + reach + jnp.max(jnp.abs(centre))
     proved = jnp.isfinite(reach) & (
         jnp.isinf(left_out) | (left_out - radius > reach + 1e-5 * (scale + left_out))
     )
-    s1 = chosen[s1]
-    s2 = jnp.where(s2 == k, m, chosen[jnp.minimum(s2, k - 1)])
     return s1, s2, d1, proved
 
 
@@ -146,7 +158,14 @@ def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
     def near(xs):
         return two_nearest_near(xs[0], xs[1], nodes, active, k)
 
-    s1, s2, d1, proved = lax.map(near, (points, valid), batch_size=min(block, n))
+    # Whole blocks only: a remainder would be a second vectorised copy of the search to compile.
+    block = min(block, n)
+    extra = -n % block
+    if extra:
+        points = jnp.pad(points, ((0, extra), (0, 0), (0, 0)))
+        valid = jnp.pad(valid, ((0, extra), (0, 0)))
+    s1, s2, d1, proved = (a[:n] for a in lax.map(near, (points, valid), batch_size=block))
+    points, valid = points[:n], valid[:n]
     fell_back = ~proved & jnp.any(valid, axis=1)
     (failed,) = jnp.nonzero(fell_back, size=n, fill_value=0)
 
