@@ -291,6 +291,7 @@ def run_script(script, *args, smoke=True):
     )
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 @pytest.mark.parametrize("script", ["table4_gng_methods.py", "table5_voxel_octree.py"])
 def test_experiment_smoke(script, tmp_path):
     result = run_script(script, "--out", tmp_path)
@@ -312,6 +313,7 @@ def test_experiment_smoke(script, tmp_path):
     assert other.returncode != 0 and "settings" in other.stderr
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_qe_diagnosis_traces_are_the_library_runs(tmp_path, monkeypatch, capsys):
     """The diagnosis measures standard_gng and fit themselves, not look-alikes.
 

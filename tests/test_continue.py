@@ -70,6 +70,7 @@ def test_continuing_is_seeded_and_compiles_nothing_new(maps):
     assert not np.array_equal(np.asarray(c.weights), np.asarray(a.weights))
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_fit_batch_continues_each_camera_as_fit_does():
     # the shapes of test_core's fit_batch test, so that a full run shares its programs
     clouds = [patch(0.5, 5, n=3000), patch(0.2, 6, n=3600), patch(0.8, 7, n=3300)]

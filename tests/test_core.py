@@ -335,6 +335,7 @@ def test_fit_batch_equals_fitting_each_cloud_alone():
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_camera_map_does_not_depend_on_batch_mates():
     clouds = [cloud(8, n=3000), cloud(9, n=3400)]
     padded, valid = jaxgng.pad_clouds(clouds, length=3600)

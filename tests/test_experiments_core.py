@@ -11,6 +11,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 @pytest.mark.parametrize(
     "script, outputs",
     [
@@ -40,6 +41,7 @@ def test_script_smoke(tmp_path, script, outputs):
     assert rows and all(r.get("qe", r.get("qe_mean", 0)) > 0 for r in rows)
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_table7_smoke(tmp_path):
     done = subprocess.run(
         [
@@ -59,6 +61,7 @@ def test_table7_smoke(tmp_path):
     assert json.loads((tmp_path / "table7.json").read_text())
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_posegraph_variants_smoke(tmp_path):
     done = subprocess.run(
         [sys.executable, str(ROOT / "experiments/posegraph_variants.py"), "--smoke"]
@@ -76,6 +79,7 @@ def test_posegraph_variants_smoke(tmp_path):
     assert table[0]["max_translation_cm"] < 5, table
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_quickstart_writes_a_picture(tmp_path):
     done = subprocess.run(
         [
@@ -96,6 +100,7 @@ def test_quickstart_writes_a_picture(tmp_path):
     assert (tmp_path / "map.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_stage_times_smoke(tmp_path):
     done = subprocess.run(
         [sys.executable, str(ROOT / "experiments/stage_times.py"), "--smoke", "--repeats", "1"]

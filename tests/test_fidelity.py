@@ -173,6 +173,7 @@ def test_inactive_deletion_happens_in_one_update_of_ten():
     assert abs(deleted.mean() - 0.1) < 0.025, deleted.mean()
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_small_cloud_reaches_max_nodes():
     """10 points per node, 64 groups: the first phases hold fewer points than nodes."""
     points = sheet(0, 2000)

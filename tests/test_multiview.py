@@ -367,6 +367,7 @@ def test_a_view_without_overlap_is_reported_unconnected(room):
         assert 0.1 < row["overlap"] <= 1.0 and row["residual_m"] < 0.01, row
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_room_poses_do_not_depend_on_workers_or_pool(room):
     scene, threads = room
     joint = []
@@ -387,6 +388,7 @@ def test_room_poses_do_not_depend_on_workers_or_pool(room):
     assert threads.registration["pairs"] == len(threads.pairs) >= 12
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 @pytest.mark.parametrize("method", ["fgr", "open3d_ransac"])
 def test_room_open3d_methods_do_not_depend_on_threads(room, method):
     # Open3D's random generator is one per process: two threads seeding and drawing from it at
@@ -398,6 +400,7 @@ def test_room_open3d_methods_do_not_depend_on_threads(room, method):
         assert [row["transform"] for row in two.pairs] == [row["transform"] for row in one.pairs]
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_room_pose_graph_is_bit_identical_run_to_run(room):
     scene, result = room
     runs = [

@@ -291,6 +291,7 @@ def test_degenerate_small_inputs_do_not_crash():
     assert np.all(np.isfinite(result.transform)) and isinstance(result.success, bool)
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_table6_smoke_runs(tmp_path):
     completed = subprocess.run(
         [

@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 CHECK = textwrap.dedent(
     """
     import jax
@@ -54,7 +56,7 @@ CHECK = textwrap.dedent(
     masks = np.concatenate([valid, valid[:3]])
     keys = jax.random.split(jax.random.key(0), 8)
     placed = [jax.device_put(x, camera_sharding(mesh)) for x in (padded, masks, keys)]
-    state, _, _ = fitting._start_batch(*placed, cfg=tiny, mesh=mesh)
+    _, _, state, _, _ = fitting._start_batch(*placed, cfg=tiny, mesh=mesh)
     shards = state.weights.addressable_shards
     assert len({s.device for s in shards}) == 4 and all(s.data.shape[0] == 2 for s in shards)
     print("sharded == unsharded on", jax.device_count(), "devices")
@@ -62,6 +64,7 @@ CHECK = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_sharded_equals_unsharded_on_four_cpu_devices(tmp_path):
     script = tmp_path / "check_sharding.py"
     script.write_text(CHECK)
