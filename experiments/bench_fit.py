@@ -6,8 +6,8 @@ For the fused 7-Scenes cloud (1,087,409 points) and one raw frame (293,525 point
 subprocess so that its peak RSS is its own, three configurations side by side in that process:
 ``jaxgng`` (the defaults: candidate winner search), ``full search`` (``candidates=0``, the same
 maps computed the slow way: the baseline of the speed-up) and, for the fused cloud,
-``max_nodes=8192``. For each: one fit that compiles, then ``--repeats`` timed fits (median,
-compilation excluded), the XLA compilations, the quantization error (eq. 36), the share of
+``max_nodes=8192``. For each: one fit that compiles, then ``--repeats`` timed fits (one for the
+8192-node fit, which takes minutes; median, compilation excluded), the XLA compilations, the quantization error (eq. 36), the share of
 winner-search chunks that fell back to the full search in the last phase, and where the time of
 one fit goes (initialisation, each epoch's shuffle + phases). Open3D's voxel downsampling to the
 same point count gives the QE reference. Then ``jaxgng fit`` on the command line, twice, in new
@@ -62,6 +62,10 @@ def _fallback_share(points, state, config) -> float:
     acc = jax.jit(learn, static_argnames="cfg")(state, batch, ok, cfg=config)
     chunks = -(-int(ok.sum()) // config.chunk_size)
     return int(acc.full_searches) / chunks
+
+
+def large_m(label: str) -> bool:
+    return label.startswith("max_nodes")
 
 
 def bench_config(points, config, repeats, counter) -> dict:
@@ -135,7 +139,8 @@ def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
     for label, config in configs.items():
         if label.startswith("max_nodes"):  # the peak RSS of the default capacity, before it
             peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
-        runs[label] = bench_config(points, config, repeats, counter)
+        # the 8192-node fit takes minutes: timed once
+        runs[label] = bench_config(points, config, 1 if large_m(label) else repeats, counter)
         print(f"{name} {label}: {runs[label]['fit_s']:.2f} s", file=sys.stderr, flush=True)
     peak_all = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     voxel = voxel_to_count(points, runs["jaxgng"]["nodes"])
@@ -226,9 +231,10 @@ def main():
     for path in paths:
         command = [sys.executable, __file__, "--one", path, "--repeats", str(args.repeats)]
         command += ["--smoke"] if args.smoke else []
-        done = subprocess.run(command, capture_output=True, text=True, check=False)
+        # stderr passes through: each configuration reports its time as it finishes
+        done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False)
         if done.returncode != 0:
-            sys.exit(f"benchmark of {path or 'smoke cloud'} failed:\n{done.stderr[-3000:]}")
+            sys.exit(f"benchmark of {path or 'smoke cloud'} failed (its error is above)")
         rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
         print("\n".join(table(rows[-1:]).splitlines()[2:]), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
