@@ -7,9 +7,10 @@ subprocess so that its peak RSS is its own, three configurations side by side in
 ``jaxgng`` (the defaults: candidate winner search), ``full search`` (``candidates=0``, the same
 maps computed the slow way: the baseline of the speed-up) and, for the fused cloud,
 ``max_nodes=8192``. For each: one fit that compiles, then ``--repeats`` timed fits (one for the
-8192-node fit, which takes minutes; median, compilation excluded), the XLA compilations, the quantization error (eq. 36), the share of
-winner-search chunks that fell back to the full search in the last phase, and where the time of
-one fit goes (initialisation, each epoch's shuffle + phases). Open3D's voxel downsampling to the
+8192-node fit, which takes minutes; median, compilation excluded), the XLA compilations, the
+quantization error (eq. 36), the share of winner-search chunks that fell back to the full search
+in the last phase, and where the time of one fit goes (initialisation, each epoch's shuffle +
+phases). Open3D's voxel downsampling to the
 same point count gives the QE reference. Then ``jaxgng fit`` on the command line, twice, in new
 processes with an empty persistent compilation cache: the second run finds every program cached.
 Prints a markdown table and writes JSON.
