@@ -94,8 +94,11 @@ def phase_memory(points, valid, seeds, config, mesh) -> int:
         padded, masks, keys = padded[index], masks[index], keys[index]
         put = lambda x: jax.device_put(x, camera_sharding(mesh))  # noqa: E731
         padded, masks, keys = put(padded), put(masks), put(keys)
-    state, labels, per_region = fitting._start_batch(padded, masks, keys, cfg=config, mesh=mesh)
-    order = fitting._shuffle_batch(labels, keys, 1, mesh=mesh)
+    start = fitting._start_batch(padded, masks, keys, cfg=config, mesh=mesh)
+    padded, masks, state, labels, per_region = start
+    order = fitting._shuffle_batch(
+        labels, per_region, keys, 1, n_regions=config.n_starts, mesh=mesh
+    )
     done = jnp.zeros(keys.shape, bool)
     if mesh is not None:
         done = jax.device_put(done, camera_sharding(mesh))
