@@ -128,7 +128,7 @@ def learn(
         )
     else:
 
-        def full(xs):
+        def full_search(xs):
             # Padding sits at the end of the batch (see batches.phase_batch): chunks holding no
             # point are skipped.
             points, ok = xs
@@ -139,7 +139,7 @@ def learn(
             )
             return lax.cond(jnp.any(ok), lambda: two_nearest(points, nodes_xyz, searched), skip)
 
-        s1, s2, d1 = lax.map(full, (chunks, valid_chunks))
+        s1, s2, d1 = lax.map(full_search, (chunks, valid_chunks))
         fell_back = jnp.any(valid_chunks, axis=1)
     s1, s2, d1 = s1.reshape(-1), s2.reshape(-1), d1.reshape(-1)
     s2 = jnp.where(s2 == slots, m, s2)

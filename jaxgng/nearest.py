@@ -83,12 +83,9 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
       f32[...] the minima and i32[...] their first indices.
     """
     n = values.shape[-1]
-    lowest = jnp.min(values, axis=-1)
     if n >= 2**24:
-        return lowest, jnp.argmin(values, axis=-1).astype(jnp.int32)
-    index = lax.broadcasted_iota(jnp.float32, values.shape, values.ndim - 1)
-    at_min = values == lowest[..., None]
-    first = jnp.min(jnp.where(at_min, index, jnp.float32(n)), axis=-1)
+        return jnp.min(values, axis=-1), jnp.argmin(values, axis=-1).astype(jnp.int32)
+    lowest, first = _lowest_id_at_min(values, jnp.arange(n, dtype=jnp.float32))
     return lowest, jnp.where(first < n, first, 0.0).astype(jnp.int32)
 
 
