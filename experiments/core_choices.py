@@ -11,12 +11,19 @@ the paper's Table 4 does) with each variant and the same seeds, and reports the 
 - ``sqrt_eps``: ``alpha * sqrt(d^2 + 1e-4)``, the authors' 2-D DBL-GNG code (jaxgng <= 0.1.0).
 - ``paper_spare`` / ``sqrt_eps_spare``: the same with new nodes spared the next eq.-29 deletion.
 
-Prints a markdown table and writes JSON after every fit (``--resume`` continues a run; the
-fits go seed by seed, so an interrupted run covers every cloud with fewer seeds).
+Each variant runs in its own subprocess (its records in ``OUT/VARIANT/``): one process that
+compiles every variant for every size bucket (~60 XLA:CPU compilations) has failed with "LLVM
+ERROR: Unable to allocate section memory". The parent then merges the records, prints a markdown
+table and writes ``OUT/core_choices.{md,json}``. A child writes its JSON after every fit
+(``--resume`` continues a run; the fits go seed by seed, so an interrupted run covers every cloud
+with fewer seeds).
 """
 
 import argparse
 import dataclasses
+import json
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -63,6 +70,9 @@ def main():
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         parser.error(f"unknown variants {unknown}; choose from {sorted(VARIANTS)}")
+    if len(variants) > 1:
+        run_children(args, variants)
+        return
     base = (
         jaxgng.GNGConfig(max_nodes=128, n_starts=8, n_phases=4)
         if args.smoke
@@ -105,6 +115,25 @@ def main():
                 )
                 save_records(path, settings, records)
     table = report(records, variants, list(data))
+    print(table)
+    write_text_atomic(args.out / "core_choices.md", table + "\n")
+
+
+def run_children(args, variants: list[str]) -> None:
+    """Fit each variant in a fresh process, then merge their records into one table."""
+    records, names = [], []
+    for variant in variants:
+        command = [sys.executable, __file__, "--variants", variant, "--out"]
+        command += [str(args.out / variant), "--seeds", str(args.seeds)]
+        command += ["--smoke"] * args.smoke + ["--resume"] * args.resume
+        print(f"--- {variant}", flush=True)
+        subprocess.run(command, check=True)
+        saved = json.loads((args.out / variant / "core_choices.json").read_text())
+        records += saved["records"]
+        names += [r["cloud"] for r in saved["records"] if r["cloud"] not in names]
+    settings = dict(smoke=args.smoke, seeds=1 if args.smoke else args.seeds, variants=variants)
+    save_records(args.out / "core_choices.json", settings, records)
+    table = report(records, variants, names)
     print(table)
     write_text_atomic(args.out / "core_choices.md", table + "\n")
 
