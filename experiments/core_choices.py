@@ -9,7 +9,8 @@ the paper's Table 4 does) with each variant and the same seeds, and reports the 
 - ``paper``: eq. 19 as printed, ``alpha * d^2``; no exemption (the paper).
 - ``distance``: ``alpha * d`` (``node_error="distance"``, ``error_eps=0``).
 - ``sqrt_eps``: ``alpha * sqrt(d^2 + 1e-4)``, the authors' 2-D DBL-GNG code (jaxgng <= 0.1.0).
-- ``paper_spare`` / ``sqrt_eps_spare``: the same with new nodes spared the next eq.-29 deletion.
+- ``paper_spare`` / ``sqrt_eps_spare`` / ``distance_spare``: the same with new nodes spared the
+  next eq.-29 deletion.
 
 Each variant runs in its own subprocess (its records in ``OUT/VARIANT/``): one process that
 compiles every variant for every size bucket (~60 XLA:CPU compilations) has failed with "LLVM
@@ -39,6 +40,7 @@ VARIANTS = {
     "sqrt_eps": dict(node_error="distance", error_eps=1e-4, spare_new_nodes=False),
     "paper_spare": dict(node_error="squared", spare_new_nodes=True),
     "sqrt_eps_spare": dict(node_error="distance", error_eps=1e-4, spare_new_nodes=True),
+    "distance_spare": dict(node_error="distance", error_eps=0.0, spare_new_nodes=True),
 }
 
 
@@ -130,10 +132,10 @@ def run_children(args, variants: list[str]) -> None:
         subprocess.run(command, check=True)
         saved = json.loads((args.out / variant / "core_choices.json").read_text())
         records += saved["records"]
-        names += [r["cloud"] for r in saved["records"] if r["cloud"] not in names]
+        names += [r["cloud"] for r in saved["records"]]
     settings = dict(smoke=args.smoke, seeds=1 if args.smoke else args.seeds, variants=variants)
     save_records(args.out / "core_choices.json", settings, records)
-    table = report(records, variants, names)
+    table = report(records, variants, list(dict.fromkeys(names)))
     print(table)
     write_text_atomic(args.out / "core_choices.md", table + "\n")
 

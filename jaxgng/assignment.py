@@ -19,14 +19,13 @@ does. The distances are the same float32 ``sum((p - w)^2)`` a brute-force search
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
 from jaxgng._open3d import as_points
+from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length
 from jaxgng.state import GNGState
 
@@ -186,15 +185,27 @@ def _planes_squared(points: jax.Array, nodes: jax.Array) -> jax.Array:
     return total
 
 
-@functools.partial(jax.jit, static_argnames="candidates")
+def lowest_id_at_min(values, ids):
+    """(min, lowest of ``ids`` f32 where it is reached) along the last axis: argmin's answer.
+
+    Two plain ``min`` reductions, the ids reduced as float32 (exact below 2^24): XLA:CPU's
+    ``argmin`` is a (value, index) reduction that does not vectorise (``nearest.first_min``).
+    """
+    lowest = jnp.min(values, axis=-1)
+    at_min = values == lowest[..., None]
+    return lowest, jnp.min(jnp.where(at_min, ids, jnp.float32(3e38)), axis=-1)
+
+
 def _search_groups(groups, nodes, valid, candidates: int):
     """Nearest candidate node of every point of f32[g, G, C, 3], one group per step."""
+    ids = jnp.arange(nodes.shape[0], dtype=jnp.float32)  # node ids as floats, for the minima
 
     def group(chunks):
         low, high = jnp.min(chunks, axis=1), jnp.max(chunks, axis=1)  # [G, 3]
         centre = 0.5 * (low + high)
         to_centre = _planes_squared(centre[:, None, :], nodes[None])[:, 0, :]
-        anchor = nodes[jnp.argmin(jnp.where(valid[None, :], to_centre, jnp.inf), axis=1)]
+        to_centre = jnp.where(valid[None, :], to_centre, jnp.inf)
+        anchor = nodes[lowest_id_at_min(to_centre, ids)[1].astype(jnp.int32)]
         bound = jnp.max(_planes_squared(chunks, anchor[:, None, :])[:, :, 0], axis=1)  # [G]
         # Squared distance from each node to each chunk's box: a lower bound on its distance
         # to any point of the chunk.
@@ -203,15 +214,17 @@ def _search_groups(groups, nodes, valid, candidates: int):
         )
         near = valid[None, :] & (jnp.sum(gap**2, axis=2) <= (bound * (1.0 + _MARGIN))[:, None])
         n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
-        # Candidates in index order, so the first minimum is the lowest-index tie.
+        # The candidates' node ids are the tie-breaking values: the lowest-index tie wins.
         slots = jax.vmap(lambda row: jnp.nonzero(row, size=candidates, fill_value=0)[0])(near)
         dist = _planes_squared(chunks, nodes[slots])
         usable = jnp.arange(candidates, dtype=jnp.int32)[None, :] < n_near[:, None]
         dist = jnp.where(usable[:, None, :], dist, jnp.inf)
-        best = jnp.min(dist, axis=2)
-        columns = jnp.arange(candidates, dtype=jnp.int32)
-        first = jnp.min(jnp.where(dist == best[..., None], columns, candidates), axis=2)
-        index = jnp.take_along_axis(slots, first, axis=1).astype(jnp.int32)
-        return index, jnp.sqrt(best), n_near
+        best, index = lowest_id_at_min(dist, slots.astype(jnp.float32)[:, None, :])
+        return index.astype(jnp.int32), jnp.sqrt(best), n_near
 
     return lax.map(group, groups)
+
+
+_search_groups = StoredProgram(
+    jax.jit(_search_groups, static_argnames="candidates"), "search_groups"
+)

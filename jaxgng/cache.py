@@ -9,7 +9,9 @@ CPU, most of a command-line fit). On ``import jaxgng`` the cache is turned on in
 unless the user has configured JAX's own cache (``jax_compilation_cache_dir`` or
 ``$JAX_COMPILATION_CACHE_DIR``), which is then left as it is. Programs are cached whatever
 their compile time, since the fit's small programs add up. JAX keys each entry by the program,
-the JAX/XLA versions and the device, so a stale entry is never used.
+the JAX/XLA versions and the device, so a stale entry is never used. Beside it,
+``jaxgng/programs.py`` stores the traced programs themselves, so that a later process skips
+tracing too.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ from jaxgng.config import GNGConfig
 from jaxgng.continuation import check_init, continued_epoch, continued_phases
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn, slot_bounds, update
+from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length, camera_sharding, check_mesh, over_cameras
 from jaxgng.state import GNGState
 
@@ -98,9 +99,10 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
     return lax.fori_loop(0, cfg.learnings_per_phase, learning, state)
 
 
-_start_jit = jax.jit(_start, static_argnames="cfg")
-_shuffle_jit = jax.jit(_shuffle, static_argnames="n_regions")
-_phase_jit = jax.jit(_phase, static_argnames=("phase", "cfg"))
+# Stored programs: a later process reads them instead of tracing them again (programs.py).
+_start_jit = StoredProgram(jax.jit(_start, static_argnames="cfg"), "start")
+_shuffle_jit = StoredProgram(jax.jit(_shuffle, static_argnames="n_regions"), "shuffle")
+_phase_jit = StoredProgram(jax.jit(_phase, static_argnames=("phase", "cfg")), "phase")
 
 
 # The batched units. Each applies the one-cloud unit to every camera (``_each_camera``) and,
@@ -132,20 +134,17 @@ def _each_camera(fn, in_axes):
     return mapped
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "mesh"))
-def _start_batch(points, valid, keys, cfg, mesh=None):
+def _start_cameras(points, valid, keys, cfg, mesh=None):
     start = _each_camera(functools.partial(_start, cfg=cfg), (0, 0, 0))
     return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
 
 
-@functools.partial(jax.jit, static_argnames=("n_regions", "mesh"))
-def _shuffle_batch(labels, per_region, keys, epoch, n_regions, mesh=None):
+def _shuffle_cameras(labels, per_region, keys, epoch, n_regions, mesh=None):
     shuffle = _each_camera(functools.partial(_shuffle, n_regions=n_regions), (0, 0, 0, None))
     return over_cameras(shuffle, mesh, (True, True, True, False))(labels, per_region, keys, epoch)
 
 
-@functools.partial(jax.jit, static_argnames=("phase", "cfg", "mesh"))
-def _phase_batch(state, points, order, per_region, keys, epoch, done, phase, cfg, mesh=None):
+def _phase_cameras(state, points, order, per_region, keys, epoch, done, phase, cfg, mesh=None):
     def phase_one(state, points, order, per_region, key, epoch, done):
         # A camera that has finished keeps its map, so it never depends on its batch-mates.
         step = functools.partial(_phase, phase=phase, cfg=cfg)
@@ -157,6 +156,17 @@ def _phase_batch(state, points, order, per_region, keys, epoch, done, phase, cfg
     return over_cameras(phase_all, mesh, batched)(
         state, points, order, per_region, keys, epoch, done
     )
+
+
+_start_batch = StoredProgram(
+    jax.jit(_start_cameras, static_argnames=("cfg", "mesh")), "start_batch"
+)
+_shuffle_batch = StoredProgram(
+    jax.jit(_shuffle_cameras, static_argnames=("n_regions", "mesh")), "shuffle_batch"
+)
+_phase_batch = StoredProgram(
+    jax.jit(_phase_cameras, static_argnames=("phase", "cfg", "mesh")), "phase_batch"
+)
 
 
 # --- the public entry points ------------------------------------------------------------------

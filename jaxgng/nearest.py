@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxgng.assignment import check_xyz, nearest_nodes
+from jaxgng.assignment import check_xyz, lowest_id_at_min, nearest_nodes
 
 
 def squared_distances(points: jax.Array, nodes: jax.Array) -> jax.Array:
@@ -56,16 +56,10 @@ def _two_nearest(points, nodes, active, ids=None, none=None):
         ids = jnp.arange(m, dtype=jnp.float32)
     none = m if none is None else none
     dist = jnp.where(active[None, :], squared_distances(points, nodes), jnp.inf)
-    d1, s1 = _lowest_id_at_min(dist, ids)
+    d1, s1 = lowest_id_at_min(dist, ids)
     others = jnp.where(ids[None, :] == s1[:, None], jnp.inf, dist)
-    d2, s2 = _lowest_id_at_min(others, ids)
+    d2, s2 = lowest_id_at_min(others, ids)
     return s1.astype(jnp.int32), jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32)), d1, d2
-
-
-def _lowest_id_at_min(values, ids):
-    lowest = jnp.min(values, axis=-1)
-    at_min = values == lowest[..., None]
-    return lowest, jnp.min(jnp.where(at_min, ids, jnp.float32(3e38)), axis=-1)
 
 
 def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -85,7 +79,7 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
     n = values.shape[-1]
     if n >= 2**24:
         return jnp.min(values, axis=-1), jnp.argmin(values, axis=-1).astype(jnp.int32)
-    lowest, first = _lowest_id_at_min(values, jnp.arange(n, dtype=jnp.float32))
+    lowest, first = lowest_id_at_min(values, jnp.arange(n, dtype=jnp.float32))
     return lowest, jnp.where(first < n, first, 0.0).astype(jnp.int32)
 
 

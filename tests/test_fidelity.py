@@ -256,32 +256,94 @@ def test_region_permutation_is_a_permutation_and_depends_on_the_key():
 
 
 CACHE_PROBE = """
-import jax, jaxgng, numpy as np
+import hashlib, jax, jaxgng, numpy as np
 events = []
 jax.monitoring.register_event_listener(lambda e, **k: events.append(e))
 rng = np.random.default_rng(0)
 cloud = rng.uniform(size=(1500, 3)).astype(np.float32)
-jaxgng.fit(cloud, seed=0, config=jaxgng.GNGConfig(max_nodes=48, n_starts=4, n_phases=2))
+state = jaxgng.fit(cloud, seed=0, config=jaxgng.GNGConfig(max_nodes=48, n_starts=4, n_phases=2))
+digest = hashlib.sha256(b"".join(np.asarray(leaf).tobytes() for leaf in jax.tree.leaves(state)))
 print(jaxgng.compilation_cache_dir, events.count("/jax/compilation_cache/cache_hits"),
-      events.count("/jax/compilation_cache/cache_misses"))
+      events.count("/jax/compilation_cache/cache_misses"), digest.hexdigest())
 """
 
 
 def test_a_second_process_compiles_nothing(tmp_path):
     env = {**__import__("os").environ, "JAXGNG_CACHE_DIR": str(tmp_path / "xla")}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    stored = tmp_path / "xla" / "jaxgng-programs"
 
     def run():
         out = subprocess.run(
             [sys.executable, "-c", CACHE_PROBE], env=env, capture_output=True, text=True
         )
         assert out.returncode == 0, out.stderr[-3000:]
-        folder, hits, misses = out.stdout.split()[-3:]
-        return folder, int(hits), int(misses)
+        folder, hits, misses, digest = out.stdout.split()[-4:]
+        return folder, int(hits), int(misses), digest
 
-    folder, hits, misses = run()
+    folder, hits, misses, digest = run()
     assert folder == str(tmp_path / "xla") and misses > 0 and hits == 0
-    folder, hits, misses = run()
-    assert misses == 0 and hits > 0
+    programs = sorted(stored.glob("*.jaxexport"))
+    assert {p.name.split("-")[0] for p in programs} == {"start", "shuffle", "phase"}
+    before = {p: p.stat().st_mtime_ns for p in programs}
+    folder, hits, misses, again = run()
+    # The second process reads the stored programs (none written again) and compiles nothing.
+    assert misses == 0 and hits > 0 and again == digest
+    assert {p: p.stat().st_mtime_ns for p in stored.glob("*.jaxexport")} == before
     env["JAXGNG_CACHE_DIR"] = "off"
-    assert run()[0] == "None"
+    folder, hits, misses, plain = run()
+    assert folder == "None" and plain == digest  # the plain jit gives the same map
+
+
+@pytest.fixture
+def program_store(tmp_path, monkeypatch):
+    """Programs stored in ``tmp_path``, none loaded in memory; ``use(folder or None)`` moves
+    the store (None: plain jit) and forgets what was loaded."""
+    from jaxgng import fitting, programs
+
+    stored = [v for v in vars(fitting).values() if isinstance(v, programs.StoredProgram)]
+
+    def forget():
+        for program in stored:
+            program._loaded.clear()
+            program._failed = False
+
+    def use(folder):
+        monkeypatch.setattr(programs, "program_dir", lambda: folder)
+        forget()
+
+    use(tmp_path)
+    yield use
+    forget()
+
+
+def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_store, tmp_path):
+    config = jaxgng.GNGConfig(max_nodes=48, n_starts=4, n_phases=2)
+    cloud = np.random.default_rng(3).uniform(size=(1500, 3)).astype(np.float32)
+    program_store(None)
+    reference = jaxgng.fit(cloud, seed=1, config=config)  # plain jit
+    program_store(tmp_path)
+    stored = jaxgng.fit(cloud, seed=1, config=config)
+    files = sorted(tmp_path.glob("*.jaxexport"))
+    assert len(files) == 1 + 1 + config.n_phases  # start, shuffle, one per phase
+    jax.tree.map(np.testing.assert_array_equal, stored, reference)
+    for path in files:  # a damaged file is exported again, never trusted
+        path.write_bytes(b"not a program")
+    program_store(tmp_path)
+    jax.tree.map(np.testing.assert_array_equal, jaxgng.fit(cloud, seed=1, config=config), reference)
+    assert all(path.stat().st_size > 1000 for path in files)
+    assert not list(tmp_path.glob(".*.tmp"))
+
+
+def test_a_program_that_cannot_be_stored_falls_back_to_jit(program_store, monkeypatch):
+    from jax import export
+
+    def refuse(*args, **kwargs):
+        raise ImportError("Please install 'flatbuffers'")
+
+    monkeypatch.setattr(export, "export", refuse)
+    config = jaxgng.GNGConfig(max_nodes=48, n_starts=4, n_phases=2)
+    cloud = np.random.default_rng(3).uniform(size=(1500, 3)).astype(np.float32)
+    with pytest.warns(UserWarning, match="flatbuffers"):
+        state = jaxgng.fit(cloud, seed=1, config=config)
+    assert int(state.n_active()) > 2

@@ -1,0 +1,174 @@
+"""The fit's jitted programs traced once per machine, not once per process.
+
+The persistent compilation cache (``jaxgng/cache.py``) stores compiled code, but a new process
+must still trace and lower every program to find its entry: for a fit of a 293k-point frame
+that was about 7 s of a second process's 9.7 s first fit (measured with cProfile; the fit
+itself takes 2 s), since each phase traces ``learn`` once per slot bound. ``jax.export``
+serialises a traced, lowered program; a later process deserialises it in milliseconds and
+compiles it, which the persistent cache answers. The maps are the same bit for bit: the
+program is the same StableHLO either way (``tests/test_fidelity.py`` checks it).
+
+Where: ``<compilation cache dir>/jaxgng-programs/``, so programs are stored exactly when compiled
+code is (``JAXGNG_CACHE_DIR=off`` turns both off; a cache the user configured for JAX is used as
+it is). One file per program, written to a temporary name and renamed, so a crash or a second
+process never leaves half a file; a file that cannot be read is exported again.
+
+Key: a SHA-256 of the jaxgng sources (any code change gives new keys), the JAX and jaxlib
+versions, the JAX settings that change what is traced, the backend, the program's name, its
+static arguments and the shapes and dtypes of its inputs. Stale files are never used, and are
+not deleted either: a few hundred kilobytes each.
+
+When a program cannot be stored (``flatbuffers``, which ``jax.export`` serialises with, is
+missing, or exporting fails), the call falls back to the plain ``jax.jit`` with one warning.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import os
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jaxlib
+
+_FOLDER = "jaxgng-programs"
+_SETTINGS = (
+    "jax_enable_x64",
+    "jax_threefry_partitionable",
+    "jax_default_matmul_precision",
+    "jax_default_prng_impl",
+    "jax_numpy_rank_promotion",
+    "jax_numpy_dtype_promotion",
+)
+
+
+def program_dir() -> Path | None:
+    """Where programs are stored now: beside the persistent compilation cache, else None."""
+    cache = jax.config.jax_compilation_cache_dir
+    return Path(cache) / _FOLDER if cache else None
+
+
+@functools.cache
+def _source_digest() -> str:
+    """SHA-256 of every jaxgng module, so that a changed library never reads an old program."""
+    digest = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.rglob("*.py")):
+        digest.update(path.relative_to(Path(__file__).parent).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+@functools.cache
+def _register_state() -> None:
+    """Let ``jax.export`` write ``GNGState`` in its calling convention (no static fields)."""
+    from jax import export
+
+    from jaxgng.state import GNGState
+
+    export.register_pytree_node_serialization(
+        GNGState,
+        serialized_name="jaxgng.GNGState",
+        serialize_auxdata=lambda _: b"",
+        deserialize_auxdata=lambda _: (),
+    )
+
+
+def _describe(args) -> str:
+    """The input tree and each leaf's shape, dtype and weak type, as text for the key."""
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    avals = []
+    for leaf in leaves:
+        aval = jax.typeof(leaf)
+        avals.append(f"{aval.dtype}{list(aval.shape)}{'w' if aval.weak_type else ''}")
+    return f"{tree}|{','.join(avals)}"
+
+
+class StoredProgram:
+    """``jitted(*args, **statics)``, its traced program stored on disk for later processes.
+
+    Args:
+      jitted: a ``jax.jit`` function whose keyword arguments are its static arguments and whose
+        positional arguments are arrays (or pytrees of them, ``GNGState`` included).
+      name: a name unique among stored programs (part of the key).
+    """
+
+    def __init__(self, jitted: Callable, name: str):
+        self.jitted = jitted
+        self.name = name
+        self._loaded: dict = {}
+        self._failed = False
+        functools.update_wrapper(self, jitted)
+
+    def __getattr__(self, name):
+        # lower, trace, eval_shape, ...: those of the jitted function.
+        return getattr(self.jitted, name)
+
+    def __call__(self, *args, **statics):
+        folder = program_dir()
+        # A program sharded over a mesh is left to jit: it is traced per mesh anyway.
+        if folder is None or self._failed or statics.get("mesh") is not None:
+            return self.jitted(*args, **statics)
+        description = _describe(args)
+        memo = (description, tuple(sorted(statics.items())))
+        call = self._loaded.get(memo)
+        if call is None:
+            try:
+                call = self._load_or_export(folder, args, statics, description)
+            except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
+                self._failed = True
+                warnings.warn(
+                    f"jaxgng could not store its program {self.name!r} ({error}); it will be "
+                    "traced in every process (install flatbuffers, or set JAXGNG_CACHE_DIR=off "
+                    "to silence this)",
+                    stacklevel=2,
+                )
+                return self.jitted(*args, **statics)
+            self._loaded[memo] = call
+        return call(*args)
+
+    def key(self, statics: dict, description: str) -> str:
+        """The file name of this program for these statics and inputs."""
+        parts = [
+            _source_digest(),
+            jax.__version__,
+            jaxlib.__version__,
+            jax.default_backend(),
+            *(f"{name}={getattr(jax.config, name)}" for name in _SETTINGS),
+            self.name,
+            repr(sorted(statics.items())),
+            description,
+        ]
+        return hashlib.sha256("\n".join(parts).encode()).hexdigest()
+
+    def _load_or_export(self, folder: Path, args, statics: dict, description: str):
+        from jax import export
+
+        _register_state()
+        path = folder / f"{self.name}-{self.key(statics, description)}.jaxexport"
+        exported = None
+        if path.exists():
+            try:
+                exported = export.deserialize(bytearray(path.read_bytes()))
+            except Exception:  # noqa: BLE001 - a damaged file is exported again below
+                exported = None
+        if exported is None:
+            exported = export.export(self.jitted)(*args, **statics)
+            _write_atomic(path, exported.serialize())
+        return jax.jit(exported.call)
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "wb") as file:
+            file.write(data)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
