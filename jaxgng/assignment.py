@@ -225,6 +225,4 @@ def _search_groups(groups, nodes, valid, candidates: int):
     return lax.map(group, groups)
 
 
-_search_groups = StoredProgram(
-    jax.jit(_search_groups, static_argnames="candidates"), "search_groups"
-)
+_search_groups = StoredProgram(_search_groups, "search_groups", static_argnames=("candidates",))

@@ -100,9 +100,9 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
 
 
 # Stored programs: a later process reads them instead of tracing them again (programs.py).
-_start_jit = StoredProgram(jax.jit(_start, static_argnames="cfg"), "start")
-_shuffle_jit = StoredProgram(jax.jit(_shuffle, static_argnames="n_regions"), "shuffle")
-_phase_jit = StoredProgram(jax.jit(_phase, static_argnames=("phase", "cfg")), "phase")
+_start_jit = StoredProgram(_start, "start", static_argnames=("cfg",))
+_shuffle_jit = StoredProgram(_shuffle, "shuffle", static_argnames=("n_regions",))
+_phase_jit = StoredProgram(_phase, "phase", static_argnames=("phase", "cfg"))
 
 
 # The batched units. Each applies the one-cloud unit to every camera (``_each_camera``) and,
@@ -158,14 +158,12 @@ def _phase_cameras(state, points, order, per_region, keys, epoch, done, phase, c
     )
 
 
-_start_batch = StoredProgram(
-    jax.jit(_start_cameras, static_argnames=("cfg", "mesh")), "start_batch"
-)
+_start_batch = StoredProgram(_start_cameras, "start_batch", static_argnames=("cfg", "mesh"))
 _shuffle_batch = StoredProgram(
-    jax.jit(_shuffle_cameras, static_argnames=("n_regions", "mesh")), "shuffle_batch"
+    _shuffle_cameras, "shuffle_batch", static_argnames=("n_regions", "mesh")
 )
 _phase_batch = StoredProgram(
-    jax.jit(_phase_cameras, static_argnames=("phase", "cfg", "mesh")), "phase_batch"
+    _phase_cameras, "phase_batch", static_argnames=("phase", "cfg", "mesh")
 )
 
 

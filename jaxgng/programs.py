@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import inspect
 import os
 import tempfile
 import warnings
@@ -88,36 +89,47 @@ def _describe(args) -> str:
 
 
 class StoredProgram:
-    """``jitted(*args, **statics)``, its traced program stored on disk for later processes.
+    """``jax.jit(fn, static_argnames)``, its traced program stored on disk for later processes.
 
     Args:
-      jitted: a ``jax.jit`` function whose keyword arguments are its static arguments and whose
-        positional arguments are arrays (or pytrees of them, ``GNGState`` included).
+      fn: a pure function of arrays (or pytrees of them, ``GNGState`` included) whose static
+        parameters come after all the others.
       name: a name unique among stored programs (part of the key).
+      static_argnames: the static parameters, as for ``jax.jit``; they may be passed by
+        position or keyword.
     """
 
-    def __init__(self, jitted: Callable, name: str):
-        self.jitted = jitted
+    def __init__(self, fn: Callable, name: str, static_argnames: tuple[str, ...] = ()):
+        self.jitted = jax.jit(fn, static_argnames=static_argnames)
         self.name = name
+        self._signature = inspect.signature(fn)
+        self._static = tuple(static_argnames)
+        order = list(self._signature.parameters)
+        if any(order.index(s) < len(order) - len(self._static) for s in self._static):
+            raise ValueError(f"{name}: the static parameters {self._static} must come last")
         self._loaded: dict = {}
         self._failed = False
-        functools.update_wrapper(self, jitted)
+        functools.update_wrapper(self, fn)
 
     def __getattr__(self, name):
         # lower, trace, eval_shape, ...: those of the jitted function.
         return getattr(self.jitted, name)
 
-    def __call__(self, *args, **statics):
+    def __call__(self, *args, **kwargs):
         folder = program_dir()
+        bound = self._signature.bind(*args, **kwargs)
+        bound.apply_defaults()
+        statics = {k: v for k, v in bound.arguments.items() if k in self._static}
         # A program sharded over a mesh is left to jit: it is traced per mesh anyway.
         if folder is None or self._failed or statics.get("mesh") is not None:
-            return self.jitted(*args, **statics)
-        description = _describe(args)
+            return self.jitted(*args, **kwargs)
+        dynamic = tuple(v for k, v in bound.arguments.items() if k not in self._static)
+        description = _describe(dynamic)
         memo = (description, tuple(sorted(statics.items())))
         call = self._loaded.get(memo)
         if call is None:
             try:
-                call = self._load_or_export(folder, args, statics, description)
+                call = self._load_or_export(folder, dynamic, statics, description)
             except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
                 self._failed = True
                 warnings.warn(
@@ -126,9 +138,9 @@ class StoredProgram:
                     "to silence this)",
                     stacklevel=2,
                 )
-                return self.jitted(*args, **statics)
+                return self.jitted(*args, **kwargs)
             self._loaded[memo] = call
-        return call(*args)
+        return call(*dynamic)
 
     def key(self, statics: dict, description: str) -> str:
         """The file name of this program for these statics and inputs."""

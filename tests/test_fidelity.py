@@ -299,9 +299,14 @@ def test_a_second_process_compiles_nothing(tmp_path):
 def program_store(tmp_path, monkeypatch):
     """Programs stored in ``tmp_path``, none loaded in memory; ``use(folder or None)`` moves
     the store (None: plain jit) and forgets what was loaded."""
-    from jaxgng import fitting, programs
+    from jaxgng import assignment, fitting, programs
 
-    stored = [v for v in vars(fitting).values() if isinstance(v, programs.StoredProgram)]
+    stored = [
+        value
+        for module in (fitting, assignment)
+        for value in vars(module).values()
+        if isinstance(value, programs.StoredProgram)
+    ]
 
     def forget():
         for program in stored:
@@ -322,15 +327,22 @@ def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_stor
     cloud = np.random.default_rng(3).uniform(size=(1500, 3)).astype(np.float32)
     program_store(None)
     reference = jaxgng.fit(cloud, seed=1, config=config)  # plain jit
+    nodes = jaxgng.export_graph(reference)[0]
+    assigned = jaxgng.assign(cloud, nodes)
     program_store(tmp_path)
     stored = jaxgng.fit(cloud, seed=1, config=config)
+    jax.tree.map(np.testing.assert_array_equal, jaxgng.assign(cloud, nodes), assigned)
     files = sorted(tmp_path.glob("*.jaxexport"))
-    assert len(files) == 1 + 1 + config.n_phases  # start, shuffle, one per phase
+    names = sorted(path.name.split("-")[0] for path in files)
+    # start, shuffle, one per phase, assign's search of at least one candidate tier
+    assert names.count("phase") == config.n_phases and "search_groups" in names
+    assert names.count("start") == names.count("shuffle") == 1
     jax.tree.map(np.testing.assert_array_equal, stored, reference)
     for path in files:  # a damaged file is exported again, never trusted
         path.write_bytes(b"not a program")
     program_store(tmp_path)
     jax.tree.map(np.testing.assert_array_equal, jaxgng.fit(cloud, seed=1, config=config), reference)
+    jax.tree.map(np.testing.assert_array_equal, jaxgng.assign(cloud, nodes), assigned)
     assert all(path.stat().st_size > 1000 for path in files)
     assert not list(tmp_path.glob(".*.tmp"))
 
