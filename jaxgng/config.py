@@ -36,7 +36,8 @@ class GNGConfig:
       error_eps: with ``node_error="distance"``, added to d^2 under the square root; 1e-4 is
         the authors' 2-D DBL-GNG code (and jaxgng 0.1.0); unused with ``"squared"``.
       spare_new_nodes: whether the nodes inserted by the latest growth are exempt from the
-        next inactive-node deletion (eq. 29). The paper has no exemption.
+        next inactive-node deletion (eq. 29). The paper has no exemption; it lowers QE by
+        about 0.2 % with the distance error (5 seeds, 11 clouds: docs/algorithm.md).
       min_batch_ratio: a mini-batch holding fewer than ``min_batch_ratio`` points per node is
         not learned (nor the update and growth after it). Eq. 26 replaces all edges by the
         batch's winner pairs, so a batch of fewer points than nodes leaves most nodes isolated
