@@ -19,13 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgng.io import CLOUD_SUFFIXES
 from jaxgng.multiview import REFINES, MapOptions
 from jaxgng.registration import REFINEMENT, REFINEMENTS
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
 MAX_SEED = 2**32 - 1
 MAP_SUFFIXES = (".npz",)
-CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
 
 
 class UserError(Exception):

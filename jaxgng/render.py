@@ -11,7 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgng.io import _check_cloud, _check_graph, _write_atomically
+from jaxgng.io.atomic import _write_atomically
+from jaxgng.io.clouds import _check_cloud
+from jaxgng.io.maps import _check_graph
 
 CAMERA_UP = (0.0, -1.0, 0.0)
 HIGHLIGHT = "#00c853"  # the walkable area's green

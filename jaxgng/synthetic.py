@@ -17,7 +17,8 @@ import dataclasses
 import numpy as np
 
 from jaxgng._open3d import open3d
-from jaxgng.io import Intrinsics, _check_transform, rgbd_to_cloud
+from jaxgng.io import Intrinsics, rgbd_to_cloud
+from jaxgng.io.poses import _check_transform
 
 
 def room_cloud(n_points: int = 60_000, *, seed: int = 0, noise: float = 0.003) -> np.ndarray:

@@ -403,7 +403,7 @@ def test_save_refuses_to_overwrite(tmp_path):
 
 
 def test_interrupted_save_leaves_old_file_and_no_partial_file(tmp_path, monkeypatch):
-    import jaxgng.io as io
+    import jaxgng.io.maps as io
 
     path = save_map(tmp_path / "map.npz", random_state(0))
     before = path.read_bytes()
@@ -525,7 +525,7 @@ def test_a_killed_writer_leaves_a_named_temporary_that_the_next_write_removes(tm
 
     target = tmp_path / "map.npz"
     script = (
-        "import sys, time, numpy as np, jaxgng.io as io\n"
+        "import sys, time, numpy as np, jaxgng.io.maps as io\n"
         "def stall(temporary, arrays):\n"
         "    temporary.write_bytes(b'half a map')\n"
         "    print('writing', flush=True)\n"
@@ -559,7 +559,7 @@ def test_a_killed_writer_leaves_a_named_temporary_that_the_next_write_removes(tm
 
 
 def test_the_loser_of_a_race_for_a_path_learns_which_file(tmp_path, monkeypatch):
-    import jaxgng.io as io
+    import jaxgng.io.maps as io
 
     path = tmp_path / "map.npz"
 

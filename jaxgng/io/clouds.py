@@ -1,0 +1,87 @@
+"""Point-cloud files in and out (PLY, PCD, XYZ, PTS), checked before Open3D reads them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxgng._open3d import open3d
+from jaxgng.filecheck import check_cloud_file
+from jaxgng.io.atomic import _write_atomically
+
+CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
+
+
+def read_cloud(path, *, colors: bool = True) -> np.ndarray:
+    """A point cloud file as f32[D, 6] (xyz + rgb in [0, 1]) or f32[D, 3] when it has no colour.
+
+    Rows holding NaN or Inf come back as the file stores them (``fit`` drops them with a
+    warning; the command line too).
+
+    Args:
+      path: a .ply, .pcd, .xyz, .xyzrgb, .xyzn or .pts file.
+      colors: keep the colours when the file has them.
+
+    Raises:
+      ValueError: the file is empty, truncated (fewer rows or bytes than its header promises;
+        Open3D would read the missing rows as zeros), or not a cloud Open3D can read.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such cloud file: {path}")
+    if path.suffix.lower() not in CLOUD_SUFFIXES:
+        raise ValueError(f"{path}: unknown cloud format; use one of {', '.join(CLOUD_SUFFIXES)}")
+    check_cloud_file(path)
+    cloud = open3d().io.read_point_cloud(str(path))
+    xyz = np.asarray(cloud.points, dtype=np.float32)
+    if len(xyz) == 0:
+        raise ValueError(f"{path} holds no points (or is not a point cloud Open3D can read)")
+    if colors and cloud.has_colors():
+        return np.concatenate([xyz, np.asarray(cloud.colors, dtype=np.float32)], axis=1)
+    return xyz
+
+
+def write_cloud(path, cloud, *, overwrite: bool = False) -> Path:
+    """Write f32[D, 3 | 6] (xyz, or xyz + rgb in [0, 1]) as a point cloud file, atomically.
+
+    The format follows the suffix (.ply, .pcd, .xyz, ...; Open3D writes it). PLY and PCD store
+    colours as 8-bit, so colours come back rounded to multiples of 1/255.
+
+    Args:
+      path: the file to write.
+      cloud: f32[D, 3] or f32[D, 6].
+      overwrite: replace an existing file.
+
+    Returns:
+      The path written.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in CLOUD_SUFFIXES:
+        raise ValueError(
+            f"cannot tell the cloud format of {path.name}: use one of {', '.join(CLOUD_SUFFIXES)}"
+        )
+    cloud = _check_cloud(cloud, "cloud")
+    o3d = open3d()
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud[:, :3].astype(np.float64)))
+    if cloud.shape[1] == 6:
+        pcd.colors = o3d.utility.Vector3dVector(cloud[:, 3:].astype(np.float64))
+
+    def write(temporary: Path) -> None:
+        if not o3d.io.write_point_cloud(str(temporary), pcd):
+            raise OSError(f"Open3D could not write {path}")
+
+    return _write_atomically(path, write, overwrite=overwrite)
+
+
+def _check_cloud(cloud, name: str) -> np.ndarray:
+    array = np.asarray(cloud)
+    if array.ndim != 2 or array.shape[1] not in (3, 6):
+        raise ValueError(f"{name} must be [D, 3] or [D, 6] (xyz + rgb); got shape {array.shape}")
+    if not np.issubdtype(array.dtype, np.floating):
+        raise TypeError(f"{name} must hold floats (f32); got {array.dtype}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} holds NaN or infinite values; drop those points first")
+    if array.shape[1] == 6 and array.size and (array[:, 3:].min() < 0 or array[:, 3:].max() > 1):
+        raise ValueError(f"{name}'s colours must lie in [0, 1] (divide 8-bit colours by 255)")
+    return array.astype(np.float32, copy=False)
