@@ -1,0 +1,233 @@
+"""The ``jaxgng`` command line: fit, register, calibrate, demo.
+
+Every command checks its arguments and output paths before any work, shows progress on long
+steps (on a terminal), prints a summary (``--json``: one JSON object on stdout, nothing else),
+and exits non-zero with a one-line message on any user error: 2 for bad arguments, 1 for
+unreadable input, an output that exists without ``--force``, or a failed step, 3 when
+``calibrate`` / ``demo`` could not connect every camera. Tracebacks are shown only with
+``JAXGNG_DEBUG=1``.
+
+Here: the parser and ``main``; the commands in ``maps`` (fit, register) and ``cameras``
+(calibrate, demo); what they share (exit codes, progress, reading inputs) in ``common``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+from jaxgng.cli.cameras import command_calibrate, command_demo
+from jaxgng.cli.common import EXIT_FAILED, EXIT_OK, EXIT_USAGE, MAX_SEED, UserError
+from jaxgng.cli.maps import command_fit, command_register
+from jaxgng.multiview import REFINES, MapOptions
+from jaxgng.registration import REFINEMENT, REFINEMENTS
+
+
+def _positive_int(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {value}")
+    return value
+
+
+def _seed(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer seed, got {text!r}") from None
+    # a jax.random.key keeps 32 bits of the seed: larger ones would repeat smaller ones
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(f"seeds are >= 0 and <= {MAX_SEED}, got {value}")
+    return value
+
+
+def _positive_float(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text}")
+    return value
+
+
+def _reference(text):
+    if text == "largest":
+        return text
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a view index or 'largest', got {text!r}"
+        ) from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"view indices are >= 0, got {value}")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``jaxgng`` argument parser (sub-commands fit, register, calibrate, demo)."""
+    parser = argparse.ArgumentParser(
+        prog="jaxgng",
+        description="Fast MS-DBL-GNG topological maps and multi-camera calibration.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    def workers(p):
+        p.add_argument(
+            "--workers",
+            type=_positive_int,
+            default=None,
+            help="pairwise registrations run at once (default: one per CPU core; 1: in turn)",
+        )
+
+    def common(p, outputs=True):
+        p.add_argument(
+            "--seed", type=_seed, default=0, help=f"integer seed, 0 to {MAX_SEED} (default 0)"
+        )
+        p.add_argument(
+            "--max-nodes",
+            type=_positive_int,
+            default=2000,
+            help="node capacity of each map (default 2000)",
+        )
+        p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+        if outputs:
+            p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+
+    fit = sub.add_parser("fit", help="fit a topological map to a cloud")
+    fit.add_argument("cloud", help="a .ply / .pcd / .xyz cloud")
+    fit.add_argument("-o", "--output", required=True, help="the map to write (.npz)")
+    fit.add_argument("--png", help="also draw the map into this .png")
+    fit.add_argument("--ply", help="also export nodes + edges as this .ply")
+    fit.add_argument(
+        "--segments", help="also write the cloud coloured by segment (connected component)"
+    )
+    common(fit)
+    fit.set_defaults(handler=command_fit)
+
+    reg = sub.add_parser("register", help="register two clouds or saved maps (source -> target)")
+    reg.add_argument("source", help="a cloud (.ply, ...) or a saved map (.npz)")
+    reg.add_argument("target", help="a cloud (.ply, ...) or a saved map (.npz)")
+    reg.add_argument("--method", choices=("ransac", "open3d_ransac", "fgr"), default="ransac")
+    reg.add_argument(
+        "--refinement",
+        choices=REFINEMENTS,
+        default=REFINEMENT,
+        help=f"the local stage after the global one (default {REFINEMENT})",
+    )
+    common(reg, outputs=False)
+    reg.set_defaults(handler=command_register)
+
+    cal = sub.add_parser("calibrate", help="calibrate several cameras and merge their views")
+    cal.add_argument("views", nargs="+", help="clouds, or with --rgbd folders of colour + depth")
+    cal.add_argument("-o", "--output", required=True, help="folder for the results")
+    cal.add_argument(
+        "--rgbd",
+        action="store_true",
+        help="views are folders holding one *color* and one *depth* image",
+    )
+    cal.add_argument("--intrinsics", help="camera-intrinsics.txt, or FX,FY,CX,CY")
+    cal.add_argument(
+        "--depth-scale",
+        type=_positive_float,
+        default=1000.0,
+        help="raw depth units per metre (default 1000)",
+    )
+    cal.add_argument(
+        "--depth-cut",
+        type=_positive_float,
+        default=None,
+        help="drop depths beyond this many metres",
+    )
+    cal.add_argument("--gravity", help="a text file with the gravity direction (reference frame)")
+    cal.add_argument(
+        "--refine",
+        choices=REFINES,
+        default=MapOptions().refine,
+        help=f"{MapOptions().refine} (default); joint: poses that camera cycles confirm, then "
+        "all refined at once on the dense clouds; greedy: the paper's merging; posegraph: "
+        "greedy, then a pose graph over every accepted registration (docs/multiview.md)",
+    )
+    cal.add_argument(
+        "--reference",
+        type=_reference,
+        default=0,
+        help="the view whose frame the poses are in: an index (default 0, the first view), or "
+        "'largest': the first view of the largest connected group",
+    )
+    cal.add_argument("--no-png", action="store_true", help="skip the pictures")
+    workers(cal)
+    common(cal)
+    cal.set_defaults(handler=command_calibrate)
+
+    demo = sub.add_parser("demo", help="calibrate virtual cameras in a synthetic room")
+    demo.add_argument(
+        "-o",
+        "--output",
+        default="jaxgng-demo",
+        help="folder for the results (default ./jaxgng-demo)",
+    )
+    demo.add_argument("--cameras", type=_positive_int, default=4, help="virtual cameras (4)")
+    demo.add_argument(
+        "--refine",
+        choices=REFINES,
+        default=MapOptions().refine,
+        help=f"as in calibrate (default {MapOptions().refine}): joint, greedy or posegraph",
+    )
+    demo.add_argument("--no-png", action="store_true", help="skip the pictures")
+    workers(demo)
+    common(demo)
+    demo.set_defaults(handler=command_demo)
+    return parser
+
+
+def main(argv=None) -> int:
+    """Run ``jaxgng`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exit_:  # argparse has printed its usage message
+        return EXIT_USAGE if exit_.code not in (0, None) else EXIT_OK
+    debug = os.environ.get("JAXGNG_DEBUG", "") not in ("", "0")
+    try:
+        return args.handler(args)
+    except UserError as error:
+        print(f"jaxgng {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"jaxgng {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except FileExistsError as error:  # an output appeared after the checks, while this ran
+        where = error.filename or "an output"
+        print(
+            f"jaxgng {args.command}: error: {where} was created by something else while this "
+            "command ran; it was left as it is: pass --force to overwrite it",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+    except (ValueError, TypeError, OSError, ImportError) as error:
+        if debug:
+            raise
+        print(f"jaxgng {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as error:  # never a traceback for a user; JAXGNG_DEBUG=1 shows it
+        if debug:
+            raise
+        print(
+            f"jaxgng {args.command}: internal error: {type(error).__name__}: {error} "
+            "(run with JAXGNG_DEBUG=1 for the traceback, and please report it)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,296 @@
+"""``jaxgng calibrate`` and ``jaxgng demo``: several cameras placed in one frame."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from jaxgng.cli.common import (
+    EXIT_OK,
+    EXIT_PARTIAL,
+    Progress,
+    UserError,
+    check_outputs,
+    emit,
+    existing_file,
+    gng_config,
+    pose_errors,
+    read_points,
+)
+
+
+def _read_rgbd_views(args):
+    from jaxgng.io import Intrinsics, read_rgbd_frame
+
+    if args.intrinsics is None:
+        raise UserError("--rgbd needs --intrinsics FILE (a 3x3 camera matrix) or FX,FY,CX,CY")
+    parts = args.intrinsics.split(",")
+    try:
+        if len(parts) == 4:
+            intrinsics = Intrinsics(*map(float, parts))
+        else:
+            intrinsics = Intrinsics.from_file(existing_file(args.intrinsics, "intrinsics file"))
+    except (ValueError, TypeError, OSError) as error:
+        raise UserError(f"--intrinsics {args.intrinsics}: {error}") from None
+    clouds = []
+    for view in args.views:
+        folder = Path(view)
+        if not folder.is_dir():
+            raise UserError(f"--rgbd view {folder} is not a folder (it must hold colour + depth)")
+        files = sorted(p for p in folder.iterdir() if p.is_file())
+        depth = [p for p in files if "depth" in p.name.lower()]
+        color = [p for p in files if ("color" in p.name.lower() or "colour" in p.name.lower())]
+        if len(depth) != 1 or len(color) != 1:
+            raise UserError(
+                f"{folder}: expected exactly one *depth* and one *color* image; found "
+                f"{[p.name for p in depth]} and {[p.name for p in color]}"
+            )
+        try:
+            cloud = read_rgbd_frame(
+                color[0],
+                depth[0],
+                intrinsics,
+                depth_scale=args.depth_scale,
+                depth_max=args.depth_cut,
+            )
+        except (ValueError, TypeError, OSError) as error:
+            raise UserError(f"cannot read RGB-D view {folder}: {error}") from None
+        clouds.append(cloud)
+    return clouds
+
+
+def _calibration_outputs(outdir: Path, png: bool):
+    names = ["extrinsics.json", "merged_cloud.ply", "merged_map.npz", "merged_map.ply"]
+    if png:
+        names += ["merged_cloud.png", "merged_map.png", "walkable.png"]
+    return [outdir / name for name in names]
+
+
+def _prepare_outdir(outdir: Path, png: bool, force: bool):
+    if outdir.exists() and not outdir.is_dir():
+        raise UserError(f"-o {outdir} is a file; give a folder")
+    outputs = _calibration_outputs(outdir, png)
+    if outdir.is_dir():
+        check_outputs(outputs, force)
+    elif not outdir.parent.is_dir() if str(outdir.parent) else False:
+        raise UserError(f"the folder above -o {outdir} does not exist; create it first")
+    return outputs
+
+
+def _write_calibration(outdir: Path, result, names, args, extra=None):
+    from jaxgng.io import export_graph_ply, save_map, write_cloud, write_json
+
+    outdir.mkdir(parents=True, exist_ok=True)
+    walk = None
+    try:
+        from jaxgng.walkable import walkable_area
+
+        up = extra.get("up") if extra else None
+        if len(result.merged_nodes) >= 4:
+            walk = walkable_area(result.merged_nodes, result.merged_edges, up=up)
+    except (ValueError, RuntimeError) as error:  # a walkable area is a bonus, not a must
+        print(f"jaxgng: warning: no walkable area ({error})", file=sys.stderr)
+    data = {
+        "cameras": [
+            {
+                "index": c,
+                "view": names[c],
+                "connected": bool(pose is not None),
+                "camera_to_reference": None if pose is None else np.asarray(pose).tolist(),
+                # what the pose can be trusted for: overlap, residual, cycle confirmation
+                **{
+                    key: result.cameras[c][key]
+                    for key in ("overlap", "residual_m", "agreeing", "cycle_confirmed")
+                    if c < len(result.cameras)
+                },
+            }
+            for c, pose in enumerate(result.poses)
+        ],
+        "reference": names[result.reference],
+        "reference_index": int(result.reference),
+        "convention": "X_reference = camera_to_reference @ X_camera (metres)",
+        "refine": result.refine,
+        "groups": result.groups,
+        "seconds": result.seconds,
+        "walkable_area_m2": None if walk is None else walk.area,
+        **(extra or {}),
+    }
+    data.pop("up", None)
+    write_json(outdir / "extrinsics.json", data, overwrite=True)  # checked before the run
+    write_cloud(outdir / "merged_cloud.ply", result.merged_cloud, overwrite=True)
+    save_map(outdir / "merged_map.npz", (result.merged_nodes, result.merged_edges), overwrite=True)
+    export_graph_ply(
+        outdir / "merged_map.ply", result.merged_nodes, result.merged_edges, overwrite=True
+    )
+    if not args.no_png:
+        from jaxgng.render import render_clouds, render_map
+
+        clouds = [
+            _moved(result.maps[c][0], pose)
+            for c, pose in enumerate(result.poses)
+            if pose is not None
+        ]
+        # draw with the floor's up when one was found (camera 0's -y otherwise)
+        view = {} if walk is None or not walk.mask.any() else {"up": walk.up}
+        render_clouds(outdir / "merged_cloud.png", clouds, title="calibrated views", **view)
+        render_map(
+            outdir / "merged_map.png",
+            result.merged_nodes,
+            result.merged_edges,
+            title="merged topological map",
+            **view,
+        )
+        mask = walk.mask if walk is not None else np.zeros(len(result.merged_nodes), bool)
+        render_map(
+            outdir / "walkable.png",
+            result.merged_nodes,
+            result.merged_edges,
+            highlight=mask,
+            title="walkable area",
+            **view,
+        )
+    return data, walk
+
+
+def _moved(points, pose):
+    out = np.asarray(points, np.float32).copy()
+    out[:, :3] = points[:, :3] @ pose[:3, :3].T + pose[:3, 3]
+    return out
+
+
+def command_calibrate(args) -> int:
+    from jaxgng.multiview import build_map
+
+    if len(args.views) < 2:
+        raise UserError("calibrate needs at least two views")
+    if isinstance(args.reference, int) and args.reference >= len(args.views):
+        raise UserError(
+            f"--reference {args.reference}: there are only {len(args.views)} views "
+            f"(0..{len(args.views) - 1}), or pass --reference largest"
+        )
+    outdir = Path(args.output)
+    outputs = _prepare_outdir(outdir, not args.no_png, args.force)
+    if args.rgbd:
+        clouds = _read_rgbd_views(args)
+    else:
+        clouds = [read_points(existing_file(v, "view")) for v in args.views]
+    widths = {c.shape[1] for c in clouds}
+    if len(widths) > 1:
+        raise UserError("views must all have colours or all have none")
+    extra = None
+    if args.gravity:  # read before the fits: a bad file must not cost them
+        from jaxgng.io import read_gravity
+
+        try:
+            extra = {"up": -read_gravity(existing_file(args.gravity, "gravity file"))}
+        except ValueError as error:
+            raise UserError(f"--gravity: {error}") from None
+    bar = Progress(not args.json)
+    try:
+        result = build_map(
+            clouds,
+            seed=args.seed,
+            config=gng_config(args),
+            refine=args.refine,
+            progress=bar,
+            reference=args.reference,
+            workers=args.workers,
+        )
+    finally:
+        bar.close()
+    _write_calibration(outdir, result, [str(v) for v in args.views], args, extra)
+    missing = [args.views[c] for c, ok in enumerate(result.connected) if not ok]
+    summary = {
+        "command": "calibrate",
+        **result.summary(),
+        "views": list(args.views),
+        "outputs": [str(p) for p in outputs],
+    }
+    lines = [
+        f"{len(clouds)} views, {sum(result.connected)} connected, "
+        f"{result.seconds['total']:.1f} s ({args.refine})"
+    ]
+    for view, pose in zip(args.views, result.poses):
+        lines.append(f"  {view}: {'NOT CONNECTED' if pose is None else 'ok'}")
+    lines.append(f"wrote {outdir}/ ({', '.join(p.name for p in outputs)})")
+    emit(args, summary, lines)
+    if missing:
+        print(
+            f"jaxgng: {len(missing)} view(s) could not be connected: {', '.join(missing)}",
+            file=sys.stderr,
+        )
+        return EXIT_PARTIAL
+    return EXIT_OK
+
+
+def command_demo(args) -> int:
+    from jaxgng.multiview import build_map
+    from jaxgng.synthetic import demo_scene
+
+    outdir = Path(args.output)
+    outputs = _prepare_outdir(outdir, not args.no_png, args.force)
+    start = time.perf_counter()
+    if not args.json:
+        print(f"rendering {args.cameras} virtual RGB-D cameras in a synthetic room ...")
+    scene = demo_scene(n_cameras=args.cameras, seed=args.seed)
+    bar = Progress(not args.json)
+    try:
+        result = build_map(
+            scene["clouds"],
+            seed=args.seed,
+            config=gng_config(args),
+            refine=args.refine,
+            progress=bar,
+            workers=args.workers,
+        )
+    finally:
+        bar.close()
+    errors = pose_errors(result.poses, scene["poses"])
+    greedy_errors = pose_errors(result.greedy_poses, scene["poses"])
+    names = [f"camera {c}" for c in range(len(scene["clouds"]))]
+    _, walk = _write_calibration(
+        outdir,
+        result,
+        names,
+        args,
+        # gravity as an IMU would give it, expressed in camera 0's frame
+        extra={
+            "pose_errors": errors,
+            "greedy_pose_errors": greedy_errors,
+            "up": np.linalg.inv(scene["poses"][0])[:3, :3] @ scene["up"],
+        },
+    )
+    seconds = time.perf_counter() - start
+    summary = {
+        "command": "demo",
+        **result.summary(),
+        "pose_errors": errors,
+        "greedy_pose_errors": greedy_errors,
+        "walkable_area_m2": None if walk is None else walk.area,
+        "free_floor_area_m2": scene["free_floor_area"],
+        "seconds_total": seconds,
+        "outputs": [str(p) for p in outputs],
+    }
+    lines = [
+        f"{len(names)} cameras, {sum(result.connected)} connected ({args.refine}); "
+        f"pose error against the truth (camera -> camera 0):"
+    ]
+    for row in errors:
+        if row["connected"]:
+            lines.append(
+                f"  camera {row['camera']}: {row['rotation_deg']:.2f} deg, "
+                f"{row['translation_m'] * 100:.1f} cm"
+            )
+        else:
+            lines.append(f"  camera {row['camera']}: NOT CONNECTED")
+    if walk is not None:
+        lines.append(
+            f"walkable area {walk.area:.2f} m^2 (free floor {scene['free_floor_area']:.2f}"
+            " m^2, part of it out of view)"
+        )
+    lines.append(f"total {seconds:.1f} s; wrote {outdir}/")
+    emit(args, summary, lines)
+    return EXIT_OK if all(result.connected) else EXIT_PARTIAL
