@@ -8,13 +8,17 @@ fade by the usual deletion rule (eq. 29), growth refills up to ``max_nodes``.
 What continuing needs from the initialisation. The balanced mini-batches (Alg. 2) draw every
 phase's points region by region, from ``n_starts`` regions of exactly ``B = D // n_starts``
 points each. Without the distributed initialisation there are no regions, so a continued fit
-still runs the initialisation's region partition on the new cloud, with the same compiled
-program as a fresh fit, and drops the ``2 * n_starts`` nodes it places. We chose this over
-grouping the points by their nearest node of the old map: that grouping gives regions of
-unequal size, which the fixed-shape batches cannot take without a second program (and a
-region the old map barely covers would get almost no points, the opposite of what a map
-catching up with new ground needs). The partition costs what it costs in a fresh fit, a small
-part of it (docs/algorithm.md, "Continuing a map").
+cuts the new cloud, in the Z-order every fit sorts it into, into ``n_starts`` runs of ``B``
+points (``zorder_regions``): runs of a Z-order curve are compact patches, of equal size, and
+cutting them costs one pass, computed by the program that sorts the cloud (a fresh fit runs it
+too, so a continued fit compiles nothing a fresh fit does not). Until 2026-12-15 a continued
+fit ran the initialisation's partition (50 starts, each a pass over the cloud) and dropped the
+nodes it placed: on 20 pairs of 7-Scenes frames 50 frames apart the Z-order runs gave the same
+QE (median 1.055x a fresh fit against 1.050x) in 0.43x a fresh fit's time instead of 0.56x.
+Grouping the points by their nearest node of the old map was rejected: it gives regions of
+unequal size, which the fixed-shape batches cannot take without another program, and a region
+the old map barely covers would get almost no points, the opposite of what a map catching up
+with new ground needs.
 
 Which phases. A fresh map needs every phase: the small early batches spread its first nodes
 quickly, the last phase (half the cloud) refines them. A continued map is already in place, so
@@ -38,6 +42,24 @@ import numpy as np
 
 from jaxgng.config import GNGConfig
 from jaxgng.state import GNGState
+
+
+def zorder_regions(valid: jax.Array, n_regions: int) -> tuple[jax.Array, jax.Array]:
+    """Regions of a Z-ordered cloud: ``n_regions`` consecutive runs of ``B`` valid points.
+
+    Args:
+      valid: bool[D] of a cloud sorted by ``batches.spatial_order`` (valid rows first).
+      n_regions: static, the region count (``GNGConfig.n_starts``).
+
+    Returns:
+      labels: i32[D] the run of each point, ``n_regions`` for the ``n_valid % n_regions``
+        left over and for padding (as the initialisation labels them).
+      per_region: i32[] ``B = n_valid // n_regions``.
+    """
+    per_region = jnp.sum(valid, dtype=jnp.int32) // n_regions
+    rank = jnp.arange(valid.shape[0], dtype=jnp.int32)
+    run = rank // jnp.maximum(per_region, 1)
+    return jnp.where(rank < per_region * n_regions, run, n_regions), per_region
 
 
 def continued_epoch(epoch: int, cfg: GNGConfig) -> int:

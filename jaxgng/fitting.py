@@ -15,7 +15,7 @@ from jax import lax
 from jaxgng._open3d import as_points
 from jaxgng.batches import phase_batch, shuffle_regions, spatial_order
 from jaxgng.config import GNGConfig
-from jaxgng.continuation import check_init, continued_epoch, continued_phases
+from jaxgng.continuation import check_init, continued_epoch, continued_phases, zorder_regions
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn, slot_bounds, update
 from jaxgng.programs import StoredProgram
@@ -45,16 +45,23 @@ class FitInfo:
 # --- one cloud, pure and unbatched: the units that fit vmaps and jits ------------------------
 
 
-def _start(points, valid, key, cfg: GNGConfig):
-    """The cloud in Z-order (valid rows first), its initial map, regions and region size.
+def _order(points, valid, n_regions: int):
+    """The cloud in Z-order (valid rows first), and the regions a continued fit learns by.
 
     Sorting the cloud once lets every phase put its mini-batch in Z-order with a sort of
-    indices (``batches.phase_batch``), which the candidate winner search needs.
+    indices (``batches.phase_batch``), which the candidate winner search needs. The regions
+    (``continuation.zorder_regions``) cost one pass; a fresh fit replaces them by the
+    initialisation's.
     """
     order = spatial_order(points[:, :3], valid)
     points, valid = points[order], valid[order]
+    return (points, valid, *zorder_regions(valid, n_regions))
+
+
+def _initialise(points, valid, key, cfg: GNGConfig):
+    """The initial map, regions and region size of a Z-ordered cloud (Alg. 1)."""
     init_key, _ = jax.random.split(key)
-    return (points, valid, *initialise(points, valid, init_key, cfg))
+    return initialise(points, valid, init_key, cfg)
 
 
 def _epoch_keys(key, epoch):
@@ -100,9 +107,16 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
 
 
 # Stored programs: a later process reads them instead of tracing them again (programs.py).
-_start_jit = StoredProgram(_start, "start", static_argnames=("cfg",))
+_order_jit = StoredProgram(_order, "order", static_argnames=("n_regions",))
+_initialise_jit = StoredProgram(_initialise, "initialise", static_argnames=("cfg",))
 _shuffle_jit = StoredProgram(_shuffle, "shuffle", static_argnames=("n_regions",))
 _phase_jit = StoredProgram(_phase, "phase", static_argnames=("phase", "cfg"))
+
+
+def _start_jit(points, valid, key, cfg: GNGConfig):
+    """A fresh fit's start: the cloud in Z-order, its initial map, regions and region size."""
+    points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
+    return (points, valid, *_initialise_jit(points, valid, key, cfg=cfg))
 
 
 # The batched units. Each applies the one-cloud unit to every camera (``_each_camera``) and,
@@ -134,8 +148,13 @@ def _each_camera(fn, in_axes):
     return mapped
 
 
-def _start_cameras(points, valid, keys, cfg, mesh=None):
-    start = _each_camera(functools.partial(_start, cfg=cfg), (0, 0, 0))
+def _order_cameras(points, valid, n_regions, mesh=None):
+    order = _each_camera(functools.partial(_order, n_regions=n_regions), (0, 0))
+    return over_cameras(order, mesh, (True, True))(points, valid)
+
+
+def _initialise_cameras(points, valid, keys, cfg, mesh=None):
+    start = _each_camera(functools.partial(_initialise, cfg=cfg), (0, 0, 0))
     return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
 
 
@@ -158,13 +177,22 @@ def _phase_cameras(state, points, order, per_region, keys, epoch, done, phase, c
     )
 
 
-_start_batch = StoredProgram(_start_cameras, "start_batch", static_argnames=("cfg", "mesh"))
+_order_batch = StoredProgram(_order_cameras, "order_batch", static_argnames=("n_regions", "mesh"))
+_initialise_batch = StoredProgram(
+    _initialise_cameras, "initialise_batch", static_argnames=("cfg", "mesh")
+)
 _shuffle_batch = StoredProgram(
     _shuffle_cameras, "shuffle_batch", static_argnames=("n_regions", "mesh")
 )
 _phase_batch = StoredProgram(
     _phase_cameras, "phase_batch", static_argnames=("phase", "cfg", "mesh")
 )
+
+
+def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
+    """``_start_jit`` of every camera."""
+    points, valid, _, _ = _order_batch(points, valid, n_regions=cfg.n_starts, mesh=mesh)
+    return (points, valid, *_initialise_batch(points, valid, keys, cfg=cfg, mesh=mesh))
 
 
 # --- the public entry points ------------------------------------------------------------------
@@ -200,8 +228,8 @@ def fit(
       init: continue from this map (a ``GNGState`` of one cloud, fitted with the same
         ``max_nodes`` and feature width) instead of the distributed initialisation: its nodes
         learn the new cloud, nodes where the cloud has no point fade by the deletion rule, and
-        growth goes on up to ``max_nodes``. The regions of the balanced batches come from the
-        initialisation's partition of the new cloud (``jaxgng.continuation``). Epochs run as
+        growth goes on up to ``max_nodes``. The regions of the balanced batches are runs of
+        the new cloud's Z-order (``continuation.zorder_regions``). Epochs run as
         in a fresh fit (at least one, until the map is full), each running only the phases
         ``L-3 .. L-1`` (``continuation.continued_phases``); nothing new is compiled.
 
@@ -221,8 +249,11 @@ def fit(
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
-    points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
-    state = state if init is None else init  # a continued fit keeps only the regions
+    if init is None:
+        points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
+    else:  # the old map, learning by Z-order regions (continuation.zorder_regions)
+        points_j, valid, labels, per_region = _order_jit(points_j, valid, n_regions=cfg.n_starts)
+        state = init
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
     epoch = 0
@@ -329,10 +360,14 @@ def fit_batch(
         else functools.partial(jax.device_put, device=camera_sharding(mesh))
     )
     points_j, valid_j, keys = place(padded), place(masks), place(keys)
-    points_j, valid_j, state, labels, per_region = _start_batch(
-        points_j, valid_j, keys, cfg=cfg, mesh=mesh
-    )
-    if init is not None:  # a continued fit keeps only the regions
+    if init is None:
+        points_j, valid_j, state, labels, per_region = _start_batch(
+            points_j, valid_j, keys, cfg=cfg, mesh=mesh
+        )
+    else:  # the old maps, learning by Z-order regions
+        points_j, valid_j, labels, per_region = _order_batch(
+            points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
+        )
         state = init if mesh is None else jax.device_put(init, camera_sharding(mesh))
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     report = lambda state: state.n_active()[:n_cams]

@@ -284,7 +284,7 @@ def test_a_second_process_compiles_nothing(tmp_path):
     folder, hits, misses, digest = run()
     assert folder == str(tmp_path / "xla") and misses > 0 and hits == 0
     programs = sorted(stored.glob("*.jaxexport"))
-    assert {p.name.split("-")[0] for p in programs} == {"start", "shuffle", "phase"}
+    assert {p.name.split("-")[0] for p in programs} == {"order", "initialise", "shuffle", "phase"}
     before = {p: p.stat().st_mtime_ns for p in programs}
     folder, hits, misses, again = run()
     # The second process reads the stored programs (none written again) and compiles nothing.
@@ -334,9 +334,9 @@ def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_stor
     jax.tree.map(np.testing.assert_array_equal, jaxgng.assign(cloud, nodes), assigned)
     files = sorted(tmp_path.glob("*.jaxexport"))
     names = sorted(path.name.split("-")[0] for path in files)
-    # start, shuffle, one per phase, assign's search of at least one candidate tier
+    # the start (order, initialise), shuffle, one per phase, assign's search of >= 1 tier
     assert names.count("phase") == config.n_phases and "search_groups" in names
-    assert names.count("start") == names.count("shuffle") == 1
+    assert names.count("order") == names.count("initialise") == names.count("shuffle") == 1
     jax.tree.map(np.testing.assert_array_equal, stored, reference)
     for path in files:  # a damaged file is exported again, never trusted
         path.write_bytes(b"not a program")
