@@ -22,6 +22,16 @@ def _read_text(path: Path) -> list[str]:
     return text.splitlines()
 
 
+def _read_matrix(path: Path, kind: str, size: str) -> np.ndarray:
+    """f64[r, c] of a small text matrix file; errors name the file, its ``kind`` and ``size``."""
+    if not path.is_file():
+        raise FileNotFoundError(f"no such {kind} file: {path}")
+    try:
+        return np.loadtxt(_read_text(path), dtype=np.float64, ndmin=2)
+    except ValueError as error:
+        raise ValueError(f"{path} is not a {size} matrix of numbers ({error})") from None
+
+
 def _check_transform(matrix: np.ndarray, where: str) -> np.ndarray:
     if matrix.shape != (4, 4):
         raise ValueError(f"{where}: a pose is a 4x4 matrix; got shape {matrix.shape}")
@@ -43,13 +53,7 @@ def read_pose(path) -> np.ndarray:
     project onto SO(3) before measuring small rotation errors).
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such pose file: {path}")
-    try:
-        matrix = np.loadtxt(_read_text(path), dtype=np.float64, ndmin=2)
-    except ValueError as error:
-        raise ValueError(f"{path} is not a 4x4 matrix of numbers ({error})") from None
-    return _check_transform(matrix, str(path))
+    return _check_transform(_read_matrix(path, "pose", "4x4"), str(path))
 
 
 def read_gravity(path) -> np.ndarray:

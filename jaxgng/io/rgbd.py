@@ -14,7 +14,7 @@ import numpy as np
 
 from jaxgng._open3d import open3d
 from jaxgng.filecheck import check_image_file
-from jaxgng.io.poses import _read_text
+from jaxgng.io.poses import _read_matrix
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -85,12 +85,7 @@ class Intrinsics:
           width, height: the image size, if known (the file does not say).
         """
         path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"no such intrinsics file: {path}")
-        try:
-            matrix = np.loadtxt(_read_text(path), dtype=np.float64, ndmin=2)
-        except ValueError as error:
-            raise ValueError(f"{path} is not a 3x3 matrix of numbers ({error})") from None
+        matrix = _read_matrix(path, "intrinsics", "3x3")
         try:
             return cls.from_matrix(matrix, width, height)
         except ValueError as error:
