@@ -79,16 +79,6 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
 _BINS = 1 << 16  # histogram bins of each radix pass (16 bits of the float)
 
 
-def farthest_k_mask(dist: jax.Array, remaining: jax.Array, k: jax.Array) -> jax.Array:
-    """bool[D]: the ``k`` points of ``remaining`` farthest by ``dist`` (the start's "last batch").
-
-    The complement of the ``n_left - k`` nearest, so ties go the same way as in
-    ``smallest_k_mask``. Requires ``0 <= k <= n_left`` (``n_left`` the remaining count).
-    """
-    n_left = jnp.sum(remaining, dtype=jnp.int32)
-    return ~smallest_k_mask(jnp.where(remaining, dist, jnp.inf), n_left - k)
-
-
 def pick_candidate(candidates: jax.Array, ticket: jax.Array) -> jax.Array:
     """i32[]: the candidate with the largest ticket (u32[D]), ties to the lower index.
 

@@ -12,7 +12,7 @@ import pytest
 
 import jaxgng
 from jaxgng.batches import shuffle_regions, spatial_order
-from jaxgng.initialise import farthest_k_mask, initialise, pick_candidate
+from jaxgng.initialise import initialise, pick_candidate, smallest_k_mask
 from jaxgng.learning import learn, update
 from jaxgng.nearest import two_nearest, two_nearest_near
 
@@ -122,12 +122,16 @@ def test_each_start_is_drawn_from_the_farthest_remaining_points():
         assert any(np.array_equal(points[i], w[2 * t]) for i in farthest), t
 
 
-def test_farthest_k_mask_matches_a_sort_and_pick_stays_among_candidates():
+def test_farthest_k_matches_a_sort_and_pick_stays_among_candidates():
     rng = np.random.default_rng(1)
     dist = rng.integers(0, 30, 500).astype(np.float32)  # ties
     remaining = rng.uniform(size=500) < 0.7
     k = 40
-    got = np.asarray(farthest_k_mask(jnp.asarray(dist), jnp.asarray(remaining), k))
+    # The k farthest of the remaining points, as initialise takes them: the complement of the
+    # n_left - k nearest, so ties go the same way as in smallest_k_mask.
+    n_left = int(remaining.sum())
+    masked = jnp.where(jnp.asarray(remaining), jnp.asarray(dist), jnp.inf)
+    got = ~np.asarray(smallest_k_mask(masked, jnp.int32(n_left - k)))
     idx = np.flatnonzero(remaining)
     near_first = idx[np.argsort(dist[idx], kind="stable")]
     want = np.zeros(500, bool)
