@@ -63,6 +63,12 @@ def _source_digest() -> str:
     return digest.hexdigest()
 
 
+# Read once at import (about 9 ms), when the code that will be traced is loaded: a digest read
+# at the first call could describe sources edited after the import, and store the old code's
+# program under the new code's key.
+_source_digest()
+
+
 @functools.cache
 def _register_state() -> None:
     """Let ``jax.export`` write ``GNGState`` in its calling convention (no static fields)."""
