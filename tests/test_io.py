@@ -76,6 +76,10 @@ def test_rgbd_to_cloud_cuts_scale_stride_and_no_colour():
     strided = rgbd_to_cloud(color, depth, K, stride=2)
     np.testing.assert_allclose(strided, [[0.0, 0.5 * 6.0 / 400, 6.0, 0, 0, 1]], rtol=1e-6)
     assert rgbd_to_cloud(color, np.zeros_like(depth), K).shape == (0, 6)
+    # 65535, the saturated value, marks missing depth as 0 does (7-Scenes, Kinect SDK)
+    saturated = depth.copy()
+    saturated[0, 0] = saturated[2, 2] = 65535
+    np.testing.assert_allclose(rgbd_to_cloud(None, saturated, K)[:, 2], [2.5, 0.8])
     as_bytes = rgbd_to_cloud((color * 255).round().astype(np.uint8), depth, K)
     np.testing.assert_allclose(as_bytes, rgbd_to_cloud(color, depth, K), atol=1 / 255)
 
@@ -151,15 +155,19 @@ def test_intrinsics_from_file(tmp_path, data_dir):
 # The shared data's formats
 
 
-def test_real_7scenes_frame_matches_the_staged_cloud(data_dir):
+@pytest.mark.parametrize("frame, points", [("frame-000999", 293_525), ("frame-000850", 268_984)])
+def test_real_7scenes_frame_matches_the_staged_cloud(data_dir, frame, points):
+    # frame 850 marks 2225 pixels missing with 65535 instead of 0: as depths they would be
+    # points 65 m away, which the staged cloud (depth at most 4 m) does not hold
     frames = data_dir / "7scenes_redkitchen" / "frames"
     cloud = read_rgbd_frame(
-        frames / "frame-000999.color.jpg",
-        frames / "frame-000999.depth.png",
+        frames / f"{frame}.color.jpg",
+        frames / f"{frame}.depth.png",
         data_dir / "7scenes_redkitchen" / "camera-intrinsics.txt",
     )
-    reference = read_cloud(data_dir / "clouds" / "7scenes_redkitchen" / "frame-000999.ply")
-    assert cloud.dtype == np.float32 and cloud.shape == reference.shape == (293_525, 6)
+    reference = read_cloud(data_dir / "clouds" / "7scenes_redkitchen" / f"{frame}.ply")
+    assert cloud.dtype == np.float32 and cloud.shape == reference.shape == (points, 6)
+    assert cloud[:, 2].max() < 4.0
     # the staged cloud was back-projected with the same pixel order; floats differ by an ulp
     np.testing.assert_allclose(cloud[:, :3], reference[:, :3], rtol=0, atol=1e-6)
     np.testing.assert_allclose(cloud[:, 3:], reference[:, 3:], rtol=0, atol=1e-6)

@@ -100,12 +100,15 @@ class Intrinsics:
         )
 
 
+# Missing depth, besides 0: the saturated 16-bit value (7-Scenes, Kinect SDK).
+INVALID_DEPTH = 65535
+
 # The slambook joinMap views (intrinsics stated only in the repository's joinMap.cpp).
 SLAMBOOK_INTRINSICS = Intrinsics(518.0, 519.0, 325.5, 253.5, 640, 480)
 
 
 def read_depth(path) -> np.ndarray:
-    """A 16-bit depth image as u16[H, W] (raw sensor units, 0 = invalid).
+    """A 16-bit depth image as u16[H, W] (raw sensor units, 0 and 65535 = invalid).
 
     Reads 16-bit PNG (7-Scenes, SUN3D) and binary P5 PGM with maxval > 255, whose samples are
     big-endian by the PGM standard (the slambook views).
@@ -203,12 +206,16 @@ def rgbd_to_cloud(
 
     Pixel (u = column, v = row) with depth value d gives ``z = d / depth_scale``,
     ``x = (u - cx) z / fx``, ``y = (v - cy) z / fy`` (OpenCV: x right, y down, z forward).
-    Points come in row-major pixel order; invalid pixels (d = 0) and depths outside
-    ``[depth_min, depth_max]`` are dropped.
+    Points come in row-major pixel order; invalid pixels and depths outside
+    ``[depth_min, depth_max]`` are dropped. Invalid are ``d = 0`` and ``d = 65535``
+    (``INVALID_DEPTH``, the saturated 16-bit value): 7-Scenes and the Kinect SDK mark missing
+    depth with 65535 as well as 0 (RedKitchen frames 850-890 hold 400-3600 such pixels, which
+    as depths would be points 65 m away), and no RGB-D sensor measures 65.535 m (at 1 mm units)
+    or 13.1 m (at TUM's 1/5000 m).
 
     Args:
       color: f32[H, W, 3] in [0, 1] (u8[H, W, 3] is divided by 255), or None for xyz only.
-      depth: u16[H, W] raw depth, 0 = invalid.
+      depth: u16[H, W] raw depth, 0 and 65535 = invalid.
       intrinsics: the depth camera (colour is assumed registered to depth).
       depth_scale: raw units per metre (1000 for millimetres).
       depth_max: drop points farther than this many metres (None keeps all).
@@ -262,7 +269,7 @@ def rgbd_to_cloud(
     rows = np.arange(0, height, stride)
     cols = np.arange(0, width, stride)
     sub = depth[np.ix_(rows, cols)]
-    v_index, u_index = np.nonzero(sub)
+    v_index, u_index = np.nonzero((sub != 0) & (sub != INVALID_DEPTH))
     z = sub[v_index, u_index].astype(np.float64) / depth_scale
     keep = z >= depth_min
     if depth_max is not None:
