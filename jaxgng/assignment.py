@@ -2,15 +2,22 @@
 
 A brute-force search of a million points against 2000 nodes costs 2e9 distances. Most of them
 are pointless: a node far from a patch of points cannot be the nearest to any of them. So the
-points are put in Morton (Z-order) order, which keeps each run of ``_CHUNK`` of them in a small
+points are put in Morton (Z-order) order, which keeps each run of a chunk's points in a small
 box, and each chunk searches only the nodes that can win one of its points:
 
-* ``bound``: the largest distance from a point of the chunk to the node nearest the box
-  centre. Every point's nearest node lies within ``bound`` of it, hence within ``bound`` of
-  the box.
+* ``bound``: the largest distance from a point of the chunk to the nearest of the
+  ``_ANCHORS`` nodes nearest the box centre. Every point's nearest node lies within ``bound``
+  of it, hence within ``bound`` of the box.
 * the candidates are the nodes whose distance to the box is at most ``bound`` (plus a relative
-  margin for float rounding); when more than ``_CANDIDATES`` nodes qualify (a chunk straddling
-  a jump of the Z-order curve), that chunk searches all nodes instead.
+  margin for float rounding), searched in tiers (``_TIERS``): a chunk with more candidates
+  than a tier holds tries the next; a chunk with more than the last (one straddling a jump of
+  the Z-order curve, whose box is wide) is searched again in ``_PIECES`` pieces, whose boxes
+  are mostly small, and a piece left over searches all nodes.
+
+The chunk size follows the points per node: about ``_POINTS_PER_NODE`` nodes' share of points,
+so that a chunk's box holds a few nodes. Over the fused 1.09M-point cloud and 2000 nodes this is
+4x fewer distances than one anchor node, 512-point chunks and tiers of 128 and 512 candidates
+(measured 0.93 s against 0.52-0.60 s, with the Morton codes by table lookup).
 
 The search is exact: every node that ties for the minimum is a candidate, candidates are taken
 in index order, and the first minimum wins, so a tie goes to the lower index as ``argmin``
@@ -29,9 +36,12 @@ from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length
 from jaxgng.state import GNGState
 
-_CHUNK = 512  # points per chunk: few enough that a chunk's box is a small patch
+_CHUNKS = (64, 128, 256, 512)  # points per chunk: a chunk's box should hold a few nodes
+_POINTS_PER_NODE = 4  # the chunk is the smallest size above this many nodes' share of points
+_PIECES = 8  # a chunk whose box is too wide is searched again in this many pieces
 _GROUP = 8  # chunks searched together, so each step is one wide, vectorised block
-_TIERS = (128, 512)  # candidate counts tried in turn; a chunk with more searches all nodes
+_TIERS = (64, 256)  # candidate counts tried in turn; a chunk with more searches all nodes
+_ANCHORS = 4  # nodes nearest a chunk's centre that bound its points' nearest-node distances
 _NODE_PAD = 256  # node counts are padded to a multiple of this, so maps share programs
 _MARGIN = 1e-5  # relative slack on the box test, far above float32 rounding of a distance
 
@@ -100,28 +110,41 @@ def nearest_nodes(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np
     if n == 0:
         return np.zeros(0, np.int32), np.zeros(0, np.float32)
     order = np.argsort(_morton_codes(points))
-    n_chunks = -(-n // _CHUNK)
-    ordered = np.empty((n_chunks * _CHUNK, 3), np.float32)
+    # A chunk spans about _POINTS_PER_NODE nodes' share of the points: its box then holds a few
+    # nodes, and its candidates are those and a ring around them (a 293k frame: 512 points;
+    # a 1 cm frame of 60k points against 2000 nodes: 128, 3x faster than 512).
+    size = next((c for c in _CHUNKS if c >= _POINTS_PER_NODE * n / m), _CHUNKS[-1])
+    n_chunks = -(-n // size)
+    ordered = np.empty((n_chunks * size, 3), np.float32)
     np.take(points, order, axis=0, out=ordered[:n])
     ordered[n:] = ordered[n - 1]  # padding repeats the last point: it cannot widen a box
-    chunks = ordered.reshape(n_chunks, _CHUNK, 3)
+    chunks = ordered.reshape(n_chunks, size, 3)
     nodes_pad = np.zeros((-(-m // _NODE_PAD) * _NODE_PAD, 3), np.float32)
     nodes_pad[:m] = nodes
     valid = np.arange(len(nodes_pad)) < m
 
-    index = np.empty((n_chunks, _CHUNK), np.int32)
-    distance = np.empty((n_chunks, _CHUNK), np.float32)
-    todo = np.arange(n_chunks)
-    tiers = [k for k in _TIERS if k < len(nodes_pad)] + [len(nodes_pad)]
-    for candidates in tiers:
-        # Each tier searches the chunks the last one could not; the last tier searches all.
-        got_index, got_distance, n_near = _search(chunks[todo], nodes_pad, valid, candidates)
-        done = n_near <= candidates
-        index[todo[done]] = got_index[done]
-        distance[todo[done]] = got_distance[done]
-        todo = todo[~done]
-        if not len(todo):
-            break
+    index = np.empty((n_chunks, size), np.int32)
+    distance = np.empty((n_chunks, size), np.float32)
+    tiers = [k for k in _TIERS if k < len(nodes_pad)]
+    left = _search_tiers(chunks, np.arange(n_chunks), nodes_pad, valid, tiers, index, distance)
+    if len(left):
+        # A chunk that straddles a jump of the Z-order curve has a wide box: its pieces of
+        # size / _PIECES points mostly do not, and search few candidates; what is left searches
+        # all nodes.
+        pieces = chunks[left].reshape(-1, size // _PIECES, 3)
+        piece_index = np.empty(pieces.shape[:2], np.int32)
+        piece_distance = np.empty(pieces.shape[:2], np.float32)
+        _search_tiers(  # its last tier, all nodes, proves every piece
+            pieces,
+            np.arange(len(pieces)),
+            nodes_pad,
+            valid,
+            tiers + [len(nodes_pad)],
+            piece_index,
+            piece_distance,
+        )
+        index[left] = piece_index.reshape(len(left), size)
+        distance[left] = piece_distance.reshape(len(left), size)
     result_index = np.empty(n, np.int32)
     result_distance = np.empty(n, np.float32)
     result_index[order] = index.reshape(-1)[:n]
@@ -129,11 +152,27 @@ def nearest_nodes(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np
     return result_index, result_distance
 
 
+def _search_tiers(chunks, todo, nodes, valid, tiers, index, distance) -> np.ndarray:
+    """Search ``chunks[todo]`` tier by tier into ``index`` / ``distance``; the chunks left.
+
+    Each tier searches the chunks the last one could not prove; a tier of all nodes proves all.
+    """
+    for candidates in tiers:
+        got_index, got_distance, n_near = _search(chunks[todo], nodes, valid, candidates)
+        done = n_near <= candidates
+        index[todo[done]] = got_index[done]
+        distance[todo[done]] = got_distance[done]
+        todo = todo[~done]
+        if not len(todo):
+            break
+    return todo
+
+
 def _search(chunks: np.ndarray, nodes, valid, candidates: int):
-    """Search ``chunks`` f32[c, _CHUNK, 3] among up to ``candidates`` nodes each.
+    """Search ``chunks`` f32[c, P, 3] among up to ``candidates`` nodes each.
 
     The chunk count is padded to a size bucket of whole groups, so that few programs serve
-    all sizes. Returns numpy index i32[c, _CHUNK], distance f32[c, _CHUNK] and the number of
+    all sizes. Returns numpy index i32[c, P], distance f32[c, P] and the number of
     candidate nodes of each chunk i32[c] (the results of a chunk with more are not valid).
     """
     count = len(chunks)
@@ -160,16 +199,22 @@ def _spread_bits(v: np.ndarray) -> np.ndarray:
     return (v | (v << 2)) & np.uint32(0x09249249)
 
 
+# _spread_bits of every 10-bit cell index: one table lookup per coordinate instead of eight
+# passes over the cloud (a quarter of a second on a million points).
+_SPREAD = _spread_bits(np.arange(1024, dtype=np.uint32))
+
+
 def _morton_codes(points: np.ndarray) -> np.ndarray:
     """u32[D]: 30-bit Z-order codes of the points on a 1024^3 grid over their bounding box."""
-    low = points.min(axis=0)
-    extent = np.maximum(points.max(axis=0) - low, np.float32(1e-30))
-    cells = ((points - low) * (np.float32(1023.0) / extent)).astype(np.uint32)
-    return (
-        _spread_bits(cells[:, 0])
-        | (_spread_bits(cells[:, 1]) << 1)
-        | (_spread_bits(cells[:, 2]) << 2)
-    )
+    code = np.zeros(len(points), np.uint32)
+    # Column by column: numpy's axis-0 reductions of an [D, 3] array are 10x slower.
+    for k in range(3):
+        column = points[:, k]
+        low, high = column.min(), column.max()
+        scale = np.float32(1023.0) / np.maximum(high - low, np.float32(1e-30))
+        cells = ((column - low) * scale).astype(np.uint32)
+        code |= _SPREAD[cells] << np.uint32(k)
+    return code
 
 
 def _planes_squared(points: jax.Array, nodes: jax.Array) -> jax.Array:
@@ -198,21 +243,29 @@ def lowest_id_at_min(values, ids):
 
 def _search_groups(groups, nodes, valid, candidates: int):
     """Nearest candidate node of every point of f32[g, G, C, 3], one group per step."""
-    ids = jnp.arange(nodes.shape[0], dtype=jnp.float32)  # node ids as floats, for the minima
+    # The [G, M] work on one coordinate plane at a time: [G, M, 3] arrays with the 3 innermost
+    # do not vectorise on XLA:CPU (1.6x slower over the fused cloud).
+    planes = [nodes[:, k][None, :] for k in range(3)]
 
     def group(chunks):
         low, high = jnp.min(chunks, axis=1), jnp.max(chunks, axis=1)  # [G, 3]
         centre = 0.5 * (low + high)
-        to_centre = _planes_squared(centre[:, None, :], nodes[None])[:, 0, :]
+        to_centre = sum((planes[k] - centre[:, k, None]) ** 2 for k in range(3))
         to_centre = jnp.where(valid[None, :], to_centre, jnp.inf)
-        anchor = nodes[lowest_id_at_min(to_centre, ids)[1].astype(jnp.int32)]
-        bound = jnp.max(_planes_squared(chunks, anchor[:, None, :])[:, :, 0], axis=1)  # [G]
+        # The nodes nearest the box centre: each point's distance to the nearest of them bounds
+        # its nearest-node distance, tighter than one anchor for the points off the centre.
+        _, nearest = lax.top_k(-to_centre, _ANCHORS)
+        to_anchor = _planes_squared(chunks, nodes[nearest])  # [G, C, _ANCHORS]
+        to_anchor = jnp.where(valid[nearest][:, None, :], to_anchor, jnp.inf)  # m < _ANCHORS
+        bound = jnp.max(jnp.min(to_anchor, axis=2), axis=1)
         # Squared distance from each node to each chunk's box: a lower bound on its distance
         # to any point of the chunk.
-        gap = jnp.maximum(
-            jnp.maximum(low[:, None, :] - nodes[None], nodes[None] - high[:, None, :]), 0.0
+        gap = sum(
+            jnp.maximum(jnp.maximum(low[:, k, None] - planes[k], planes[k] - high[:, k, None]), 0)
+            ** 2
+            for k in range(3)
         )
-        near = valid[None, :] & (jnp.sum(gap**2, axis=2) <= (bound * (1.0 + _MARGIN))[:, None])
+        near = valid[None, :] & (gap <= (bound * (1.0 + _MARGIN))[:, None])
         n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
         # The candidates' node ids are the tie-breaking values: the lowest-index tie wins.
         slots = jax.vmap(lambda row: jnp.nonzero(row, size=candidates, fill_value=0)[0])(near)
