@@ -29,6 +29,32 @@ gains 2-4 % more QE for twice the time (experiments/live_update.py, docs/algorit
 Far, disconnected new points (no existing edge leads there) are reached more slowly than by
 a fresh fit, since growth only splits existing edges.
 
+Where the new cloud left the old map (``refresh``, before the phases). The usual deletion rule
+(eq. 29) deletes a node that wins no point of a mini-batch with probability ``prune_probability``
+per update, and growth only splits existing edges: a map carried onto a frame that sees new
+ground keeps its stale nodes for several updates and reaches the new ground one edge split at a
+time. So a continued fit first takes an even sample of the new cloud (``SAMPLE_PER_NODE``
+points per node of the old map, so the cost does not grow with the cloud), finds each sampled
+point's nearest node, and
+
+* deletes every node that wins no sampled point: eq. 29's rule applied once to a batch spread
+  over the whole cloud, and without the coin, which frees the slots of the regions the camera
+  no longer sees (a node that wins none of 8 points per node holds a handful at most);
+* seeds nodes on the ground no node covers: farthest-point sampling (the distributed
+  initialisation's eq. 7 criterion, farthest from the nodes so far) of the sampled points
+  farther than ``SEED_SPACINGS`` median edge lengths from every node, each seed a node at that
+  point joined to its nearest node, until every sampled point is within that distance or the
+  free slots run out.
+
+Measured on 12 pairs of 7-Scenes frames 10 apart (the frames where carried maps fell behind, and
+others), the whole cloud instead of a sample: QE of the continued map against a fresh fit,
+median 1.033x without this step, 1.024x with it; frame 800 from 1.119x to 1.024x, frame 790 from
+1.056x to 1.029x; pairs that see no new ground unchanged (a few seeds). 2 edge lengths seeded
+about twice as many nodes as 3 for the same QE; below 2 the seeds would land between nodes of a
+covered surface. On 16 pairs (every 6th frame) the sample of 8 points per node gave the same QE
+as the whole cloud (median 1.017x, max 1.028x) for 27 ms of the 45-87 ms. Dropping phase 3
+instead (phases 4-5 only) would save more time but loses QE (1.024x median, 1.055x max).
+
 The continued epochs are numbered after the ``max_epochs`` a fresh fit may use: their slot
 bound (``learning.slot_bounds``) is then all ``M`` slots, as the old map's nodes may sit in
 any slot, and their random keys never repeat a fresh fit's.
@@ -39,9 +65,15 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy.spatial import cKDTree
 
 from jaxgng.config import GNGConfig
 from jaxgng.state import GNGState
+
+# Seeds go on points farther than this many median edge lengths of the old map from every node.
+SEED_SPACINGS = 2.0
+# Points per node of the even sample of the new cloud that refresh judges the old map by.
+SAMPLE_PER_NODE = 8
 
 
 def zorder_regions(valid: jax.Array, n_regions: int) -> tuple[jax.Array, jax.Array]:
@@ -74,7 +106,7 @@ def continued_phases(cfg: GNGConfig) -> list[int]:
 
 
 def check_init(init, cfg: GNGConfig, n_features: int, n_cams: int | None = None) -> GNGState:
-    """``init`` as a state the jitted phases take without compiling anything new.
+    """``init``, checked to be a state the jitted phases take without compiling anything new.
 
     Args:
       init: a ``GNGState`` from ``fit`` (or, with ``n_cams``, from ``fit_batch``).
@@ -143,5 +175,101 @@ def check_init(init, cfg: GNGConfig, n_features: int, n_cams: int | None = None)
             f"init has maps with {int(np.min(nodes))} node(s); continuing needs at least two "
             "(a map with an edge): fit afresh instead"
         )
+    return init
+
+
+def refresh(state: GNGState, cloud: np.ndarray) -> tuple[GNGState, dict]:
+    """The old map made ready for a new cloud: stale nodes deleted, uncovered ground seeded.
+
+    Args:
+      state: one map (a checked ``init``), capacity M.
+      cloud: f32[D, F] the new cloud's finite points (F the map's feature width), D >= 1.
+
+    Returns:
+      The map with every node that wins no point of ``cloud`` deleted (with its edges) and
+      seed nodes added (module docstring), and ``{"deleted": n, "seeded": n}``. Every node
+      keeps at least one edge: a node whose edges all went to deleted nodes is joined to its
+      nearest remaining node. Deterministic: the same inputs give the same map.
+    """
+    weights = np.array(state.weights)
+    active = np.array(state.active)
+    edges = np.array(state.edges)
+    error = np.array(state.error)
+    fresh = np.zeros_like(active)
+    ids = np.flatnonzero(active)
+    # An even sample of about SAMPLE_PER_NODE points per node, as eq. 29 judges a node by a
+    # mini-batch: a node that wins none of them holds a handful of points at most, and the
+    # cost no longer grows with the cloud.
+    cloud = cloud[:: max(1, len(cloud) // (SAMPLE_PER_NODE * len(ids)))]
+    xyz = np.ascontiguousarray(cloud[:, :3], np.float32)
+    spacing = _median_edge_length(weights, edges, ids)
+    # A KD-tree, not ``assign``'s exact search: which of two equally near nodes a point goes
+    # to does not matter here, and the tree is faster on small sets (25 ms against 80 ms for
+    # a 60k-point frame).
+    distance, nearest = cKDTree(weights[ids, :3]).query(xyz, workers=-1)
+    wins = np.bincount(nearest, minlength=len(ids))
+    dead = ids[wins == 0]
+    active[dead] = False
+    edges[dead, :] = False
+    edges[:, dead] = False
+    error[dead] = 0.0
+    live = ids[wins > 0]
+    _join_isolated(weights, edges, live)
+
+    # Farthest-point seeding among the uncovered points only (the others never qualify).
+    limit = SEED_SPACINGS * spacing
+    far = np.flatnonzero(distance > limit)
+    far_xyz = xyz[far]
+    gap = distance[far].astype(np.float32)
+    owner = ids[nearest[far]]  # the node each uncovered point is nearest to
+    free = np.flatnonzero(~active)
+    seeded = 0
+    while seeded < len(free) and len(far) and gap.max() > limit:
+        pick = int(np.argmax(gap))
+        slot, anchor = free[seeded], int(owner[pick])
+        point = far[pick]
+        weights[slot] = cloud[point]
+        active[slot] = fresh[slot] = True
+        error[slot] = 0.0
+        edges[slot, anchor] = edges[anchor, slot] = True
+        seeded += 1
+        offset = far_xyz - xyz[point]
+        to_seed = np.sqrt(np.einsum("ij,ij->i", offset, offset))
+        closer = to_seed < gap
+        gap = np.where(closer, to_seed, gap)
+        owner = np.where(closer, slot, owner)
     # Fresh device arrays of exactly the dtypes the phases were compiled for.
-    return jax.tree_util.tree_map(lambda leaf: jnp.array(leaf, dtype=leaf.dtype), init)
+    new = GNGState(
+        weights=jnp.asarray(weights, jnp.float32),
+        error=jnp.asarray(error, jnp.float32),
+        active=jnp.asarray(active, jnp.bool_),
+        edges=jnp.asarray(edges, jnp.bool_),
+        fresh=jnp.asarray(fresh, jnp.bool_),
+    )
+    return new, {"deleted": int(len(dead)), "seeded": seeded}
+
+
+def _median_edge_length(weights, edges, ids) -> float:
+    """The median xyz length of the edges of up to 256 nodes of ``ids`` (0 without edges).
+
+    An even sample of the nodes' rows: the median of a few hundred edges is the map's spacing
+    to a percent or so, and reading all of ``edges`` (M x M) costs more than the KD-tree.
+    """
+    rows = ids[:: max(1, len(ids) // 256)]
+    sample, cols = np.nonzero(edges[rows])
+    if not len(sample):
+        return 0.0
+    gap = weights[rows[sample], :3] - weights[cols, :3]
+    return float(np.median(np.sqrt(np.sum(gap * gap, axis=1))))
+
+
+def _join_isolated(weights, edges, live) -> None:
+    """Join each node of ``live`` that has no edge to its nearest other node of ``live``."""
+    lonely = live[~edges[live].any(axis=1)]
+    if len(live) < 2:
+        return
+    for node in lonely:
+        d = np.sum((weights[live, :3] - weights[node, :3]) ** 2, axis=1)
+        d[live == node] = np.inf
+        other = live[int(np.argmin(d))]
+        edges[node, other] = edges[other, node] = True

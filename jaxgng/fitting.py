@@ -15,12 +15,18 @@ from jax import lax
 from jaxgng._open3d import as_points
 from jaxgng.batches import phase_batch, shuffle_regions, spatial_order
 from jaxgng.config import GNGConfig
-from jaxgng.continuation import check_init, continued_epoch, continued_phases, zorder_regions
+from jaxgng.continuation import (
+    check_init,
+    continued_epoch,
+    continued_phases,
+    refresh,
+    zorder_regions,
+)
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn, slot_bounds, update
 from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length, camera_sharding, check_mesh, over_cameras
-from jaxgng.state import GNGState
+from jaxgng.state import GNGState, select
 
 Progress = Callable[[dict], None]
 
@@ -245,7 +251,7 @@ def fit(
     key = _resolve_key(seed, key)
     length = bucket_length(len(cloud)) if bucket else len(cloud)
     if init is not None:
-        init = check_init(init, cfg, cloud.shape[1])
+        init, _ = refresh(check_init(init, cfg, cloud.shape[1]), cloud)
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
@@ -343,6 +349,8 @@ def fit_batch(
     keys = _resolve_keys(seeds, keys, n_cams)
     if init is not None:
         init = check_init(init, cfg, padded.shape[2], n_cams=n_cams)
+        refreshed = [refresh(select(init, c), clouds[c])[0] for c in range(n_cams)]
+        init = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
     n_total = n_cams
     if mesh is not None and n_cams % mesh.size:
         # Top up to a multiple of the device count with copies of camera 0 (dropped below).

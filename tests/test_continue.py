@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng.continuation import continued_phases
+from jaxgng.continuation import SAMPLE_PER_NODE, SEED_SPACINGS, continued_phases, refresh
 
 SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
 
@@ -108,6 +108,77 @@ def test_bad_init_names_the_fix(maps):
         jaxgng.fit(new, config=SMALL, init=broken)
     with pytest.raises(ValueError, match="init.edges"):
         jaxgng.fit(new, config=SMALL, init=dataclasses.replace(first, edges=first.edges[:8]))
+
+
+def grid_map(xs, ys, capacity):
+    """A map with nodes on the grid xs x ys (z = 0), 4-neighbour edges, in a capacity-M state."""
+    nodes = np.array([(x, y, 0.0) for x in xs for y in ys], np.float32)
+    n = len(nodes)
+    edges = np.zeros((capacity, capacity), bool)
+    for i in range(n):
+        for j in range(n):
+            if i != j and np.isclose(np.abs(nodes[i] - nodes[j]).sum(), 0.1):
+                edges[i, j] = True
+    weights = np.zeros((capacity, 3), np.float32)
+    weights[:n] = nodes
+    return jaxgng.GNGState(
+        weights=weights,
+        error=np.ones(capacity, np.float32),
+        active=np.arange(capacity) < n,
+        edges=edges,
+        fresh=np.zeros(capacity, bool),
+    )
+
+
+def test_refresh_deletes_stale_nodes_and_seeds_uncovered_ground():
+    # nodes every 10 cm on x, y in [0, 1]; the new cloud covers x in [0.5, 1.5]: the nodes of
+    # x < 0.45 win no point, the points of x > 1.2 lie over 2 edge lengths from every node
+    xs = np.round(np.arange(0.0, 1.01, 0.1), 2)
+    state = grid_map(xs, xs, capacity=200)
+    rng = np.random.default_rng(0)
+    cloud = np.c_[rng.uniform([0.5, 0.0], [1.5, 1.0], (4000, 2)), np.zeros(4000)]
+    cloud = cloud.astype(np.float32)
+    new, info = refresh(state, cloud)
+    check_invariants(new)
+    old_nodes = np.asarray(state.weights)[: len(xs) ** 2]
+    # refresh judges the map by an even sample of SAMPLE_PER_NODE points per node
+    cloud = cloud[:: len(cloud) // (SAMPLE_PER_NODE * len(old_nodes))]
+    nearest = np.argmin(((cloud[:, None, :] - old_nodes[None]) ** 2).sum(-1), axis=1)
+    stale = np.setdiff1d(np.arange(len(old_nodes)), nearest)
+    active = np.asarray(new.active)
+    kept = np.setdiff1d(np.arange(len(old_nodes)), stale)
+    assert info["deleted"] == len(stale) and active[kept].all()
+    # the freed slots hold seeds now: no node is left where the stale ones were
+    assert not (np.asarray(new.weights)[active, 0] < 0.45).any()
+    assert active.sum() == len(kept) + info["seeded"]
+    # every sampled point is now within 2 edge lengths (0.2 m) of a node, seeds on the new
+    # ground only
+    nodes = np.asarray(new.weights)[active]
+    reach = np.sqrt(((cloud[:, None, :] - nodes[None]) ** 2).sum(-1)).min(axis=1)
+    assert reach.max() <= SEED_SPACINGS * 0.1 + 1e-6
+    seeds = np.asarray(new.weights)[np.asarray(new.fresh)]
+    assert len(seeds) == info["seeded"] > 0 and (seeds[:, 0] > 1.2).all()
+    # every node keeps an edge, and the same inputs give the same map
+    edges = np.asarray(new.edges)
+    assert edges[active].any(axis=1).all()
+    again, _ = refresh(state, cloud)
+    for a, b in zip(jax.tree_util.tree_leaves(new), jax.tree_util.tree_leaves(again)):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_refresh_stops_seeding_when_the_map_is_full():
+    xs = np.round(np.arange(0.0, 1.01, 0.1), 2)
+    state = grid_map(xs, xs, capacity=len(xs) ** 2 + 3)
+    cloud = np.c_[np.random.default_rng(1).uniform(0, [2, 1], (8000, 2)), np.zeros(8000)]
+    new, info = refresh(state, cloud.astype(np.float32))
+    # the cloud covers the grid and twice as much new ground: the 3 free slots and those of
+    # any node that wins no sampled point get seeds, and then the map is full
+    assert info["seeded"] == 3 + info["deleted"] and np.asarray(new.active).all()
+    nodes = np.asarray(state.weights)[: len(xs) ** 2]
+    sample = cloud[:: len(cloud) // (SAMPLE_PER_NODE * len(nodes))]
+    winners = np.unique(np.argmin(((sample[:, None, :] - nodes[None]) ** 2).sum(-1), axis=1))
+    assert info["deleted"] == len(nodes) - len(winners)
+    check_invariants(new)
 
 
 def test_continued_phases():
