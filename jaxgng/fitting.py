@@ -251,7 +251,7 @@ def fit(
     key = _resolve_key(seed, key)
     length = bucket_length(len(cloud)) if bucket else len(cloud)
     if init is not None:
-        init, _ = refresh(check_init(init, cfg, cloud.shape[1]), cloud)
+        init = check_init(init, cfg, cloud.shape[1])
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
@@ -259,7 +259,8 @@ def fit(
         points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
     else:  # the old map, learning by Z-order regions (continuation.zorder_regions)
         points_j, valid, labels, per_region = _order_jit(points_j, valid, n_regions=cfg.n_starts)
-        state = init
+        # on the host while XLA sorts the cloud (dispatch does not wait for it)
+        state, _ = refresh(init, cloud)
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
     epoch = 0
@@ -349,8 +350,6 @@ def fit_batch(
     keys = _resolve_keys(seeds, keys, n_cams)
     if init is not None:
         init = check_init(init, cfg, padded.shape[2], n_cams=n_cams)
-        refreshed = [refresh(select(init, c), clouds[c])[0] for c in range(n_cams)]
-        init = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
     n_total = n_cams
     if mesh is not None and n_cams % mesh.size:
         # Top up to a multiple of the device count with copies of camera 0 (dropped below).
@@ -376,7 +375,11 @@ def fit_batch(
         points_j, valid_j, labels, per_region = _order_batch(
             points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
         )
-        state = init if mesh is None else jax.device_put(init, camera_sharding(mesh))
+        # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its cloud)
+        sources = clouds + [clouds[0]] * (n_total - n_cams)
+        refreshed = [refresh(select(init, c), sources[c])[0] for c in range(n_total)]
+        state = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
+        state = state if mesh is None else jax.device_put(state, camera_sharding(mesh))
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     report = lambda state: state.n_active()[:n_cams]
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=report(state))
