@@ -259,14 +259,16 @@ def fit(
         points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
     else:  # the old map, learning by Z-order regions (continuation.zorder_regions)
         points_j, valid, labels, per_region = _order_jit(points_j, valid, n_regions=cfg.n_starts)
-        # on the host while XLA sorts the cloud (dispatch does not wait for it)
-        state, _ = refresh(init, cloud)
+        state = init  # refreshed once the first shuffle is dispatched
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
     epoch = 0
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
         order = _shuffle_jit(labels, per_region, key, number, n_regions=cfg.n_starts)
+        if init is not None and epoch == 1:
+            # on the host while XLA sorts and shuffles the cloud (dispatch does not wait)
+            state, _ = refresh(init, cloud)
         for phase in phases:
             state = _phase_jit(
                 state, points_j, order, per_region, key, number, phase=phase, cfg=cfg
