@@ -45,11 +45,11 @@ def test_continued_map_moves_to_the_new_cloud(maps):
     fresh, _ = jaxgng.export_graph(jaxgng.fit(new, seed=2, config=SMALL))
     qe_new = jaxgng.quantization_error(new, nodes)
     qe_fresh = jaxgng.quantization_error(new, fresh)
-    # half of the cloud is new ground: one continued pass lags a fresh fit (1.26x measured),
-    # a second one catches up (1.05x)
-    assert qe_new <= 1.35 * qe_fresh
+    # half of the cloud is new ground: one continued pass lags a fresh fit (1.11x measured with
+    # the refresh step, 1.26x without), a second one catches up (1.03x; 1.05x without)
+    assert qe_new <= 1.2 * qe_fresh
     again, _ = jaxgng.export_graph(jaxgng.fit(new, seed=3, config=SMALL, init=state))
-    assert jaxgng.quantization_error(new, again) <= 1.12 * qe_fresh
+    assert jaxgng.quantization_error(new, again) <= 1.08 * qe_fresh
     # the old map, not refitted, covers the new ground far worse than the continued one
     assert qe_new < 0.6 * jaxgng.quantization_error(new, jaxgng.export_graph(first)[0])
     # nodes left on the old-only ground (x < 0.9, no new point within 10 cm) faded away
