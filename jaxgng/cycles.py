@@ -29,6 +29,10 @@ import dataclasses
 
 import numpy as np
 
+# A failed registration that matched this many of its source nodes (the verdict wants 0.30, with
+# an RMSE bound) is a near miss: see ``choose_poses``.
+NEAR_MISS_FITNESS = 0.2
+
 
 @dataclasses.dataclass(frozen=True)
 class Hypothesis:
@@ -75,6 +79,7 @@ def choose_poses(
     reference: int = 0,
     rotation_tolerance: float = 5.0,
     translation_tolerance: float = 0.2,
+    near_miss_fitness: float = NEAR_MISS_FITNESS,
 ) -> CyclePoses:
     """Place cameras from the reference with the cycle-consistent pairwise hypotheses.
 
@@ -84,6 +89,9 @@ def choose_poses(
       reference: the camera whose pose is the identity.
       rotation_tolerance: degrees within which two poses of one camera agree.
       translation_tolerance: metres within which their camera centres agree.
+      near_miss_fitness: a failed registration matching at least this fraction of its source
+        nodes is a near miss; two that agree, with no accepted registration against, place a
+        camera (``float("inf")``: only accepted registrations place one).
 
     Returns:
       A ``CyclePoses``.
@@ -108,7 +116,9 @@ def choose_poses(
                 if poses[p] is None:
                     continue
                 candidate = poses[p] @ to_p
-                key = _rank(c, p, index, candidate, hypotheses, links, poses, tolerance)
+                key = _rank(
+                    c, p, index, candidate, hypotheses, links, poses, tolerance, near_miss_fitness
+                )
                 if key is not None and (best is None or key > best[0]):
                     best = (key, c, p, index, candidate)
         if best is None:
@@ -144,7 +154,7 @@ def poses_agree(a, b, tolerance=(5.0, 0.2)) -> bool:
     return bool(angle <= rotation and np.linalg.norm(a[:3, 3] - b[:3, 3]) <= translation)
 
 
-def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
+def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance, near_miss):
     """The candidate's rank key ``(confirmed, margin, success, support)``, or None.
 
     Every other camera votes once: a placed camera q through its hypotheses with c, an unplaced
@@ -157,34 +167,38 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
     """
     hypothesis = hypotheses[index]
     votes_for, votes_against = 1, 0
-    accepted_confirmation = False
+    accepted_confirmation = near_miss_confirmation = False
     support = float(hypothesis.fitness)
     for q in sorted({q for q, _, _ in links[c]} - {c, p}):
         agrees, accepted_disagree = False, False
+        # each path: (pose of c, all of it accepted, fitness for the support, weakest fitness)
         if poses[q] is not None:
             paths = [
                 (poses[q] @ to_q, hypotheses[k].success, hypotheses[k].fitness)
                 for other, to_q, k in links[c]
                 if other == q
             ]
+            paths = [(pose, accepted, fitness, fitness) for pose, accepted, fitness in paths]
         else:
             paths = [
                 (
                     poses[r] @ d_to_r @ to_q,
                     hypotheses[k].success and hypotheses[j].success,
                     0.0,
+                    min(hypotheses[k].fitness, hypotheses[j].fitness),
                 )
                 for other, to_q, k in links[c]
                 if other == q
                 for r, d_to_r, j in links[q]
                 if r != c and poses[r] is not None
             ]
-        for pose, accepted, fitness in paths:
+        for pose, accepted, fitness, weakest in paths:
             if poses_agree(pose, candidate, tolerance):
                 if not agrees:
                     support += float(fitness)
                 agrees = True
                 accepted_confirmation = accepted_confirmation or accepted
+                near_miss_confirmation = near_miss_confirmation or weakest >= near_miss
             elif accepted:
                 accepted_disagree = True
         if agrees:
@@ -194,8 +208,10 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance):
     confirmed = votes_for >= 2
     margin = votes_for - votes_against
     # failed registrations can agree with each other when the view resembles a real part of
-    # the scene (a ball on the room's sphere): an accepted registration must stand behind it
-    if margin < 1 or not (hypothesis.success or accepted_confirmation):
+    # the scene (a ball on the room's sphere): an accepted registration must stand behind it,
+    # or two near misses (each matching NEAR_MISS_FITNESS of its nodes) with nothing against
+    near_misses = hypothesis.fitness >= near_miss and near_miss_confirmation and votes_against == 0
+    if margin < 1 or not (hypothesis.success or accepted_confirmation or near_misses):
         return None
     return (confirmed, margin, bool(hypothesis.success), support)
 

@@ -61,6 +61,10 @@ class MapOptions:
         ``jaxgng.registration.register_hypotheses``). 1 (default): the registrations alone.
       cycle_rotation, cycle_translation: degrees and metres within which two paths around a
         cycle of cameras agree (``jaxgng.cycles``).
+      cycle_near_miss: a registration that failed the verdict but matched at least this
+        fraction of its source nodes is a near miss; two near misses of a camera that agree
+        around a cycle, with no accepted registration against them, place it (0.2; above 1:
+        only accepted registrations place a camera, as before 2026-12-15).
       final_icp: after everything, Colored ICP of every camera's ``fine_voxel`` cloud against
         all the others' (``refine_dense``, camera by camera; greedy and pose graph).
 
@@ -84,6 +88,7 @@ class MapOptions:
     pair_hypotheses: int = 1
     cycle_rotation: float = 5.0
     cycle_translation: float = 0.2
+    cycle_near_miss: float = 0.2
     final_icp: bool = False
     workers: int | None = None
     pool: str = "thread"
@@ -116,6 +121,9 @@ class MapOptions:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number; got {value!r}")
+        value = self.cycle_near_miss
+        if not (isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0):
+            raise ValueError(f"cycle_near_miss must be a number >= 0; got {value!r}")
         if not 0.0 <= float(self.min_colour_agreement) <= 1.0:
             raise ValueError(
                 f"min_colour_agreement must lie in [0, 1]; got {self.min_colour_agreement!r}"

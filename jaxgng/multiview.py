@@ -252,6 +252,7 @@ def choose_cycle_poses(n_cams, pairs, reference, options):
         reference=reference,
         rotation_tolerance=options.cycle_rotation,
         translation_tolerance=options.cycle_translation,
+        near_miss_fitness=options.cycle_near_miss,
     )
 
 

@@ -102,6 +102,28 @@ def test_failed_registrations_that_agree_place_nothing_without_an_accepted_one()
     assert choose_poses(4, hypotheses).poses[3] is None
 
 
+def test_two_near_misses_that_agree_place_the_camera_unless_an_accepted_one_disagrees():
+    # camera 3 overlaps the others weakly: its registrations match 25 % of its nodes, under the
+    # verdict's 30 %, and two of them agree (the slambook set's first view, in two seeds)
+    hypotheses = [h for h in exact_hypotheses() if 3 not in (h.source, h.target)]
+    hypotheses.append(Hypothesis(3, 0, relative(3, 0), 0.25, False))
+    hypotheses.append(Hypothesis(3, 2, relative(3, 2), 0.25, False))
+    chosen = choose_poses(4, hypotheses)
+    assert_true_pose(chosen.poses[3], 3)
+    assert chosen.confirmed[3] and chosen.agreeing[3] == [0, 2]
+    # only accepted registrations place a camera when near misses are switched off
+    assert choose_poses(4, hypotheses, near_miss_fitness=float("inf")).poses[3] is None
+    # one near miss alone is not enough
+    assert choose_poses(4, hypotheses[:-1]).poses[3] is None
+    # an accepted registration against them: the near misses place nothing (the accepted one
+    # then stands alone, as it would without them)
+    against = rigid([0, 0, 1], 90, [0.5, 0.0, 0.0]) @ relative(3, 1)
+    contradicted = hypotheses + [Hypothesis(3, 1, against, 0.4, True)]
+    chosen = choose_poses(4, contradicted)
+    np.testing.assert_allclose(chosen.poses[3], relative(1, 0) @ against, atol=1e-9)
+    assert not chosen.confirmed[3]
+
+
 def test_a_weak_registration_confirmed_through_an_accepted_one_places_the_camera():
     # the weak registration 3 -> 0 (fitness under the verdict) is confirmed by the accepted
     # 3 -> 2: the cycle 3 -> 0 -> 2 -> 3 closes, and camera 3 is placed, confirmed
