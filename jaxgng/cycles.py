@@ -17,7 +17,13 @@ the most other paths agree with:
 A candidate needs more votes for than against (its own hypothesis counts as one), and an
 accepted registration behind it: its own, or one on a path that confirms it (failed
 registrations can agree with each other when a view resembles a real part of the scene, like a
-ball and the room's sphere). Confirmed candidates are placed first. A
+ball and the room's sphere), or two near misses: its own hypothesis and a confirming path each
+failed the verdict but matched at least ``NEAR_MISS_FITNESS`` of their nodes, and no accepted
+registration votes against it. A camera that overlaps the others weakly fails the verdict
+everywhere by a little (the slambook set's first view: 22-37 % of its nodes matched, the RMSE a
+hair above the bound, its registrations to two cameras within 4 degrees / 20 cm of the truth);
+a view unlike the scene matches few nodes (the unit test's ball: 10 %). Confirmed candidates are
+placed first. A
 camera with no such candidate stays unplaced (None): never a guessed pose. Three cameras whose
 three registrations disagree (one of them a flip) cannot say which one is wrong, and stay
 unplaced; a fourth camera, or the right pose among a pair's lower-ranked hypotheses, decides.

@@ -292,6 +292,13 @@ def test_pose_graph_averages_noisy_registrations_better_than_greedy():
         ([np.zeros((100, 3), np.float32)], {"options": "paper"}, TypeError, "MapOptions"),
         ([np.zeros((100, 3), np.float32)], {"fine_voxel": -1.0}, ValueError, "fine_voxel"),
         ([np.zeros((100, 3), np.float32)], {"cycle_rotation": 0}, ValueError, "cycle_rotation"),
+        ([np.zeros((100, 3), np.float32)], {"cycle_near_miss": -1}, ValueError, "cycle_near_miss"),
+        (
+            [np.zeros((100, 3), np.float32)],
+            {"cycle_near_miss": float("nan")},
+            ValueError,
+            "cycle_near_miss",
+        ),
         ([np.zeros((100, 3), np.float32)], {"joint": {"iterations": 2}}, TypeError, "JointConfig"),
         (
             [np.zeros((100, 3), np.float32)],
