@@ -21,7 +21,7 @@ ball and the room's sphere), or two near misses: its own hypothesis and a confir
 failed the verdict but matched at least ``NEAR_MISS_FITNESS`` of their nodes, and no accepted
 registration votes against it. A camera that overlaps the others weakly fails the verdict
 everywhere by a little (the slambook set's first view: 22-37 % of its nodes matched, the RMSE a
-hair above the bound, its registrations to two cameras within 4 degrees / 20 cm of the truth);
+hair above the bound, its registrations to two cameras within 5 degrees / 20 cm of the truth);
 a view unlike the scene matches few nodes (the unit test's ball: 10 %). Confirmed candidates are
 placed first. A
 camera with no such candidate stays unplaced (None): never a guessed pose. Three cameras whose
