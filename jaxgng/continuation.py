@@ -186,8 +186,9 @@ def refresh(state: GNGState, cloud: np.ndarray) -> tuple[GNGState, dict]:
       cloud: f32[D, F] the new cloud's finite points (F the map's feature width), D >= 1.
 
     Returns:
-      The map with every node that wins no point of ``cloud`` deleted (with its edges) and
-      seed nodes added (module docstring), and ``{"deleted": n, "seeded": n}``. Every node
+      The map with every node that wins no point of an even sample of ``cloud``
+      (``SAMPLE_PER_NODE`` points per node) deleted, with its edges, and seed nodes added
+      (module docstring), and ``{"deleted": n, "seeded": n}``. Every node
       keeps at least one edge: a node whose edges all went to deleted nodes is joined to its
       nearest remaining node. Deterministic: the same inputs give the same map.
     """
@@ -265,10 +266,9 @@ def _median_edge_length(weights, edges, ids) -> float:
 
 def _join_isolated(weights, edges, live) -> None:
     """Join each node of ``live`` that has no edge to its nearest other node of ``live``."""
-    lonely = live[~edges[live].any(axis=1)]
     if len(live) < 2:
         return
-    for node in lonely:
+    for node in live[~edges[live].any(axis=1)]:
         d = np.sum((weights[live, :3] - weights[node, :3]) ** 2, axis=1)
         d[live == node] = np.inf
         other = live[int(np.argmin(d))]

@@ -180,11 +180,15 @@ def _rank(c, p, index, candidate, hypotheses, links, poses, tolerance, near_miss
         # each path: (pose of c, all of it accepted, fitness for the support, weakest fitness)
         if poses[q] is not None:
             paths = [
-                (poses[q] @ to_q, hypotheses[k].success, hypotheses[k].fitness)
+                (
+                    poses[q] @ to_q,
+                    hypotheses[k].success,
+                    hypotheses[k].fitness,
+                    hypotheses[k].fitness,
+                )
                 for other, to_q, k in links[c]
                 if other == q
             ]
-            paths = [(pose, accepted, fitness, fitness) for pose, accepted, fitness in paths]
         else:
             paths = [
                 (

@@ -360,8 +360,6 @@ def fit_batch(
         padded = np.concatenate([padded, padded[extra]])
         masks = np.concatenate([masks, masks[extra]])
         keys = jnp.concatenate([keys, keys[extra]])
-        if init is not None:
-            init = jax.tree_util.tree_map(lambda a: jnp.concatenate([a, a[extra]]), init)
 
     place = (
         jnp.asarray
@@ -377,9 +375,9 @@ def fit_batch(
         points_j, valid_j, labels, per_region = _order_batch(
             points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
         )
-        # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its cloud)
-        sources = clouds + [clouds[0]] * (n_total - n_cams)
-        refreshed = [refresh(select(init, c), sources[c])[0] for c in range(n_total)]
+        # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its map)
+        refreshed = [refresh(select(init, c), clouds[c])[0] for c in range(n_cams)]
+        refreshed += [refreshed[0]] * (n_total - n_cams)
         state = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
         state = state if mesh is None else jax.device_put(state, camera_sharding(mesh))
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
