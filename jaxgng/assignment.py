@@ -2,22 +2,23 @@
 
 A brute-force search of a million points against 2000 nodes costs 2e9 distances. Most of them
 are pointless: a node far from a patch of points cannot be the nearest to any of them. So the
-points are put in Morton (Z-order) order, which keeps each run of a chunk's points in a small
-box, and each chunk searches only the nodes that can win one of its points:
+points are put in Hilbert-curve order (``jaxgng.curves``), which keeps each run of a chunk's
+points in a small box, and each chunk searches only the nodes that can win one of its points:
 
 * ``bound``: the largest distance from a point of the chunk to the nearest of the
   ``_ANCHORS`` nodes nearest the box centre. Every point's nearest node lies within ``bound``
   of it, hence within ``bound`` of the box.
 * the candidates are the nodes whose distance to the box is at most ``bound`` (plus a relative
   margin for float rounding), searched in tiers (``_TIERS``): a chunk with more candidates
-  than a tier holds tries the next; a chunk with more than the last (one straddling a jump of
-  the Z-order curve, whose box is wide) is searched again in ``_PIECES`` pieces, whose boxes
+  than a tier holds tries the next; a chunk with more than the last (one whose box is wide, or
+  holding a point far from every node) is searched again in ``_PIECES`` pieces, whose boxes
   are mostly small, and a piece left over searches all nodes.
 
 The chunk size follows the points per node: about ``_POINTS_PER_NODE`` nodes' share of points,
 so that a chunk's box holds a few nodes. Over the fused 1.09M-point cloud and 2000 nodes this is
 4x fewer distances than one anchor node, 512-point chunks and tiers of 128 and 512 candidates
-(measured 0.93 s against 0.52-0.60 s, with the Morton codes by table lookup).
+(measured 0.93 s against 0.52-0.60 s); Hilbert order instead of Morton order made it 0.77 s
+-> 0.58 s in one process (the chunks that cross a jump of the Morton curve are gone).
 
 The search is exact: every node that ties for the minimum is a candidate, candidates are taken
 in index order, and the first minimum wins, so a tie goes to the lower index as ``argmin``
@@ -32,6 +33,7 @@ import numpy as np
 from jax import lax
 
 from jaxgng._open3d import as_points
+from jaxgng.curves import grid_cells, hilbert_codes
 from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length
 from jaxgng.state import GNGState
@@ -109,7 +111,7 @@ def nearest_nodes(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np
     n, m = len(points), len(nodes)
     if n == 0:
         return np.zeros(0, np.int32), np.zeros(0, np.float32)
-    order = np.argsort(_morton_codes(points))
+    order = np.argsort(_curve_codes(points))
     # A chunk spans about _POINTS_PER_NODE nodes' share of the points: its box then holds a few
     # nodes, and its candidates are those and a ring around them (a 293k frame: 512 points;
     # a 1 cm frame of 60k points against 2000 nodes: 128, 3x faster than 512).
@@ -128,9 +130,9 @@ def nearest_nodes(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np
     tiers = [k for k in _TIERS if k < len(nodes_pad)]
     left = _search_tiers(chunks, np.arange(n_chunks), nodes_pad, valid, tiers, index, distance)
     if len(left):
-        # A chunk that straddles a jump of the Z-order curve has a wide box: its pieces of
-        # size / _PIECES points mostly do not, and search few candidates; what is left searches
-        # all nodes.
+        # A chunk whose box is wide (a point far from the rest, a fold of the curve): its
+        # pieces of size / _PIECES points mostly are not, and search few candidates; what is
+        # left searches all nodes.
         pieces = chunks[left].reshape(-1, size // _PIECES, 3)
         piece_index = np.empty(pieces.shape[:2], np.int32)
         piece_distance = np.empty(pieces.shape[:2], np.float32)
@@ -191,30 +193,24 @@ def _search(chunks: np.ndarray, nodes, valid, candidates: int):
     )
 
 
-def _spread_bits(v: np.ndarray) -> np.ndarray:
-    """uint32 with the 10 low bits of ``v`` moved to every third bit (Morton interleave)."""
-    v = (v | (v << 16)) & np.uint32(0x030000FF)
-    v = (v | (v << 8)) & np.uint32(0x0300F00F)
-    v = (v | (v << 4)) & np.uint32(0x030C30C3)
-    return (v | (v << 2)) & np.uint32(0x09249249)
+def _curve_codes(points: np.ndarray) -> np.ndarray:
+    """u32[D]: Hilbert codes of the points on a 1024^3 grid over their bounding box.
+
+    Computed by XLA in one fused pass over rows padded to a size bucket (the last point
+    repeated, which moves no box), so clouds of similar sizes share the program.
+    """
+    n = len(points)
+    padded = np.empty((bucket_length(n), 3), np.float32)
+    padded[:n] = points
+    padded[n:] = points[-1]
+    return np.asarray(_hilbert_program(padded))[:n]
 
 
-# _spread_bits of every 10-bit cell index: one table lookup per coordinate instead of eight
-# passes over the cloud (a quarter of a second on a million points).
-_SPREAD = _spread_bits(np.arange(1024, dtype=np.uint32))
+def _hilbert(xyz):
+    return hilbert_codes(grid_cells(xyz))
 
 
-def _morton_codes(points: np.ndarray) -> np.ndarray:
-    """u32[D]: 30-bit Z-order codes of the points on a 1024^3 grid over their bounding box."""
-    code = np.zeros(len(points), np.uint32)
-    # Column by column: numpy's axis-0 reductions of an [D, 3] array are 10x slower.
-    for k in range(3):
-        column = points[:, k]
-        low, high = column.min(), column.max()
-        scale = np.float32(1023.0) / np.maximum(high - low, np.float32(1e-30))
-        cells = ((column - low) * scale).astype(np.uint32)
-        code |= _SPREAD[cells] << np.uint32(k)
-    return code
+_hilbert_program = StoredProgram(_hilbert, "hilbert_codes")
 
 
 def _planes_squared(points: jax.Array, nodes: jax.Array) -> jax.Array:

@@ -24,6 +24,7 @@ import numpy as np
 from jax import lax
 
 from jaxgng.config import GNGConfig
+from jaxgng.curves import grid_cells, hilbert_codes
 from jaxgng.initialise import mix32
 
 
@@ -132,31 +133,25 @@ def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
     region, offset = row // jnp.maximum(own, 1), row % jnp.maximum(own, 1)
     valid = row < eta * own
     position = region * per_region + first * group + offset
-    # Learning sums over the batch, so its order is free: index order, which is Z-order since
-    # fit sorts the cloud by ``spatial_order`` first, puts each chunk of the winner search in a
-    # small ball, where a few candidate nodes prove its winners. Padding sorts last.
+    # Learning sums over the batch, so its order is free: index order, which is Hilbert order
+    # since fit sorts the cloud by ``spatial_order`` first, puts each chunk of the winner search
+    # in a small box, where a few candidate nodes prove its winners. Padding sorts last.
     index = jnp.sort(jnp.where(valid, order[jnp.where(valid, position, 0)], n_points))
     return points[jnp.minimum(index, n_points - 1)], valid
 
 
 def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
-    """i32[N]: the rows sorted by their Morton (Z-order) code, the invalid rows last.
+    """i32[N]: the rows sorted by their Hilbert code, the invalid rows last.
 
-    The code interleaves 10 bits per axis on a grid spanning the valid rows' bounding box;
-    equal codes keep their row order, so the order is a function of the data. XLA:CPU sorts
-    one array of 32-bit keys 15x faster than keys with a payload, so this is a radix sort by
-    one-array sorts: each pass sorts ``digit << b | position`` (``b`` bits for a row's
-    position, ``32 - b`` bits of the code per pass, least significant digit first; the
-    position makes each pass stable and says where each key came from).
+    The code (``curves.hilbert_codes``) has 10 bits per axis on a grid spanning the valid
+    rows' bounding box; equal codes keep their row order, so the order is a function of the
+    data. XLA:CPU sorts one array of 32-bit keys 15x faster than keys with a payload, so this
+    is a radix sort by one-array sorts: each pass sorts ``digit << b | position`` (``b`` bits
+    for a row's position, ``32 - b`` bits of the code per pass, least significant digit first;
+    the position makes each pass stable and says where each key came from).
     """
     n_rows = xyz.shape[0]
-    huge = jnp.float32(3e38)
-    low = jnp.min(jnp.where(valid[:, None], xyz, huge), axis=0)
-    high = jnp.max(jnp.where(valid[:, None], xyz, -huge), axis=0)
-    cells = (xyz - low[None]) * (1023.0 / jnp.maximum(high - low, 1e-12))[None]
-    cell = jnp.clip(cells, 0.0, 1023.0).astype(jnp.uint32)
-    code = _spread_bits(cell[:, 0]) | (_spread_bits(cell[:, 1]) << 1)
-    code = code | (_spread_bits(cell[:, 2]) << 2)
+    code = hilbert_codes(grid_cells(xyz, valid))
     code = jnp.where(valid, code, np.uint32(1 << 30))  # 31 bits: invalid rows after any code
     position_bits = max(1, (n_rows - 1).bit_length())
     digit_bits = 32 - position_bits
@@ -169,12 +164,3 @@ def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
         keys = (digit << position_bits) | jnp.arange(n_rows, dtype=jnp.uint32)
         order = order[(jnp.sort(keys) & position_mask).astype(jnp.int32)]
     return order
-
-
-def _spread_bits(x: jax.Array) -> jax.Array:
-    """u32: the 10 low bits of ``x`` spread to every third bit (bit i -> bit 3i)."""
-    x = x & np.uint32(0x3FF)
-    x = (x | (x << 16)) & np.uint32(0x030000FF)
-    x = (x | (x << 8)) & np.uint32(0x0300F00F)
-    x = (x | (x << 4)) & np.uint32(0x030C30C3)
-    return (x | (x << 2)) & np.uint32(0x09249249)

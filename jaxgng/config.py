@@ -75,7 +75,7 @@ class GNGConfig:
     neighbour_rank: int = 2
     max_epochs: int = 8
     chunk_size: int = 256
-    candidates: int = 128
+    candidates: int = 32
 
     def __post_init__(self):
         ints = (

@@ -7,13 +7,14 @@ under jit: a full network stops growing and says so through its node count.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
 from jaxgng.config import GNGConfig
-from jaxgng.nearest import two_nearest, two_nearest_chunks
+from jaxgng.nearest import candidate_tiers, two_nearest, two_nearest_chunks
 from jaxgng.state import GNGState
 
 
@@ -75,6 +76,20 @@ def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
             return epochs
 
 
+def search_chunk(n_rows: int, slots: int, largest: int) -> int:
+    """Points per chunk of the winner search: about one node's share of the batch.
+
+    A chunk is a run of the batch in Hilbert order; its box then holds a node or two, and a
+    few dozen candidates prove its winners. A sparse batch (the early phases of a full map: 17
+    points per node in phase 1 of the fused cloud) gets short chunks, whose boxes stay small;
+    a dense one gets ``largest``. Measured on the fused cloud against 2000 nodes: 34k points,
+    85 ms in 32-point chunks and 121 ms in 256-point ones; the whole cloud, 440 ms in
+    256-point chunks and 847 ms in 64-point ones. The chunking changes no result.
+    """
+    share = n_rows / max(slots, 1)
+    return min(largest, max(32, 1 << max(0, math.ceil(math.log2(max(share, 1.0))))))
+
+
 def point_error(d2: jax.Array, cfg: GNGConfig) -> jax.Array:
     """f32[C]: what eq. 19 adds per point (before alpha), from squared distances d2 f32[C]."""
     if cfg.node_error == "squared":
@@ -92,8 +107,9 @@ def learn(
     """Learn one mini-batch (eqs. 16-24) without touching the network.
 
     Winners are found by position only (the first three features), as DT-GNG does; colour, if
-    present, moves with the same deltas. The batch is processed in chunks of ``cfg.chunk_size``
-    points so that at most ``chunk_size * M`` distances exist at once. Everything the paper
+    present, moves with the same deltas. The batch is processed in chunks of at most
+    ``cfg.chunk_size`` points (``search_chunk``) so that at most ``chunk_size * M`` distances
+    exist at once. Everything the paper
     writes as products with one-hot or adjacency matrices reduces to per-node sums of the
     points each node won (``sum_x``, ``n_won``): the neighbour terms are then
     ``edges @ sum_x`` and ``edges @ n_won``, an [M, M] x [M, F] product instead of a
@@ -112,20 +128,20 @@ def learn(
     """
     n_rows, n_features = batch.shape
     m = state.capacity
-    chunk = min(cfg.chunk_size, n_rows)
+    slots = m if slots is None else min(slots, m)
+    tiers = candidate_tiers(cfg.candidates, slots)
+    chunk = search_chunk(n_rows, slots, cfg.chunk_size) if tiers else cfg.chunk_size
+    chunk = min(chunk, n_rows)
     n_chunks = -(-n_rows // chunk)
     pad = n_chunks * chunk - n_rows
     batch = jnp.pad(batch, ((0, pad), (0, 0)))
     valid = jnp.pad(valid, (0, pad))
-    slots = m if slots is None else min(slots, m)
     nodes_xyz = state.weights[:slots, :3]
     searched = state.active[:slots]
     chunks = batch[:, :3].reshape(n_chunks, chunk, 3)
     valid_chunks = valid.reshape(n_chunks, chunk)
-    if 0 < cfg.candidates < slots:
-        s1, s2, d1, fell_back = two_nearest_chunks(
-            chunks, valid_chunks, nodes_xyz, searched, cfg.candidates
-        )
+    if tiers:
+        s1, s2, d1, fell_back = two_nearest_chunks(chunks, valid_chunks, nodes_xyz, searched, tiers)
     else:
 
         def full_search(xs):

@@ -83,82 +83,146 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
     return lowest, jnp.where(first < n, first, 0.0).astype(jnp.int32)
 
 
-def two_nearest_near(points: jax.Array, valid: jax.Array, nodes, active, k: int):
-    """``two_nearest`` for a compact chunk of points, searched among ``k`` candidate nodes.
+_MARGIN = 1e-5  # relative slack on the box test, far above float32 rounding of a distance
+_ANCHORS = 4  # nodes nearest a chunk's centre that bound its points' second-winner distances
+_HUGE = 3e38
 
-    The candidates are the ``k`` active nodes nearest the centre ``c`` of the chunk's valid
-    points; ties among them go to the lower node index, as in the full search. Every node left out
-    is at least ``b`` from ``c``, ``b`` the distance of the nearest one left out, hence at least
-    ``b - r`` from every point (``r`` the chunk's radius about ``c``). When ``b - r`` exceeds
-    every valid point's second-winner distance among the candidates (with a margin for float
-    rounding), no node left out can be a first or second winner, nor tie with one: the
-    answer is the full search's, and ``proved`` is True. Otherwise the caller falls back to
-    the full search.
+
+def _second_smallest(values: list[jax.Array]) -> jax.Array:
+    """The elementwise second smallest of two or four arrays (a sorting network: no sort)."""
+    if len(values) == 2:
+        return jnp.maximum(values[0], values[1])
+    low_a, high_a = jnp.minimum(values[0], values[1]), jnp.maximum(values[0], values[1])
+    low_b, high_b = jnp.minimum(values[2], values[3]), jnp.maximum(values[2], values[3])
+    return jnp.minimum(jnp.maximum(low_a, low_b), jnp.minimum(high_a, high_b))
+
+
+def two_nearest_boxed(planes, valid: jax.Array, nodes: jax.Array, active: jax.Array, k: int):
+    """``two_nearest`` for G compact chunks of points, each searched among at most ``k`` nodes.
+
+    A chunk's candidates are the active nodes whose squared distance to the chunk's bounding
+    box is at most ``bound``: the largest, over the chunk's valid points, of the squared
+    distance to the second nearest of the ``_ANCHORS`` nodes nearest the box centre. Two
+    distinct nodes lie within ``bound`` of every point, so its first and second winners, and
+    every node tying with them, lie within ``bound`` of the point, hence of the box: they are
+    all candidates. In float32 too: a coordinate's gap to the box is at most its difference to
+    the point, and rounding is monotone, so a node's computed box distance never exceeds its
+    computed distance to a point of the box. The candidates are taken in index order and keep
+    their node indices as ids, so ties go to the lower index: when a chunk has at most ``k``
+    candidates (``proved``), its answer is the full search's, bit for bit.
+
+    Everything is on coordinate planes ([G, C] and [G, M] arrays): arrays with 3 or 4 in the
+    innermost axis do not vectorise on XLA:CPU (several times slower), and the anchors come
+    from masked minima, not ``top_k`` or a sort, for the same reason.
 
     Args:
-      points: f32[C, 3]; valid: bool[C]; nodes: f32[M, 3]; active: bool[M].
-      k: static, ``k < M``: the number of candidates.
+      planes: three f32[G, C], the chunks' x, y, z; valid: bool[G, C].
+      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``.
 
     Returns:
-      s1, s2, d1 as ``two_nearest`` (indices into ``nodes``, ``M`` for no second winner), and
-      proved: bool[], whether they are exact for every valid point.
+      s1, s2: i32[G, C] winners (``M`` for no second winner); d1: f32[G, C] squared distance
+      to the winner; proved: bool[G], True where the answer is exact (or the chunk is empty).
     """
     m = nodes.shape[0]
-    huge = jnp.float32(3e38)
-    low = jnp.min(jnp.where(valid[:, None], points, huge), axis=0)
-    high = jnp.max(jnp.where(valid[:, None], points, -huge), axis=0)
-    centre = 0.5 * (low + high)
-    radius = jnp.sqrt(jnp.max(jnp.where(valid, jnp.sum((points - centre[None]) ** 2, axis=1), 0.0)))
-    to_centre = sum((nodes[:, j] - centre[j]) ** 2 for j in range(3))  # planes: fuses on CPU
-    to_centre = jnp.where(active, to_centre, jnp.inf)
-    # Only top_k's indices, used whole: XLA:CPU then runs its fast partial-sort top-k, where
-    # reading top_k's values or one of its entries made the whole search ~10x slower.
-    nearest = lax.top_k(-to_centre, k)[1]
-    taken = jnp.zeros(m, bool).at[nearest].set(True)
-    left_out = jnp.sqrt(jnp.min(jnp.where(taken, jnp.inf, to_centre)))  # inf: <= k active
-    # The candidates keep their node indices as ids, so ties go to the lower node index
-    # without sorting the candidates.
-    ids = nearest.astype(jnp.float32)
-    s1, s2, d1, d2 = _two_nearest(points, nodes[nearest], active[nearest], ids=ids, none=m)
-    reach = jnp.sqrt(jnp.max(jnp.where(valid, d2, 0.0)))  # inf: some point lacks a 2nd winner
-    scale = radius + reach + jnp.max(jnp.abs(centre))
-    proved = jnp.isfinite(reach) & (
-        jnp.isinf(left_out) | (left_out - radius > reach + 1e-5 * (scale + left_out))
+    node_planes = [nodes[:, j] for j in range(3)]
+    low = [jnp.min(jnp.where(valid, q, _HUGE), axis=1) for q in planes]
+    high = [jnp.max(jnp.where(valid, q, -_HUGE), axis=1) for q in planes]
+    centre = [0.5 * (lo + hi) for lo, hi in zip(low, high)]
+    to_centre = sum((node_planes[j][None, :] - centre[j][:, None]) ** 2 for j in range(3))
+    to_centre = jnp.where(active[None, :], to_centre, jnp.inf)
+    ids = jnp.arange(m, dtype=jnp.float32)
+    to_anchor = []
+    for _ in range(_ANCHORS):
+        nearest, anchor = lowest_id_at_min(to_centre, ids[None, :])
+        anchor = jnp.minimum(anchor, m - 1).astype(jnp.int32)  # a row of inf: no active node
+        to_centre = jnp.where(
+            ids[None, :] == anchor[:, None].astype(jnp.float32), jnp.inf, to_centre
+        )
+        d = sum((planes[j] - node_planes[j][anchor][:, None]) ** 2 for j in range(3))
+        to_anchor.append(jnp.where(jnp.isfinite(nearest)[:, None], d, jnp.inf))
+    bound = jnp.max(jnp.where(valid, _second_smallest(to_anchor), 0.0), axis=1)  # [G]
+    gap = sum(
+        jnp.maximum(
+            jnp.maximum(
+                low[j][:, None] - node_planes[j][None, :],
+                node_planes[j][None, :] - high[j][:, None],
+            ),
+            0.0,
+        )
+        ** 2
+        for j in range(3)
     )
-    return s1, s2, d1, proved
+    near = active[None, :] & (gap <= (bound * (1.0 + _MARGIN))[:, None])
+    n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
+    # The k lowest node indices among the candidates (top_k's indices only, used whole: its
+    # fast path), padded with non-candidates that are masked out below.
+    slots = lax.top_k(jnp.where(near, -ids[None, :], -_HUGE), k)[1]  # [G, k]
+    usable = jnp.take_along_axis(near, slots, axis=1)
+    dist = sum((planes[j][:, :, None] - node_planes[j][slots][:, None, :]) ** 2 for j in range(3))
+    dist = jnp.where(usable[:, None, :], dist, jnp.inf)
+    slot_ids = slots.astype(jnp.float32)[:, None, :]
+    d1, s1 = lowest_id_at_min(dist, slot_ids)
+    d2, s2 = lowest_id_at_min(jnp.where(slot_ids == s1[..., None], jnp.inf, dist), slot_ids)
+    s2 = jnp.where(jnp.isinf(d2), m, s2.astype(jnp.int32))
+    proved = ((n_near <= k) & jnp.isfinite(bound)) | ~jnp.any(valid, axis=1)
+    return s1.astype(jnp.int32), s2, d1, proved
 
 
-def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
-    """``two_nearest`` of every chunk: the proved candidate search, the full one where it fails.
+def candidate_tiers(k: int, slots: int) -> tuple[int, ...]:
+    """The candidate counts ``two_nearest_chunks`` tries for ``k`` and ``slots`` searched slots:
+    ``k``, then ``4 k``, each below ``slots`` (empty: search all slots)."""
+    return tuple(t for t in (k, 4 * k) if 0 < t < slots)
 
-    The candidate searches of ``block`` chunks run as one vectorised step (XLA:CPU runs a
-    loop of small steps far below its speed on large ones); the chunks whose proof fails, and
-    only those, are then searched in full, one by one.
+
+def two_nearest_chunks(points, valid, nodes, active, tiers, block: int = 16):
+    """``two_nearest`` of every chunk: proved candidate searches in tiers, the full one last.
+
+    Every chunk is first searched with ``tiers[0]`` candidates (``two_nearest_boxed``),
+    ``block`` chunks per vectorised step (XLA:CPU runs a loop of small steps far below its
+    speed on large ones). The chunks it cannot prove are gathered and searched again with the
+    next tier, ``block`` at a time; those left after the last tier are searched in full, one
+    by one.
 
     Args:
       points: f32[n, C, 3] chunks of compact point sets; valid: bool[n, C].
-      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``, candidates per chunk.
+      nodes: f32[M, 3]; active: bool[M].
+      tiers: static, increasing candidate counts, each ``< M`` (``candidate_tiers``).
       block: static, chunks per vectorised step.
 
     Returns:
       s1, s2: i32[n, C]; d1: f32[n, C] as ``two_nearest``; and fell_back: bool[n], the chunks
-      (holding a valid point) that needed the full search.
+      that needed the full search.
     """
-    n = points.shape[0]
-
-    def near(xs):
-        return two_nearest_near(xs[0], xs[1], nodes, active, k)
-
+    n, size, _ = points.shape
     # Whole blocks only: a remainder would be a second vectorised copy of the search to compile.
     block = min(block, n)
     extra = -n % block
     if extra:
         points = jnp.pad(points, ((0, extra), (0, 0), (0, 0)))
         valid = jnp.pad(valid, ((0, extra), (0, 0)))
-    s1, s2, d1, proved = (a[:n] for a in lax.map(near, (points, valid), batch_size=block))
-    points, valid = points[:n], valid[:n]
-    fell_back = ~proved & jnp.any(valid, axis=1)
-    (failed,) = jnp.nonzero(fell_back, size=n, fill_value=0)
+    rows = points.shape[0]
+    planes = [points[:, :, j] for j in range(3)]
+
+    def first_tier(xs):
+        return two_nearest_boxed(xs[:3], xs[3], nodes, active, tiers[0])
+
+    grouped = tuple(q.reshape(rows // block, block, size) for q in (*planes, valid))
+    found = tuple(f.reshape(rows, *f.shape[2:]) for f in lax.map(first_tier, grouped))
+    for k in tiers[1:]:
+        todo = ~found[3]
+        (failed,) = jnp.nonzero(todo, size=rows + block, fill_value=rows)
+
+        def next_tier(i, found, k=k, failed=failed):
+            chunk = lax.dynamic_slice(failed, (i * block,), (block,))
+            rows_of = jnp.minimum(chunk, rows - 1)  # fill_value rows: written nowhere
+            got = two_nearest_boxed([q[rows_of] for q in planes], valid[rows_of], nodes, active, k)
+            return tuple(f.at[chunk].set(g, mode="drop") for f, g in zip(found, got))
+
+        n_steps = -(-jnp.sum(todo, dtype=jnp.int32) // block)
+        found = lax.fori_loop(0, n_steps, next_tier, found)
+    s1, s2, d1, proved = found
+    fell_back = ~proved
+    (failed,) = jnp.nonzero(fell_back, size=rows, fill_value=0)
 
     def full(i, found):
         chunk = failed[i]
@@ -166,7 +230,7 @@ def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
         return tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
 
     found = lax.fori_loop(0, jnp.sum(fell_back, dtype=jnp.int32), full, (s1, s2, d1))
-    return (*found, fell_back)
+    return (*(f[:n] for f in found), fell_back[:n])
 
 
 def nearest_distances(points_xyz, nodes_xyz) -> np.ndarray:

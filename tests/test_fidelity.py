@@ -12,9 +12,10 @@ import pytest
 
 import jaxgng
 from jaxgng.batches import shuffle_regions, spatial_order
+from jaxgng.curves import hilbert_codes
 from jaxgng.initialise import initialise, pick_candidate, smallest_k_mask
 from jaxgng.learning import learn, update
-from jaxgng.nearest import two_nearest, two_nearest_near
+from jaxgng.nearest import two_nearest, two_nearest_boxed, two_nearest_chunks
 
 
 def sheet(seed, n):
@@ -47,24 +48,64 @@ def test_two_nearest_is_exact_with_ties_at_large_m(m):
     np.testing.assert_array_equal(d1, np.sum((points - nodes[want1]) ** 2, axis=1))
 
 
-def test_candidate_search_equals_full_search_with_ties():
+def tied_grid_case():
+    """Nodes on a coarse integer grid with duplicates, points on a finer one: exact ties."""
     rng = np.random.default_rng(0)
     nodes = rng.integers(0, 40, (500, 3)).astype(np.float32) * 0.05
     nodes[250:300] = nodes[200:250]  # duplicated nodes: exact ties across the candidate cut
     active = rng.uniform(size=500) < 0.95
-    # Points on a finer grid than the nodes: distances tie exactly, chunks are small balls.
     points = rng.integers(0, 80, (32768, 3)).astype(np.float32) * 0.025
     valid = rng.uniform(size=32768) < 0.9
-    points = points[np.asarray(spatial_order(jnp.asarray(points), jnp.asarray(valid)))]
-    nodes, active = jnp.asarray(nodes), jnp.asarray(active)
-    chunks = points.reshape(-1, 128, 3)
-    ok = np.ones((len(chunks), 128), bool)
-    near = jax.jit(jax.vmap(lambda p, v: two_nearest_near(p, v, nodes, active, 64)))(chunks, ok)
+    order = np.asarray(spatial_order(jnp.asarray(points), jnp.asarray(valid)))
+    return points[order], valid[order], jnp.asarray(nodes), jnp.asarray(active)
+
+
+def test_boxed_search_equals_full_search_with_ties():
+    points, valid, nodes, active = tied_grid_case()
+    chunks, ok = points.reshape(-1, 128, 3), valid.reshape(-1, 128)
+    planes = [chunks[:, :, j] for j in range(3)]
+    near = jax.jit(two_nearest_boxed, static_argnames="k")(planes, ok, nodes, active, k=32)
     full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(chunks)
     proved = np.asarray(near[3])
     assert 0 < proved.sum() < len(proved)  # both outcomes occur, so both are tested
     for got, want in zip(near[:3], full):
-        np.testing.assert_array_equal(np.asarray(got)[proved], np.asarray(want)[proved])
+        np.testing.assert_array_equal(
+            np.asarray(got)[proved][ok[proved]], np.asarray(want)[proved][ok[proved]]
+        )
+
+
+def test_tiered_search_equals_full_search_on_every_path():
+    points, valid, nodes, active = tied_grid_case()
+    points[::4096] += 5.0  # far outliers: their chunks need the full search
+    chunks, ok = points.reshape(-1, 64, 3), valid.reshape(-1, 64)
+    search = jax.jit(two_nearest_chunks, static_argnames=("tiers", "block"))
+    full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(chunks)
+    falls = []
+    for tiers in [(8,), (8, 32), (32, 128)]:
+        *got, fell_back = search(chunks, ok, nodes, active, tiers=tiers, block=16)
+        falls.append(int(np.sum(fell_back)))
+        assert 0 < falls[-1] < len(chunks), tiers  # every path is taken
+        for g, want in zip(got, full):
+            np.testing.assert_array_equal(np.asarray(g)[ok], np.asarray(want)[ok])
+    # A second tier proves chunks the first could not, and larger tiers prove more.
+    assert falls[0] > falls[1] > falls[2], falls
+
+
+def test_boxed_search_with_fewer_than_two_active_nodes_is_not_proved():
+    nodes = jnp.asarray(np.eye(3, dtype=np.float32))
+    active = jnp.asarray([True, False, False])
+    planes = [jnp.zeros((1, 4)) + j for j in range(3)]
+    *_, proved = two_nearest_boxed(planes, jnp.ones((1, 4), bool), nodes, active, k=2)
+    assert not bool(proved[0])
+
+
+def test_hilbert_codes_visit_face_neighbours_in_turn():
+    grid = np.stack(np.meshgrid(*[np.arange(8, dtype=np.uint32)] * 3, indexing="ij"), -1)
+    cells = grid.reshape(-1, 3)
+    codes = np.asarray(hilbert_codes([jnp.asarray(cells[:, k]) for k in range(3)], bits=3))
+    assert sorted(codes.tolist()) == list(range(512))  # a bijection onto 0 .. 511
+    walk = cells[np.argsort(codes)].astype(int)
+    np.testing.assert_array_equal(np.abs(np.diff(walk, axis=0)).sum(axis=1), 1)
 
 
 def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir):
