@@ -51,9 +51,9 @@ class GNGConfig:
         first epoch whose final node count reaches ``max_nodes`` (section 5.4).
       chunk_size: points per chunk of the winner search; bounds memory to
         ``chunk_size * max_nodes`` distances whatever the cloud size.
-      candidates: the winners of a chunk are searched among this many nodes nearest the chunk
-        and proved exact, falling back to the full search where the proof fails
-        (``nearest.two_nearest_near``); the maps are those of the full search. 0 always
+      candidates: the winners of a chunk are searched among at most this many nodes near the
+        chunk's box and proved exact, falling back to the full search where the proof fails
+        (``nearest.two_nearest_boxed``); the maps are those of the full search. 0 always
         searches all nodes.
     """
 
@@ -75,7 +75,7 @@ class GNGConfig:
     neighbour_rank: int = 2
     max_epochs: int = 8
     chunk_size: int = 256
-    candidates: int = 32
+    candidates: int = 64
 
     def __post_init__(self):
         ints = (

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxgng.config import GNGConfig
-from jaxgng.nearest import candidate_tiers, two_nearest, two_nearest_chunks
+from jaxgng.nearest import two_nearest, two_nearest_chunks
 from jaxgng.state import GNGState
 
 
@@ -129,8 +129,8 @@ def learn(
     n_rows, n_features = batch.shape
     m = state.capacity
     slots = m if slots is None else min(slots, m)
-    tiers = candidate_tiers(cfg.candidates, slots)
-    chunk = search_chunk(n_rows, slots, cfg.chunk_size) if tiers else cfg.chunk_size
+    candidate_search = 0 < cfg.candidates < slots
+    chunk = search_chunk(n_rows, slots, cfg.chunk_size) if candidate_search else cfg.chunk_size
     chunk = min(chunk, n_rows)
     n_chunks = -(-n_rows // chunk)
     pad = n_chunks * chunk - n_rows
@@ -140,8 +140,10 @@ def learn(
     searched = state.active[:slots]
     chunks = batch[:, :3].reshape(n_chunks, chunk, 3)
     valid_chunks = valid.reshape(n_chunks, chunk)
-    if tiers:
-        s1, s2, d1, fell_back = two_nearest_chunks(chunks, valid_chunks, nodes_xyz, searched, tiers)
+    if candidate_search:
+        s1, s2, d1, fell_back = two_nearest_chunks(
+            chunks, valid_chunks, nodes_xyz, searched, cfg.candidates
+        )
     else:
 
         def full_search(xs):

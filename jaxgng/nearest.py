@@ -168,25 +168,18 @@ def two_nearest_boxed(planes, valid: jax.Array, nodes: jax.Array, active: jax.Ar
     return s1.astype(jnp.int32), s2, d1, proved
 
 
-def candidate_tiers(k: int, slots: int) -> tuple[int, ...]:
-    """The candidate counts ``two_nearest_chunks`` tries for ``k`` and ``slots`` searched slots:
-    ``k``, then ``4 k``, each below ``slots`` (empty: search all slots)."""
-    return tuple(t for t in (k, 4 * k) if 0 < t < slots)
+def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
+    """``two_nearest`` of every chunk: the proved candidate search, the full one where it fails.
 
-
-def two_nearest_chunks(points, valid, nodes, active, tiers, block: int = 16):
-    """``two_nearest`` of every chunk: proved candidate searches in tiers, the full one last.
-
-    Every chunk is first searched with ``tiers[0]`` candidates (``two_nearest_boxed``),
-    ``block`` chunks per vectorised step (XLA:CPU runs a loop of small steps far below its
-    speed on large ones). The chunks it cannot prove are gathered and searched again with the
-    next tier, ``block`` at a time; those left after the last tier are searched in full, one
-    by one.
+    Every chunk is searched with ``k`` candidates (``two_nearest_boxed``), ``block`` chunks per
+    vectorised step (XLA:CPU runs a loop of small steps far below its speed on large ones);
+    the chunks it cannot prove, and only those, are then searched in full, one by one. (A
+    second tier, the failed chunks again with ``4 k`` candidates, was 10-15 % faster over the
+    fused cloud but doubled what each phase compiles: not adopted.)
 
     Args:
       points: f32[n, C, 3] chunks of compact point sets; valid: bool[n, C].
-      nodes: f32[M, 3]; active: bool[M].
-      tiers: static, increasing candidate counts, each ``< M`` (``candidate_tiers``).
+      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``, candidates per chunk.
       block: static, chunks per vectorised step.
 
     Returns:
@@ -201,26 +194,22 @@ def two_nearest_chunks(points, valid, nodes, active, tiers, block: int = 16):
         points = jnp.pad(points, ((0, extra), (0, 0), (0, 0)))
         valid = jnp.pad(valid, ((0, extra), (0, 0)))
     rows = points.shape[0]
-    planes = [points[:, :, j] for j in range(3)]
+    empty = (
+        jnp.zeros((block, size), jnp.int32),
+        jnp.zeros((block, size), jnp.int32),
+        jnp.zeros((block, size), jnp.float32),
+        jnp.ones(block, bool),
+    )
 
-    def first_tier(xs):
-        return two_nearest_boxed(xs[:3], xs[3], nodes, active, tiers[0])
+    def near(xs):
+        # A batch's padding sits at its end (batches.phase_batch): skip blocks without a point.
+        search = lambda: two_nearest_boxed(xs[:3], xs[3], nodes, active, k)  # noqa: E731
+        return lax.cond(jnp.any(xs[3]), search, lambda: empty)
 
-    grouped = tuple(q.reshape(rows // block, block, size) for q in (*planes, valid))
-    found = tuple(f.reshape(rows, *f.shape[2:]) for f in lax.map(first_tier, grouped))
-    for k in tiers[1:]:
-        todo = ~found[3]
-        (failed,) = jnp.nonzero(todo, size=rows + block, fill_value=rows)
-
-        def next_tier(i, found, k=k, failed=failed):
-            chunk = lax.dynamic_slice(failed, (i * block,), (block,))
-            rows_of = jnp.minimum(chunk, rows - 1)  # fill_value rows: written nowhere
-            got = two_nearest_boxed([q[rows_of] for q in planes], valid[rows_of], nodes, active, k)
-            return tuple(f.at[chunk].set(g, mode="drop") for f, g in zip(found, got))
-
-        n_steps = -(-jnp.sum(todo, dtype=jnp.int32) // block)
-        found = lax.fori_loop(0, n_steps, next_tier, found)
-    s1, s2, d1, proved = found
+    grouped = tuple(
+        q.reshape(rows // block, block, size) for q in (*(points[:, :, j] for j in range(3)), valid)
+    )
+    s1, s2, d1, proved = (f.reshape(rows, *f.shape[2:]) for f in lax.map(near, grouped))
     fell_back = ~proved
     (failed,) = jnp.nonzero(fell_back, size=rows, fill_value=0)
 

@@ -14,7 +14,7 @@ import jaxgng
 from jaxgng.batches import shuffle_regions, spatial_order
 from jaxgng.curves import hilbert_codes
 from jaxgng.initialise import initialise, pick_candidate, smallest_k_mask
-from jaxgng.learning import learn, update
+from jaxgng.learning import learn, search_chunk, update
 from jaxgng.nearest import two_nearest, two_nearest_boxed, two_nearest_chunks
 
 
@@ -74,21 +74,21 @@ def test_boxed_search_equals_full_search_with_ties():
         )
 
 
-def test_tiered_search_equals_full_search_on_every_path():
+def test_chunked_search_equals_full_search_on_both_paths():
     points, valid, nodes, active = tied_grid_case()
     points[::4096] += 5.0  # far outliers: their chunks need the full search
+    valid[-2048:] = False  # a padded tail: the last two blocks hold no point and are skipped
     chunks, ok = points.reshape(-1, 64, 3), valid.reshape(-1, 64)
-    search = jax.jit(two_nearest_chunks, static_argnames=("tiers", "block"))
+    search = jax.jit(two_nearest_chunks, static_argnames=("k", "block"))
     full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(chunks)
     falls = []
-    for tiers in [(8,), (8, 32), (32, 128)]:
-        *got, fell_back = search(chunks, ok, nodes, active, tiers=tiers, block=16)
+    for k in (8, 32, 128):
+        *got, fell_back = search(chunks, ok, nodes, active, k=k, block=16)
         falls.append(int(np.sum(fell_back)))
-        assert 0 < falls[-1] < len(chunks), tiers  # every path is taken
+        assert 0 < falls[-1] < len(chunks), k  # both paths are taken
         for g, want in zip(got, full):
             np.testing.assert_array_equal(np.asarray(g)[ok], np.asarray(want)[ok])
-    # A second tier proves chunks the first could not, and larger tiers prove more.
-    assert falls[0] > falls[1] > falls[2], falls
+    assert falls[0] > falls[1] > falls[2], falls  # more candidates prove more chunks
 
 
 def test_boxed_search_with_fewer_than_two_active_nodes_is_not_proved():
@@ -139,9 +139,9 @@ def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir):
     full = jax.jit(learn, static_argnames="cfg")(
         state, batch, valid, cfg=dataclasses.replace(cfg, candidates=0)
     )
-    chunks = len(batch) // cfg.chunk_size
+    chunks = len(batch) // search_chunk(len(batch), m, cfg.chunk_size)
     assert int(fast.full_searches) < chunks // 2  # the proof works for most chunks ...
-    assert int(full.full_searches) == chunks
+    assert int(full.full_searches) == len(batch) // cfg.chunk_size
     for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
         np.testing.assert_array_equal(getattr(fast, name), getattr(full, name), err_msg=name)
     np.testing.assert_array_equal(fast.pair_edges, full.pair_edges)
