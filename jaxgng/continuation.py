@@ -8,8 +8,9 @@ fade by the usual deletion rule (eq. 29), growth refills up to ``max_nodes``.
 What continuing needs from the initialisation. The balanced mini-batches (Alg. 2) draw every
 phase's points region by region, from ``n_starts`` regions of exactly ``B = D // n_starts``
 points each. Without the distributed initialisation there are no regions, so a continued fit
-cuts the new cloud, in the Z-order every fit sorts it into, into ``n_starts`` runs of ``B``
-points (``zorder_regions``): runs of a Z-order curve are compact patches, of equal size, and
+cuts the new cloud, in the Hilbert order every fit sorts it into (Z-order before session 8),
+into ``n_starts`` runs of ``B`` points (``curve_regions``): runs of a space-filling curve are
+compact patches, of equal size, and
 cutting them costs one pass, computed by the program that sorts the cloud (a fresh fit runs it
 too, so a continued fit compiles nothing a fresh fit does not). Until 2026-12-15 a continued
 fit ran the initialisation's partition (50 starts, each a pass over the cloud) and dropped the
@@ -76,8 +77,8 @@ SEED_SPACINGS = 2.0
 SAMPLE_PER_NODE = 8
 
 
-def zorder_regions(valid: jax.Array, n_regions: int) -> tuple[jax.Array, jax.Array]:
-    """Regions of a Z-ordered cloud: ``n_regions`` consecutive runs of ``B`` valid points.
+def curve_regions(valid: jax.Array, n_regions: int) -> tuple[jax.Array, jax.Array]:
+    """Regions of a cloud in Hilbert order: ``n_regions`` consecutive runs of ``B`` valid points.
 
     Args:
       valid: bool[D] of a cloud sorted by ``batches.spatial_order`` (valid rows first).

@@ -20,7 +20,7 @@ from jaxgng.continuation import (
     continued_epoch,
     continued_phases,
     refresh,
-    zorder_regions,
+    curve_regions,
 )
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn, slot_bounds, update
@@ -52,20 +52,20 @@ class FitInfo:
 
 
 def _order(points, valid, n_regions: int):
-    """The cloud in Z-order (valid rows first), and the regions a continued fit learns by.
+    """The cloud in Hilbert order (valid rows first), and the regions a continued fit learns by.
 
-    Sorting the cloud once lets every phase put its mini-batch in Z-order with a sort of
+    Sorting the cloud once lets every phase put its mini-batch in Hilbert order with a sort of
     indices (``batches.phase_batch``), which the candidate winner search needs. The regions
-    (``continuation.zorder_regions``) cost one pass; a fresh fit replaces them by the
+    (``continuation.curve_regions``) cost one pass; a fresh fit replaces them by the
     initialisation's.
     """
     order = spatial_order(points[:, :3], valid)
     points, valid = points[order], valid[order]
-    return (points, valid, *zorder_regions(valid, n_regions))
+    return (points, valid, *curve_regions(valid, n_regions))
 
 
 def _initialise(points, valid, key, cfg: GNGConfig):
-    """The initial map, regions and region size of a Z-ordered cloud (Alg. 1)."""
+    """The initial map, regions and region size of a cloud in Hilbert order (Alg. 1)."""
     init_key, _ = jax.random.split(key)
     return initialise(points, valid, init_key, cfg)
 
@@ -120,7 +120,7 @@ _phase_jit = StoredProgram(_phase, "phase", static_argnames=("phase", "cfg"))
 
 
 def _start_jit(points, valid, key, cfg: GNGConfig):
-    """A fresh fit's start: the cloud in Z-order, its initial map, regions and region size."""
+    """A fresh fit's start: the cloud in Hilbert order, its initial map, regions and region size."""
     points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
     return (points, valid, *_initialise_jit(points, valid, key, cfg=cfg))
 
@@ -235,7 +235,7 @@ def fit(
         ``max_nodes`` and feature width) instead of the distributed initialisation: its nodes
         learn the new cloud, nodes where the cloud has no point fade by the deletion rule, and
         growth goes on up to ``max_nodes``. The regions of the balanced batches are runs of
-        the new cloud's Z-order (``continuation.zorder_regions``). Epochs run as
+        the new cloud's Hilbert order (``continuation.curve_regions``). Epochs run as
         in a fresh fit (at least one, until the map is full), each running only the phases
         ``L-3 .. L-1`` (``continuation.continued_phases``); nothing new is compiled.
 
@@ -257,7 +257,7 @@ def fit(
 
     if init is None:
         points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
-    else:  # the old map, learning by Z-order regions (continuation.zorder_regions)
+    else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
         points_j, valid, labels, per_region = _order_jit(points_j, valid, n_regions=cfg.n_starts)
         state = init  # refreshed once the first shuffle is dispatched
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
@@ -371,7 +371,7 @@ def fit_batch(
         points_j, valid_j, state, labels, per_region = _start_batch(
             points_j, valid_j, keys, cfg=cfg, mesh=mesh
         )
-    else:  # the old maps, learning by Z-order regions
+    else:  # the old maps, learning by Hilbert-order regions
         points_j, valid_j, labels, per_region = _order_batch(
             points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
         )
