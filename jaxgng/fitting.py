@@ -19,8 +19,8 @@ from jaxgng.continuation import (
     check_init,
     continued_epoch,
     continued_phases,
-    refresh,
     curve_regions,
+    refresh,
 )
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn, slot_bounds, update
