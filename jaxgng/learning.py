@@ -82,9 +82,10 @@ def search_chunk(n_rows: int, slots: int, largest: int) -> int:
     A chunk is a run of the batch in Hilbert order; its box then holds a node or two, and a
     few dozen candidates prove its winners. A sparse batch (the early phases of a full map: 17
     points per node in phase 1 of the fused cloud) gets short chunks, whose boxes stay small;
-    a dense one gets ``largest``. Measured on the fused cloud against 2000 nodes: 34k points,
-    85 ms in 32-point chunks and 121 ms in 256-point ones; the whole cloud, 440 ms in
-    256-point chunks and 847 ms in 64-point ones. The chunking changes no result.
+    a dense one gets ``largest``. Measured on the fused cloud against 2000 nodes (with a
+    two-tier search, 32 then 128 candidates): 34k points, 85 ms in 32-point chunks and 121 ms
+    in 256-point ones; the whole cloud, 440 ms in 256-point chunks and 847 ms in 64-point
+    ones. The chunking changes no result.
     """
     share = n_rows / max(slots, 1)
     return min(largest, max(32, 1 << max(0, math.ceil(math.log2(max(share, 1.0))))))
