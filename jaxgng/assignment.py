@@ -237,11 +237,38 @@ def lowest_id_at_min(values, ids):
     return lowest, jnp.min(jnp.where(at_min, ids, jnp.float32(3e38)), axis=-1)
 
 
+def near_boxes(low, high, node_planes, bound) -> jax.Array:
+    """bool[G, M]: the nodes whose squared distance to each of G boxes is at most ``bound``.
+
+    The squared distance to a box is a lower bound on the squared distance to any point in it,
+    in float32 too (a coordinate's gap to the box never exceeds its difference to a point in
+    it, and rounding is monotone); ``_MARGIN`` adds slack on top.
+
+    Args:
+      low, high: three f32[G] each, the boxes' corners per coordinate.
+      node_planes: three f32[M], the nodes' x, y, z.
+      bound: f32[G] squared distances.
+    """
+    gap = sum(
+        jnp.maximum(
+            jnp.maximum(
+                low[k][:, None] - node_planes[k][None, :],
+                node_planes[k][None, :] - high[k][:, None],
+            ),
+            0.0,
+        )
+        ** 2
+        for k in range(3)
+    )
+    return gap <= (bound * (1.0 + _MARGIN))[:, None]
+
+
 def _search_groups(groups, nodes, valid, candidates: int):
     """Nearest candidate node of every point of f32[g, G, C, 3], one group per step."""
     # The [G, M] work on one coordinate plane at a time: [G, M, 3] arrays with the 3 innermost
     # do not vectorise on XLA:CPU (1.6x slower over the fused cloud).
-    planes = [nodes[:, k][None, :] for k in range(3)]
+    node_planes = [nodes[:, k] for k in range(3)]
+    planes = [plane[None, :] for plane in node_planes]
 
     def group(chunks):
         low, high = jnp.min(chunks, axis=1), jnp.max(chunks, axis=1)  # [G, 3]
@@ -256,12 +283,9 @@ def _search_groups(groups, nodes, valid, candidates: int):
         bound = jnp.max(jnp.min(to_anchor, axis=2), axis=1)
         # Squared distance from each node to each chunk's box: a lower bound on its distance
         # to any point of the chunk.
-        gap = sum(
-            jnp.maximum(jnp.maximum(low[:, k, None] - planes[k], planes[k] - high[:, k, None]), 0)
-            ** 2
-            for k in range(3)
+        near = valid[None, :] & near_boxes(
+            [low[:, k] for k in range(3)], [high[:, k] for k in range(3)], node_planes, bound
         )
-        near = valid[None, :] & (gap <= (bound * (1.0 + _MARGIN))[:, None])
         n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
         # The candidates' node ids are the tie-breaking values: the lowest-index tie wins.
         slots = jax.vmap(lambda row: jnp.nonzero(row, size=candidates, fill_value=0)[0])(near)

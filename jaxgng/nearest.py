@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxgng.assignment import check_xyz, lowest_id_at_min, nearest_nodes
+from jaxgng.assignment import check_xyz, lowest_id_at_min, near_boxes, nearest_nodes
 
 
 def squared_distances(points: jax.Array, nodes: jax.Array) -> jax.Array:
@@ -43,23 +43,21 @@ def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
       s1: i32[C] winner; s2: i32[C] second winner, ``M`` where fewer than two nodes are active;
       d1: f32[C] squared distance to the winner.
     """
-    s1, s2, d1, _ = _two_nearest(points, nodes, active)
-    return s1, s2, d1
-
-
-def _two_nearest(points, nodes, active, ids=None, none=None):
-    """``two_nearest`` plus d2; ``ids`` (f32[M], default ``0..M-1``) name the nodes: ties go to
-    the lowest id and the winners are reported as ids; ``none`` (default M) marks a missing
-    second winner."""
     m = nodes.shape[0]
-    if ids is None:
-        ids = jnp.arange(m, dtype=jnp.float32)
-    none = m if none is None else none
     dist = jnp.where(active[None, :], squared_distances(points, nodes), jnp.inf)
+    return _first_two(dist, jnp.arange(m, dtype=jnp.float32)[None, :], none=m)
+
+
+def _first_two(dist: jax.Array, ids: jax.Array, none: int):
+    """First and second winners along the last axis of ``dist``, named by ``ids``.
+
+    ``ids`` (f32, broadcast against ``dist``) name the nodes: ties go to the lowest id, and
+    the winners are reported as ids; ``none`` marks a missing second winner (fewer than two
+    finite distances). Returns i32 s1, i32 s2 and f32 d1, the winner's distance.
+    """
     d1, s1 = lowest_id_at_min(dist, ids)
-    others = jnp.where(ids[None, :] == s1[:, None], jnp.inf, dist)
-    d2, s2 = lowest_id_at_min(others, ids)
-    return s1.astype(jnp.int32), jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32)), d1, d2
+    d2, s2 = lowest_id_at_min(jnp.where(ids == s1[..., None], jnp.inf, dist), ids)
+    return s1.astype(jnp.int32), jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32)), d1
 
 
 def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -83,15 +81,12 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
     return lowest, jnp.where(first < n, first, 0.0).astype(jnp.int32)
 
 
-_MARGIN = 1e-5  # relative slack on the box test, far above float32 rounding of a distance
 _ANCHORS = 4  # nodes nearest a chunk's centre that bound its points' second-winner distances
 _HUGE = 3e38
 
 
 def _second_smallest(values: list[jax.Array]) -> jax.Array:
-    """The elementwise second smallest of two or four arrays (a sorting network: no sort)."""
-    if len(values) == 2:
-        return jnp.maximum(values[0], values[1])
+    """The elementwise second smallest of four arrays (a sorting network: no sort)."""
     low_a, high_a = jnp.minimum(values[0], values[1]), jnp.maximum(values[0], values[1])
     low_b, high_b = jnp.minimum(values[2], values[3]), jnp.maximum(values[2], values[3])
     return jnp.minimum(jnp.maximum(low_a, low_b), jnp.minimum(high_a, high_b))
@@ -141,18 +136,7 @@ def two_nearest_boxed(planes, valid: jax.Array, nodes: jax.Array, active: jax.Ar
         d = sum((planes[j] - node_planes[j][anchor][:, None]) ** 2 for j in range(3))
         to_anchor.append(jnp.where(jnp.isfinite(nearest)[:, None], d, jnp.inf))
     bound = jnp.max(jnp.where(valid, _second_smallest(to_anchor), 0.0), axis=1)  # [G]
-    gap = sum(
-        jnp.maximum(
-            jnp.maximum(
-                low[j][:, None] - node_planes[j][None, :],
-                node_planes[j][None, :] - high[j][:, None],
-            ),
-            0.0,
-        )
-        ** 2
-        for j in range(3)
-    )
-    near = active[None, :] & (gap <= (bound * (1.0 + _MARGIN))[:, None])
+    near = active[None, :] & near_boxes(low, high, node_planes, bound)
     n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
     # The k lowest node indices among the candidates (top_k's indices only, used whole: its
     # fast path), padded with non-candidates that are masked out below.
@@ -160,12 +144,9 @@ def two_nearest_boxed(planes, valid: jax.Array, nodes: jax.Array, active: jax.Ar
     usable = jnp.take_along_axis(near, slots, axis=1)
     dist = sum((planes[j][:, :, None] - node_planes[j][slots][:, None, :]) ** 2 for j in range(3))
     dist = jnp.where(usable[:, None, :], dist, jnp.inf)
-    slot_ids = slots.astype(jnp.float32)[:, None, :]
-    d1, s1 = lowest_id_at_min(dist, slot_ids)
-    d2, s2 = lowest_id_at_min(jnp.where(slot_ids == s1[..., None], jnp.inf, dist), slot_ids)
-    s2 = jnp.where(jnp.isinf(d2), m, s2.astype(jnp.int32))
+    s1, s2, d1 = _first_two(dist, slots.astype(jnp.float32)[:, None, :], none=m)
     proved = ((n_near <= k) & jnp.isfinite(bound)) | ~jnp.any(valid, axis=1)
-    return s1.astype(jnp.int32), s2, d1, proved
+    return s1, s2, d1, proved
 
 
 def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
