@@ -25,6 +25,7 @@ Writes table7.md, table7.json and merged.png (the 7-Scenes pose-graph result of 
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import sys
@@ -47,6 +48,7 @@ from _poses import add_error, pose_errors  # noqa: E402
 SET_7SCENES, SET_SLAMBOOK, SET_SYNTHETIC = "7scenes_redkitchen", "slambook", "synthetic"
 GREEDY = "GNG + RANSAC, greedy (paper; colour-gated score)"
 JOINT = "GNG + RANSAC, cycles + joint dense refinement (default)"
+TRUTH = "the ground-truth poses themselves (no method)"
 
 
 class CachedRegister:
@@ -164,11 +166,43 @@ def load_sets(args) -> list[dict]:
     return sets
 
 
-def score(result_poses, order, moves, truths, clouds, seconds, reference=0):
+class Alignment:
+    """How well poses align the clouds themselves, without the ground truth: the fraction of
+    each placed camera's points (a <= 20,000-point subsample of its 0.02 m cloud) with a point
+    of another placed camera within ``distance``, averaged over the placed cameras. The
+    ground-truth poses get the same measure, so the table shows when a method's poses fit the
+    data better than the ground truth does (docs/multiview.md, "How good the ground truth is")."""
+
+    def __init__(self, fine, distance=0.01, max_points=20000):
+        from scipy.spatial import cKDTree
+
+        self.points = [np.asarray(c, np.float64)[:, :3] for c in fine]
+        self.trees = [cKDTree(p) for p in self.points]
+        self.samples = [p[:: max(1, -(-len(p) // max_points))] for p in self.points]
+        self.distance = distance
+
+    def __call__(self, poses):
+        placed = [c for c, pose in enumerate(poses) if pose is not None]
+        fractions = []
+        for c in placed:
+            near = np.zeros(len(self.samples[c]), bool)
+            for o in placed:
+                if o == c:
+                    continue
+                relative = np.linalg.inv(poses[o]) @ poses[c]
+                moved = self.samples[c] @ relative[:3, :3].T + relative[:3, 3]
+                gap, _ = self.trees[o].query(moved, distance_upper_bound=self.distance)
+                near |= np.isfinite(gap)
+            fractions.append(float(near.mean()))
+        return float(np.mean(fractions)) if len(placed) > 1 else None
+
+
+def score(result_poses, order, moves, truths, clouds, seconds, reference=0, alignment=None):
     """Per camera errors of one run, in the views' own frames.
 
     ``reference`` is the input position whose frame the poses are in (``result.reference``);
-    every other camera is scored relative to it.
+    every other camera is scored relative to it. ``alignment`` (an ``Alignment``) adds the
+    poses' overlap at 1 cm.
     """
     ref = order[reference]
     rows = []
@@ -192,7 +226,14 @@ def score(result_poses, order, moves, truths, clouds, seconds, reference=0):
                 "add_m": add_error(sample, estimate, truth),
             }
         )
-    return {"cameras": rows, "seconds": seconds, "reference_view": int(ref)}
+    overlap = None if alignment is None else alignment(result_poses)
+    return {"cameras": rows, "seconds": seconds, "reference_view": int(ref), "overlap": overlap}
+
+
+def score_in(trial, poses, seconds, reference):
+    """``score`` with one trial's ``(order, moves, truths, clouds, alignment)``."""
+    order, moves, truths, clouds, alignment = trial
+    return score(poses, order, moves, truths, clouds, seconds, reference, alignment)
 
 
 def ground_truth_floor(inputs, order, moves, truths, reference, size=0.02, joint=None):
@@ -266,29 +307,36 @@ def run(args):
         total = time.perf_counter() - start - gng.seconds["report"]
         ref = gng.reference
         greedy_seconds = total - gng.seconds.get("posegraph", 0.0)
-        runs = {
-            GREEDY: score(gng.greedy_poses, order, moves, truths, clouds, greedy_seconds, ref),
-            "GNG + RANSAC, pose graph": score(gng.poses, order, moves, truths, clouds, total, ref),
-        }
-        # the new default (refine="joint") from the same registrations: cycles, then joint
         options = MapOptions(config=config)
         fine = [voxel(voxel(cloud, options.voxel_size), options.fine_voxel) for cloud in inputs]
+        alignment = Alignment(fine)
+
+        scored = functools.partial(score_in, (order, moves, truths, clouds, alignment))
+
+        true_poses = [
+            moves[order[ref]]
+            @ np.linalg.inv(truths[order[ref]])
+            @ truths[v]
+            @ np.linalg.inv(moves[v])
+            for v in order
+        ]
+        runs = {
+            GREEDY: scored(gng.greedy_poses, greedy_seconds, ref),
+            "GNG + RANSAC, pose graph": scored(gng.poses, total, ref),
+        }
+        # the new default (refine="joint") from the same registrations: cycles, then joint
         stages = {}
         start = time.perf_counter()
         cycles, joint = cycle_joint_poses(fine, gng.pairs, ref, options, stages)
         joint_seconds = greedy_seconds + time.perf_counter() - start
-        runs["GNG + RANSAC, cycles (no dense refinement)"] = score(
-            cycles.poses, order, moves, truths, clouds, greedy_seconds + stages["cycles"], ref
+        runs["GNG + RANSAC, cycles (no dense refinement)"] = scored(
+            cycles.poses, greedy_seconds + stages["cycles"], ref
         )
-        runs[JOINT] = score(joint.poses, order, moves, truths, clouds, joint_seconds, ref)
+        runs[JOINT] = scored(joint.poses, joint_seconds, ref)
         start = time.perf_counter()
         graph = cycle_pose_graph(cycles.poses, gng.pairs, [m for m, _ in gng.maps], ref, options)
-        runs["GNG + RANSAC, cycles + pose graph"] = score(
+        runs["GNG + RANSAC, cycles + pose graph"] = scored(
             graph,
-            order,
-            moves,
-            truths,
-            clouds,
             greedy_seconds + stages["cycles"] + time.perf_counter() - start,
             ref,
         )
@@ -307,36 +355,27 @@ def run(args):
                 reference=args.reference,
                 register_fn=register_fn,
             )
-            runs["GNG + RANSAC, greedy, RANSAC-fitness score (paper's rule)"] = score(
+            runs["GNG + RANSAC, greedy, RANSAC-fitness score (paper's rule)"] = scored(
                 paper.greedy_poses,
-                order,
-                moves,
-                truths,
-                clouds,
                 greedy_seconds,  # its cached pairs are not rerun: the greedy run's cost
                 paper.reference,
             )
         if not args.skip_final_icp:
             start = time.perf_counter()
             polished = refine_dense(fine, gng.greedy_poses, reference=ref)
-            runs["GNG + RANSAC, greedy + final_icp"] = score(
+            runs["GNG + RANSAC, greedy + final_icp"] = scored(
                 polished,
-                order,
-                moves,
-                truths,
-                clouds,
                 greedy_seconds + time.perf_counter() - start,
                 ref,
             )
         start = time.perf_counter()
+        runs[TRUTH] = scored(true_poses, 0.0, ref)
         floor = ground_truth_floor(inputs, order, moves, truths, ref)
-        runs["GT floor: dense ICP from the truth"] = score(
-            floor, order, moves, truths, clouds, time.perf_counter() - start, ref
-        )
+        runs["GT floor: dense ICP from the truth"] = scored(floor, time.perf_counter() - start, ref)
         start = time.perf_counter()
         floor = ground_truth_floor(inputs, order, moves, truths, ref, joint=options.joint)
-        runs["GT floor: joint refinement from the truth"] = score(
-            floor, order, moves, truths, clouds, time.perf_counter() - start, ref
+        runs["GT floor: joint refinement from the truth"] = scored(
+            floor, time.perf_counter() - start, ref
         )
         pictures.setdefault(data_set["name"], gng)
         if not args.skip_baselines:
@@ -348,12 +387,8 @@ def run(args):
                 maps=gng.maps,
                 reference=args.reference,
             )
-            runs["GNG + FGR, greedy"] = score(
+            runs["GNG + FGR, greedy"] = scored(
                 fgr.poses,
-                order,
-                moves,
-                truths,
-                clouds,
                 time.perf_counter() - start + gng.seconds["fit"],
                 fgr.reference,
             )
@@ -364,12 +399,8 @@ def run(args):
                 options=MapOptions.voxel_baseline(args.baseline_voxel),
                 reference=args.reference,
             )
-            runs[f"voxel {args.baseline_voxel:g} m + RANSAC, greedy"] = score(
+            runs[f"voxel {args.baseline_voxel:g} m + RANSAC, greedy"] = scored(
                 baseline.poses,
-                order,
-                moves,
-                truths,
-                clouds,
                 time.perf_counter() - start,
                 baseline.reference,
             )
@@ -419,11 +450,17 @@ def summarise(trials):
                 "max_rotation_deg": float(rot.max()) if placed else None,
                 "max_translation_m": float(tra.max()) if placed else None,
                 "mean_add_m": float(add.mean()) if placed else None,
+                "mean_overlap_1cm": _mean_or_none([t.get("overlap") for t in group]),
                 "mean_seconds": float(np.mean([t["seconds"] for t in group])),
                 "std_seconds": float(np.std([t["seconds"] for t in group])),
             }
         )
     return table
+
+
+def _mean_or_none(values):
+    values = [v for v in values if v is not None]
+    return float(np.mean(values)) if values else None
 
 
 def markdown(table):
@@ -432,8 +469,9 @@ def markdown(table):
 
     lines = [
         "| set | method | placed | within 15°/30 cm | within 5°/5 cm | median rot (°) | "
-        "median trans (cm) | max rot (°) | max trans (cm) | mean ADD (cm) | time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "median trans (cm) | max rot (°) | max trans (cm) | mean ADD (cm) | overlap at 1 cm | "
+        "time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in table:
         lines.append(
@@ -442,6 +480,7 @@ def markdown(table):
             f"{row['within_5deg_5cm']}/{row['cameras']} | {f(row['median_rotation_deg'])} | "
             f"{f(row['median_translation_m'], 100, 1)} | {f(row['max_rotation_deg'])} | "
             f"{f(row['max_translation_m'], 100, 1)} | {f(row['mean_add_m'], 100, 1)} | "
+            f"{f(row.get('mean_overlap_1cm'), 1, 3)} | "
             f"{row['mean_seconds']:.1f} ± {row['std_seconds']:.1f} |"
         )
     return "\n".join(lines)

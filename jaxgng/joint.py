@@ -32,25 +32,32 @@ class JointConfig:
     Attributes:
       distances: correspondence distances (metres), coarse to fine; also the robust loss's scale
         at each stage (Tukey's biweight with ``c = distance``).
-      iterations: Gauss-Newton steps per distance.
+      iterations: Gauss-Newton steps per distance at most; a distance ends sooner when a step
+        moves no camera by more than ``min_step`` (radians and metres) or no step lowers the cost.
       min_overlap: a pair of cameras is constrained when at least this fraction of the smaller
         cloud's points has a neighbour in the other within the first distance at the start.
       max_points: points per camera that act as sources (an even subsample; all points stay
         targets), bounding the cost of a step.
       normal_neighbours: points in each normal's covariance (and colour gradient's fit).
       loss_scale: Tukey's scale as a fraction of each stage's distance.
+      overlap_loss: a step may lose at most this fraction of the matched points the distance
+        started with (the drift safeguard; a correct slide loses a few points at cloud edges).
+      min_step: a step smaller than this (rotation in radians, translation in metres, every
+        camera) ends the distance: the poses have converged.
       colour_weight: the weight (1 - lambda of Colored ICP, Park et al. 2017) of the colour
         residual, the intensity difference along the target's tangent plane; 0 turns colour off
         (clouds without rgb never use it).
     """
 
     distances: tuple = (0.08, 0.04, 0.02)
-    iterations: int = 8
+    iterations: int = 16
     min_overlap: float = 0.05
     max_points: int = 6000
     normal_neighbours: int = 16
     colour_weight: float = 0.032
     loss_scale: float = 1.0
+    overlap_loss: float = 0.01
+    min_step: float = 1e-3
 
     def __post_init__(self):
         distances = tuple(float(d) for d in self.distances)
@@ -69,6 +76,12 @@ class JointConfig:
             )
         if not 0.0 <= float(self.min_overlap) < 1.0:
             raise ValueError(f"JointConfig.min_overlap must lie in [0, 1); got {self.min_overlap}")
+        if not 0.0 <= float(self.overlap_loss) < 1.0:
+            raise ValueError(
+                f"JointConfig.overlap_loss must lie in [0, 1); got {self.overlap_loss}"
+            )
+        if not float(self.min_step) >= 0.0:
+            raise ValueError(f"JointConfig.min_step must be >= 0; got {self.min_step}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,7 +187,7 @@ class _View:
         xyz = cloud[:, :3]
         tree = cKDTree(xyz)
         k = min(cfg.normal_neighbours, len(xyz))
-        _, neighbours = tree.query(xyz, k=k)
+        _, neighbours = tree.query(xyz, k=k, workers=-1)
         normals = _normals(xyz, neighbours)
         intensity = gradient = None
         if cloud.shape[1] >= 6 and cfg.colour_weight > 0:
@@ -187,7 +200,7 @@ class _View:
 def _normals(xyz, neighbours):
     """f64[D, 3] PCA normals of each point's neighbours i64[D, k], turned to the origin."""
     local = xyz[neighbours] - xyz[neighbours].mean(axis=1, keepdims=True)
-    covariance = np.einsum("nki,nkj->nij", local, local)
+    covariance = np.matmul(local.transpose(0, 2, 1), local)  # einsum: 2-3x slower
     _, vectors = np.linalg.eigh(covariance)
     normals = vectors[:, :, 0]
     flip = np.einsum("ni,ni->n", normals, -xyz) < 0  # the camera sits at its frame's origin
@@ -202,13 +215,13 @@ def _gradients(xyz, normals, intensity, neighbours):
     plane, with ``d . n = 0`` added as one more (heavily weighted) equation.
     """
     offset = xyz[neighbours] - xyz[:, None, :]
-    offset -= np.einsum("nki,ni->nk", offset, normals)[:, :, None] * normals[:, None, :]
+    offset -= np.matmul(offset, normals[:, :, None]) * normals[:, None, :]
     change = intensity[neighbours] - intensity[:, None]
     weight = float(neighbours.shape[1])
-    lhs = np.einsum("nki,nkj->nij", offset, offset) + weight * np.einsum(
-        "ni,nj->nij", normals, normals
+    lhs = np.matmul(offset.transpose(0, 2, 1), offset) + weight * (
+        normals[:, :, None] * normals[:, None, :]
     )
-    rhs = np.einsum("nki,nk->ni", offset, change)
+    rhs = np.matmul(offset.transpose(0, 2, 1), change[:, :, None])[:, :, 0]
     lhs += 1e-9 * np.eye(3)
     return np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
 
@@ -235,7 +248,8 @@ class _Evaluation:
     matched: int
 
     @classmethod
-    def of(cls, views, poses, pairs, distance, colour_weight=0.0, scale=None):
+    def of(cls, views, poses, pairs, distance, colour_weight=0.0, scale=None, stride=1):
+        """``stride``: every how-manieth source point takes part (coarse stages need fewer)."""
         scale = distance if scale is None else scale
         parts = {key: [] for key in ("x", "q", "n", "d", "colour", "cam_i", "cam_j")}
         unmatched = 0
@@ -243,8 +257,11 @@ class _Evaluation:
             for s, t in ((i, j), (j, i)):
                 source, target = views[s], views[t]
                 relative = np.linalg.inv(poses[t]) @ poses[s]
-                moved = _apply(relative, source.points[source.sources])
-                gap, index = target.tree.query(moved, k=1, distance_upper_bound=distance)
+                sources = source.sources[::stride]
+                moved = _apply(relative, source.points[sources])
+                gap, index = target.tree.query(
+                    moved, k=1, distance_upper_bound=distance, workers=-1
+                )
                 hit = np.isfinite(gap)
                 unmatched += int(np.sum(~hit))
                 index = index[hit]
@@ -254,7 +271,7 @@ class _Evaluation:
                 parts["n"].append(target.normals[index] @ rotation.T)
                 if source.intensity is not None and target.intensity is not None:
                     parts["d"].append(target.gradient[index] @ rotation.T)
-                    change = source.intensity[source.sources[hit]] - target.intensity[index]
+                    change = source.intensity[sources[hit]] - target.intensity[index]
                     # two cameras rarely share an exposure: the pair's median offset is no
                     # misalignment, and left in it would pull the poses along the gradients
                     offset = float(np.median(change)) if len(change) else 0.0
@@ -433,8 +450,12 @@ def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps):
     if not cams:
         return poses
     index = np.concatenate([np.arange(6 * c, 6 * c + 6) for c in cams])
-    current = _Evaluation.of(views, poses, pairs, distance, colour, scale)
+    # a coarse stage only has to reach the finer one's basin: sources thinned by distance ratio
+    stride = max(1, int(round(distance / cfg.distances[-1])))
+    current = _Evaluation.of(views, poses, pairs, distance, colour, scale, stride)
+    least_matched = (1.0 - cfg.overlap_loss) * current.matched
     damping = 1e-4
+    previous = None  # the last Gauss-Newton step taken as it came
     for _ in range(cfg.iterations):
         if current.matched < 6:
             break
@@ -442,26 +463,59 @@ def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps):
         hessian, grad = _system(current, n_cams, scale, centre, colour)
         h = hessian[np.ix_(index, index)]
         g = grad[index]
-        accepted = False
-        for _attempt in range(4):
-            steps["tried"] += 1
+        taken = None
+        for attempt in range(4):
             damped = h + damping * np.diag(np.diag(h) + 1e-9)
             try:
                 delta = -np.linalg.solve(damped, g)
             except np.linalg.LinAlgError:
                 damping *= 10.0
                 continue
-            trial = list(poses)
-            for k, c in enumerate(cams):
-                trial[c] = _exp(delta[6 * k : 6 * k + 6], centre) @ poses[c]
-            candidate = _Evaluation.of(views, trial, pairs, distance, colour, scale)
-            if candidate.cost < current.cost and candidate.matched >= current.matched:
-                poses, current = trial, candidate
-                damping = max(damping / 3.0, 1e-6)
-                steps["accepted"] += 1
-                accepted = True
+            for step in _steps_to_try(delta, previous if attempt == 0 else None):
+                steps["tried"] += 1
+                trial = list(poses)
+                for k, c in enumerate(cams):
+                    trial[c] = _exp(step[6 * k : 6 * k + 6], centre) @ poses[c]
+                candidate = _Evaluation.of(views, trial, pairs, distance, colour, scale, stride)
+                if candidate.cost < current.cost and candidate.matched >= least_matched:
+                    poses, current, taken = trial, candidate, step
+                    break
+            if taken is not None:
                 break
             damping *= 10.0
-        if not accepted:
+        if taken is None:
+            break
+        steps["accepted"] += 1
+        damping = max(damping / 3.0, 1e-6)
+        # after an extrapolated step the next one starts the estimate of the ratio afresh
+        previous = delta if taken is delta else None
+        if _largest_motion(delta) < cfg.min_step:
             break
     return poses
+
+
+def _steps_to_try(delta, previous):
+    """The steps to evaluate for one Gauss-Newton step ``delta``, best guess first.
+
+    ICP converges linearly: near an optimum the steps keep their direction and shrink by a
+    nearly constant ratio r (0.85-0.9 measured on the public sets), so the rest of the way is
+    about ``delta / (1 - r)``. When ``delta`` keeps the previous step's direction (cosine above
+    0.9) and is shorter, that extrapolation (at most 4 steps' worth) is tried first; the plain
+    step is the fallback.
+    """
+    if previous is None:
+        return (delta,)
+    size, before = np.linalg.norm(delta), np.linalg.norm(previous)
+    if size == 0.0 or before == 0.0:
+        return (delta,)
+    ratio = size / before
+    cosine = float(delta @ previous) / (size * before)
+    if cosine < 0.9 or ratio >= 1.0:
+        return (delta,)
+    return (min(1.0 / (1.0 - ratio), 4.0) * delta, delta)
+
+
+def _largest_motion(delta):
+    """The largest rotation (radians) or translation (metres) of a step f64[6K] over cameras."""
+    moves = delta.reshape(-1, 6)
+    return float(max(np.abs(moves[:, :3]).max(), np.abs(moves[:, 3:]).max()))

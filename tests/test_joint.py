@@ -75,3 +75,38 @@ def test_joint_config_and_arguments_are_checked(room):
         joint_refine(fine[:2], truth, reference=0)
     with pytest.raises(TypeError, match="JointConfig"):
         joint_refine(fine, truth, config={"iterations": 3})
+
+
+def test_joint_refinement_converges_from_several_degrees_off(room):
+    # slambook's cycle-checked poses start up to 5 deg / 27 cm off (Table 7, session 9)
+    fine, truth = room
+    rng = np.random.default_rng(7)
+    start = [truth[0]] + [nudge(p, rng, 4.0, 0.12) for p in truth[1:]]
+    out = joint_refine(fine, start, reference=0)
+    for c in (1, 2):
+        angle, shift = pose_error(out.poses[c], truth[c])
+        assert angle < 0.15 and shift < 0.006, (c, angle, shift)
+    assert out.steps["accepted"] <= 3 * JointConfig().iterations
+
+
+def test_extrapolated_steps_follow_a_shrinking_direction_only():
+    from jaxgng.joint import _steps_to_try
+
+    step = np.array([1.0, 0, 0, 2.0, 0, 0]) * 1e-3
+    assert len(_steps_to_try(step, None)) == 1
+    # the same direction, shrunk by 0.8: the geometric tail 1 / (1 - 0.8) = 5 is capped at 4
+    first, plain = _steps_to_try(0.8 * step, step)
+    np.testing.assert_allclose(first, 4.0 * 0.8 * step)
+    np.testing.assert_array_equal(plain, 0.8 * step)
+    first, _ = _steps_to_try(0.5 * step, step)
+    np.testing.assert_allclose(first, 2.0 * 0.5 * step)
+    turned = np.array([0, 1.0, 0, 0, 2.0, 0]) * 1e-3
+    assert len(_steps_to_try(turned, step)) == 1  # another direction: no extrapolation
+    assert len(_steps_to_try(1.2 * step, step)) == 1  # growing: no extrapolation
+
+
+def test_joint_convergence_options_are_checked():
+    with pytest.raises(ValueError, match="overlap_loss"):
+        JointConfig(overlap_loss=1.0)
+    with pytest.raises(ValueError, match="min_step"):
+        JointConfig(min_step=-1.0)
