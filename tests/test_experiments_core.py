@@ -58,7 +58,12 @@ def test_table7_smoke(tmp_path):
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert (tmp_path / "table7.md").stat().st_size > 0
-    assert json.loads((tmp_path / "table7.json").read_text())
+    table = {
+        row["method"]: row for row in json.loads((tmp_path / "table7.json").read_text())["table"]
+    }
+    # the synthetic truth is exact: no poses overlap the clouds better than the true ones
+    truth = table["the ground-truth poses themselves (no method)"]["mean_overlap_1cm"]
+    assert all(row["mean_overlap_1cm"] <= truth + 0.005 for row in table.values()), table
 
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
@@ -122,3 +127,23 @@ def test_stage_times_smoke(tmp_path):
     cloud = room_cloud(12_000, seed=0)
     sample = cloud[np.random.default_rng(0).choice(len(cloud), 256, replace=False)]
     assert record["nodes"] == 256 and 0 < record["qe"] < jaxgng.quantization_error(cloud, sample)
+
+
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
+def test_ground_truth_check_finds_an_exact_truth(tmp_path):
+    # the synthetic room without noise: the truth is the clouds' optimum, and the check says so
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "experiments/ground_truth_check.py"), "--smoke"]
+        + ["--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    (result,) = json.loads((tmp_path / "ground_truth_check.json").read_text())
+    good = [p for p in result["pairs"] if p["converged"]]
+    assert len(good) >= 4, result["pairs"]
+    assert np.median([p["optimum_from_truth_deg"] for p in good]) < 0.2
+    assert np.median([p["optimum_from_truth_m"] for p in good]) < 0.01
+    assert result["loops"] and all(loop["m"] < 0.01 for loop in result["loops"])
