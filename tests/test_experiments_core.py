@@ -11,6 +11,18 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def run_smoke(script, out):
+    """Run ``experiments/SCRIPT --smoke --out OUT``; fail with its stderr's tail."""
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / script), "--smoke", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 @pytest.mark.parametrize(
     "script, outputs",
@@ -22,14 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
     ],
 )
 def test_script_smoke(tmp_path, script, outputs):
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / script), "--smoke", "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_smoke(script, tmp_path)
     for name in outputs:
         assert (tmp_path / name).stat().st_size > 0
     rows = json.loads((tmp_path / outputs[1]).read_text())
@@ -43,20 +48,7 @@ def test_script_smoke(tmp_path, script, outputs):
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_table7_smoke(tmp_path):
-    done = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "experiments/table7_multicamera.py"),
-            "--smoke",
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_smoke("table7_multicamera.py", tmp_path)
     assert (tmp_path / "table7.md").stat().st_size > 0
     table = {
         row["method"]: row for row in json.loads((tmp_path / "table7.json").read_text())["table"]
@@ -68,14 +60,7 @@ def test_table7_smoke(tmp_path):
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_posegraph_variants_smoke(tmp_path):
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "experiments/posegraph_variants.py"), "--smoke"]
-        + ["--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_smoke("posegraph_variants.py", tmp_path)
     table = json.loads((tmp_path / "variants.json").read_text())["table"]
     assert [row["variant"] for row in table][:2] == ["greedy", "pose graph (library)"]
     assert len(table) == 6 and all(row["cameras"] == 2 for row in table)
@@ -132,15 +117,7 @@ def test_stage_times_smoke(tmp_path):
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_ground_truth_check_finds_an_exact_truth(tmp_path):
     # the synthetic room without noise: the truth is the clouds' optimum, and the check says so
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "experiments/ground_truth_check.py"), "--smoke"]
-        + ["--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
+    run_smoke("ground_truth_check.py", tmp_path)
     (result,) = json.loads((tmp_path / "ground_truth_check.json").read_text())
     good = [p for p in result["pairs"] if p["converged"]]
     assert len(good) >= 4, result["pairs"]
