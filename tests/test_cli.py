@@ -31,6 +31,8 @@ def scene():
     return demo_scene(n_cameras=4, seed=0)
 
 
+# the whole 4-camera demo (140-150 s, the suite's longest): in `python -m pytest -q -n 2 -m slow`
+@pytest.mark.slow
 def test_demo_writes_everything_and_refuses_to_overwrite(tmp_path, capsys, scene):
     out = tmp_path / "demo"
     code, stdout, _ = run(capsys, "demo", "-o", out, "--json")
