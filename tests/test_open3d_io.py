@@ -31,7 +31,7 @@ def point_cloud(array):
     return cloud
 
 
-def test_core_imports_and_fits_without_loading_open3d():
+def test_core_imports_fits_and_reads_ply_without_loading_open3d(tmp_path):
     code = (
         "import sys, numpy as np, jaxgng\n"
         "p = np.random.default_rng(0).uniform(0, 1, (600, 3)).astype(np.float32)\n"
@@ -41,9 +41,15 @@ def test_core_imports_and_fits_without_loading_open3d():
         "jaxgng.assign(p, nodes); jaxgng.clusters(nodes, edges)\n"
         "jaxgng.quantization_error(p, nodes)\n"
         "jaxgng.fit(p, seed=1, config=cfg, init=s)\n"
+        # a binary PLY (what Open3D writes) is read with numpy
+        "head = b'ply\\nformat binary_little_endian 1.0\\nelement vertex 600\\n'\n"
+        "head += b''.join(b'property float %s\\n' % a for a in (b'x', b'y', b'z'))\n"
+        "open(sys.argv[1], 'wb').write(head + b'end_header\\n' + p.astype('<f4').tobytes())\n"
+        "assert (jaxgng.read_cloud(sys.argv[1]) == p).all()\n"
         "assert 'open3d' not in sys.modules, 'open3d was loaded'\n"
     )
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    ply = tmp_path / "cloud.ply"
+    done = subprocess.run([sys.executable, "-c", code, str(ply)], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
 
 

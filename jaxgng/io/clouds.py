@@ -1,4 +1,6 @@
-"""Point-cloud files in and out (PLY, PCD, XYZ, PTS), checked before Open3D reads them."""
+"""Point-cloud files in and out (PLY, PCD, XYZ, PTS), checked before they are read.
+
+Common binary PLYs are read with numpy (``jaxgng/io/ply.py``), the rest by Open3D."""
 
 from __future__ import annotations
 
@@ -9,6 +11,7 @@ import numpy as np
 from jaxgng._open3d import open3d
 from jaxgng.filecheck import check_cloud_file
 from jaxgng.io.atomic import _write_atomically
+from jaxgng.io.ply import read_ply_vertices
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
 
@@ -33,6 +36,12 @@ def read_cloud(path, *, colors: bool = True) -> np.ndarray:
     if path.suffix.lower() not in CLOUD_SUFFIXES:
         raise ValueError(f"{path}: unknown cloud format; use one of {', '.join(CLOUD_SUFFIXES)}")
     check_cloud_file(path)
+    if path.suffix.lower() == ".ply":
+        fast = read_ply_vertices(path, colors=colors)  # no Open3D for common binary PLYs
+        if fast is not None:
+            if len(fast) == 0:
+                raise ValueError(f"{path} holds no points")
+            return fast
     cloud = open3d().io.read_point_cloud(str(path))
     xyz = np.asarray(cloud.points, dtype=np.float32)
     if len(xyz) == 0:

@@ -1,0 +1,82 @@
+"""Binary PLY vertices read with numpy, so that reading a cloud does not load Open3D.
+
+Importing Open3D costs about 1.5 s of a command-line fit (``jaxgng fit cloud.ply``), most of a
+second run's time outside the fit. Most clouds are binary PLY files whose first element is
+``vertex`` with scalar properties (Open3D, PCL, RealSense and this library write them so); for
+those the rows are one structured numpy read. Anything else (ASCII PLY, a vertex element after
+another element or holding a list property, coordinates or colours of another type) returns
+None and Open3D reads the file as before. What this gives is what Open3D's reader gives, bit
+for bit (``tests/test_io.py`` compares them): float32 xyz, and 8-bit colours divided by 255.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxgng.filecheck import _read_header
+
+# PLY scalar type names (both naming schemes) -> numpy type codes without byte order
+_PLY_TYPES = {
+    **dict.fromkeys(("char", "int8"), "i1"),
+    **dict.fromkeys(("uchar", "uint8"), "u1"),
+    **dict.fromkeys(("short", "int16"), "i2"),
+    **dict.fromkeys(("ushort", "uint16"), "u2"),
+    **dict.fromkeys(("int", "int32"), "i4"),
+    **dict.fromkeys(("uint", "uint32"), "u4"),
+    **dict.fromkeys(("float", "float32"), "f4"),
+    **dict.fromkeys(("double", "float64"), "f8"),
+}
+_ORDER = {"binary_little_endian": "<", "binary_big_endian": ">"}
+_COLOURS = ("red", "green", "blue")
+
+
+def read_ply_vertices(path, *, colors: bool = True) -> np.ndarray | None:
+    """A binary PLY's vertices as f32[D, 6] (xyz + rgb in [0, 1]) or f32[D, 3], else None.
+
+    The file must have passed ``check_cloud_file`` (whole, its header well formed). Returns
+    None, reading no data, when the file is not of the kind described in the module docstring.
+
+    Args:
+      path: a .ply file.
+      colors: keep the colours when the file has them.
+    """
+    path = Path(path)
+    lines, offset = _read_header(path, b"end_header")
+    order, elements = None, []  # elements: (name, count, [(property, type code) or None])
+    for line in lines[1:-1]:
+        words = line.split()
+        if words[:1] == ["format"]:
+            order = _ORDER.get(words[1])
+        elif words[:1] == ["element"]:
+            elements.append((words[1], int(words[2]), []))
+        elif words[:2] == ["property", "list"]:
+            elements[-1][2].append(None)
+        elif words[:1] == ["property"]:
+            elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
+    if order is None or not elements or elements[0][0] != "vertex":
+        return None
+    _, count, properties = elements[0]
+    if None in properties:
+        return None
+    names = [name for name, _ in properties]
+    if len(set(names)) != len(names):
+        return None
+    types = dict(properties)
+    if any(types.get(axis) not in ("f4", "f8") for axis in "xyz"):
+        return None
+    has_colour = any(name in types for name in _COLOURS)
+    if has_colour and any(types.get(name) != "u1" for name in _COLOURS):
+        return None
+    row = np.dtype([(name, order + code) for name, code in properties])
+    with open(path, "rb") as handle:
+        handle.seek(offset)
+        rows = np.fromfile(handle, dtype=row, count=count)
+    if len(rows) != count:  # check_cloud_file promised the bytes; a file changed since
+        raise ValueError(f"{path} is truncated: {len(rows)} of {count} vertices")
+    # Open3D keeps coordinates and colours as float64, which read_cloud casts to float32.
+    columns = [rows[axis].astype(np.float32) for axis in "xyz"]
+    if colors and has_colour:
+        columns += [(rows[name] / 255.0).astype(np.float32) for name in _COLOURS]
+    return np.stack(columns, axis=1)
