@@ -38,7 +38,7 @@ import numpy as np
 import jaxgng
 from jaxgng._clouds import voxel
 from jaxgng.greedy import DefaultRegister
-from jaxgng.joint import joint_refine
+from jaxgng.joint import Overlap, joint_refine
 from jaxgng.multiview import MapOptions, build_map, cycle_joint_poses, cycle_pose_graph
 from jaxgng.posegraph import refine_dense
 
@@ -169,32 +169,17 @@ def load_sets(args) -> list[dict]:
 class Alignment:
     """How well poses align the clouds themselves, without the ground truth: the fraction of
     each placed camera's points (a <= 20,000-point subsample of its 0.02 m cloud) with a point
-    of another placed camera within ``distance``, averaged over the placed cameras. The
-    ground-truth poses get the same measure, so the table shows when a method's poses fit the
-    data better than the ground truth does (docs/multiview.md, "How good the ground truth is")."""
+    of another placed camera within ``distance``, averaged over the placed cameras
+    (``jaxgng.joint.Overlap``). The ground-truth poses get the same measure, so the table shows
+    when a method's poses fit the data better than the ground truth does (docs/multiview.md,
+    "How good the ground truth is")."""
 
     def __init__(self, fine, distance=0.01, max_points=20000):
-        from scipy.spatial import cKDTree
-
-        self.points = [np.asarray(c, np.float64)[:, :3] for c in fine]
-        self.trees = [cKDTree(p) for p in self.points]
-        self.samples = [p[:: max(1, -(-len(p) // max_points))] for p in self.points]
-        self.distance = distance
+        self.overlap = Overlap(fine, distance=distance, max_points=max_points)
 
     def __call__(self, poses):
-        placed = [c for c, pose in enumerate(poses) if pose is not None]
-        fractions = []
-        for c in placed:
-            near = np.zeros(len(self.samples[c]), bool)
-            for o in placed:
-                if o == c:
-                    continue
-                relative = np.linalg.inv(poses[o]) @ poses[c]
-                moved = self.samples[c] @ relative[:3, :3].T + relative[:3, 3]
-                gap, _ = self.trees[o].query(moved, distance_upper_bound=self.distance)
-                near |= np.isfinite(gap)
-            fractions.append(float(near.mean()))
-        return float(np.mean(fractions)) if len(placed) > 1 else None
+        fractions = [f for f in self.overlap(poses) if f is not None]
+        return float(np.mean(fractions)) if fractions else None
 
 
 def score(result_poses, order, moves, truths, clouds, seconds, reference=0, alignment=None):

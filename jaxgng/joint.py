@@ -175,6 +175,43 @@ def measure_overlap(clouds, poses, *, distance: float = 0.02, max_points: int = 
     return _per_camera(views, poses, placed, distance)
 
 
+class Overlap:
+    """``measure_overlap``'s overlap alone, for many sets of poses of the same clouds.
+
+    Builds each camera's KD-tree once and no normals (the seconds of ``measure_overlap``), so a
+    benchmark can score every method's poses, and the ground truth's, on the same points.
+
+    Args:
+      clouds: per camera f[D_c, >=3] in its own frame.
+      distance: the neighbour distance (metres).
+      max_points: source points per camera (an even subsample).
+    """
+
+    def __init__(self, clouds, *, distance: float = 0.02, max_points: int = 6000):
+        from scipy.spatial import cKDTree
+
+        points = [np.asarray(cloud, np.float64)[:, :3] for cloud in clouds]
+        self.trees = [cKDTree(xyz) for xyz in points]
+        self.sources = [xyz[:: _stride(len(xyz), max_points)] for xyz in points]
+        self.distance = float(distance)
+
+    def __call__(self, poses) -> list[float | None]:
+        """Per camera (f64[4, 4] or None each) its overlap; None for an unplaced camera or one
+        with no other placed camera."""
+        if len(poses) != len(self.trees):
+            raise ValueError(f"poses ({len(poses)}) and clouds ({len(self.trees)}) must pair up")
+        placed = [c for c, p in enumerate(poses) if p is not None]
+        overlap = [None] * len(poses)
+        for c in placed:
+            near = np.zeros(len(self.sources[c]), bool)
+            matches = _matches(self.sources[c], c, placed, poses, self.trees, self.distance)
+            for _, _, gap, _ in matches:
+                near |= np.isfinite(gap)
+            if len(placed) > 1:
+                overlap[c] = float(near.mean())
+        return overlap
+
+
 # --- one camera's cloud: subsampled sources, normals, colour gradients, a KD-tree ------------
 
 
@@ -201,8 +238,13 @@ class _View:
         if cloud.shape[1] >= 6 and cfg.colour_weight > 0:
             intensity = cloud[:, 3:6].mean(axis=1)
             gradient = _gradients(xyz, normals, intensity, neighbours)
-        step = max(1, -(-len(xyz) // cfg.max_points))
-        return cls(xyz, normals, intensity, gradient, np.arange(0, len(xyz), step), tree)
+        sources = np.arange(0, len(xyz), _stride(len(xyz), cfg.max_points))
+        return cls(xyz, normals, intensity, gradient, sources, tree)
+
+
+def _stride(n_points, max_points):
+    """The step of an even subsample of at most ``max_points`` of ``n_points``."""
+    return max(1, -(-n_points // max_points))
 
 
 def _normals(xyz, neighbours):
@@ -340,18 +382,30 @@ def _overlapping_pairs(views, poses, placed, distance, min_overlap):
     return pairs
 
 
+def _matches(source, c, placed, poses, trees, distance):
+    """Camera ``c``'s ``source`` points f64[S, 3] moved into each other placed camera's frame.
+
+    Yields ``(o, moved f64[S, 3], gap f64[S], index i64[S])`` per other camera ``o``: each
+    moved point's nearest neighbour in ``trees[o]`` within ``distance`` (gap ``inf`` if none).
+    """
+    for o in placed:
+        if o == c:
+            continue
+        moved = _apply(np.linalg.inv(poses[o]) @ poses[c], source)
+        gap, index = trees[o].query(moved, k=1, distance_upper_bound=distance)
+        yield o, moved, gap, index
+
+
 def _per_camera(views, poses, placed, distance):
     overlap, residual = [None] * len(poses), [None] * len(poses)
+    trees = {o: view.tree for o, view in views.items()}
     for c in placed:
-        others = [o for o in placed if o != c]
-        if not others:
+        if len(placed) < 2:
             continue
         source = views[c].points[views[c].sources]
         best = np.full(len(source), np.inf)
         squares = []
-        for o in others:
-            moved = _apply(np.linalg.inv(poses[o]) @ poses[c], source)
-            gap, index = views[o].tree.query(moved, k=1, distance_upper_bound=distance)
+        for o, moved, gap, index in _matches(source, c, placed, poses, trees, distance):
             hit = np.isfinite(gap)
             best = np.minimum(best, gap)
             plane = np.einsum(

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from jaxgng._clouds import voxel
-from jaxgng.joint import JointConfig, joint_refine, measure_overlap
+from jaxgng.joint import JointConfig, Overlap, joint_refine, measure_overlap
 from jaxgng.synthetic import demo_scene
 
 
@@ -59,6 +59,31 @@ def test_joint_refinement_leaves_the_truth_and_unplaced_cameras_alone(room):
     assert angle < 0.05 and shift < 0.002, (angle, shift)
     overlap, residual = measure_overlap(fine, truth)
     assert all(0.1 < o <= 1 for o in overlap) and all(r < 0.01 for r in residual)
+
+
+def test_overlap_alone_equals_measure_overlap_and_a_brute_force_count(room):
+    fine, truth = room
+    meter = Overlap(fine, distance=0.02, max_points=6000)
+    poses = [truth[0], None, nudge(truth[2], np.random.default_rng(2), 3.0, 0.05)]
+    for trial in (truth, poses):
+        np.testing.assert_array_equal(
+            np.array(meter(trial), float), np.array(measure_overlap(fine, trial)[0], float)
+        )
+    # Camera 2 against camera 0 alone, by brute force over every point pair.
+    source = fine[2][:, :3][:: -(-len(fine[2]) // 6000)].astype(np.float64)
+    moved = source @ (np.linalg.inv(poses[0]) @ poses[2])[:3, :3].T
+    moved += (np.linalg.inv(poses[0]) @ poses[2])[:3, 3]
+    target = fine[0][:, :3].astype(np.float64)
+    nearest = np.concatenate(
+        [
+            np.min(((block[:, None, :] - target[None]) ** 2).sum(-1), axis=1)
+            for block in np.array_split(moved, -(-len(moved) // 200))
+        ]
+    )
+    assert meter(poses)[2] == pytest.approx(np.mean(nearest <= 0.02**2), abs=1e-9)
+    assert meter(poses)[1] is None and Overlap(fine[:1])([truth[0]]) == [None]
+    with pytest.raises(ValueError, match="pair up"):
+        meter(truth[:2])
 
 
 def test_joint_config_and_arguments_are_checked(room):
