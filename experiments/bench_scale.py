@@ -319,7 +319,10 @@ def bench_fit_batch(args, registration) -> None:
                 seconds, state = timed(batch_call(c, mode))
             compiled[(c, mode)] = (counter.count, seconds)
             first_states[(c, mode)] = state
-            log(f"first call C={c} {mode}: {seconds:.1f} s, {counter.count} compiled")
+            log(
+                f"first call C={c} {mode}: {seconds:.1f} s, {counter.count} new programs "
+                f"({counter.loaded} read from the compilation cache)"
+            )
     alone_states = []
     for c in range(n_alone):
         with count_compilations() as counter:

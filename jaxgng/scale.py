@@ -31,6 +31,7 @@ CAMERA_AXIS = "cameras"
 # Bucket lengths are 2^k times these quarters: 4 steps per octave, at most 25 % padding.
 BUCKET_QUARTERS = (4, 5, 6, 7)
 _COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+_CACHE_READ_EVENT = "/jax/compilation_cache/cache_retrieval_time_sec"  # a persistent-cache hit
 
 
 def bucket_length(n_points: int) -> int:
@@ -59,19 +60,25 @@ def bucket_length(n_points: int) -> int:
 
 @dataclasses.dataclass
 class CompileCount:
-    """How many XLA programs were compiled inside ``count_compilations`` (see ``count``)."""
+    """The XLA programs a process built inside ``count_compilations``.
+
+    ``count`` is every program the process did not already hold in memory: compiled (taking
+    ``seconds``) or read from the persistent compilation cache (``loaded`` of them). Counting
+    both makes "compiles nothing" mean the same with the cache on or off.
+    """
 
     count: int = 0
+    loaded: int = 0
     seconds: float = 0.0
 
 
 @contextlib.contextmanager
 def count_compilations():
-    """Count XLA backend compilations in a ``with`` block (a ``jax.monitoring`` listener).
+    """Count the programs built in a ``with`` block (a ``jax.monitoring`` listener).
 
     Yields:
-      A ``CompileCount`` whose ``count`` and ``seconds`` grow as programs compile; programs
-      found in JAX's in-memory cache are not compiled and not counted.
+      A ``CompileCount`` whose fields grow as programs are compiled or read from the
+      persistent cache; programs found in JAX's in-memory cache are not counted.
     """
     counter = CompileCount()
 
@@ -79,6 +86,9 @@ def count_compilations():
         if event == _COMPILE_EVENT:
             counter.count += 1
             counter.seconds += float(duration)
+        elif event == _CACHE_READ_EVENT:
+            counter.count += 1
+            counter.loaded += 1
 
     jax.monitoring.register_event_duration_secs_listener(listen)
     try:

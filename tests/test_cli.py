@@ -69,6 +69,7 @@ def test_demo_writes_everything_and_refuses_to_overwrite(tmp_path, capsys, scene
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
 
 
+@pytest.mark.xdist_group("demo_scene_4")  # tests/test_multiview.py fits the same clouds
 def test_calibrate_clouds_recovers_the_cameras(tmp_path, capsys, scene):
     from jaxgng.io import write_cloud
 

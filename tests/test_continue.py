@@ -12,7 +12,7 @@ from jaxgng.continuation import SAMPLE_PER_NODE, SEED_SPACINGS, continued_phases
 SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
 
 
-def patch(shift, seed, n=3100):
+def patch(shift, seed, n=3000):
     """A coloured, gently curved 2 x 2 m patch starting at x = shift."""
     rng = np.random.default_rng(seed)
     a = rng.uniform(0, 2, (n, 2)) + [shift, 0.0]

@@ -282,7 +282,7 @@ def test_same_seed_same_map_and_different_seed_differs():
 
 
 def test_second_fit_of_same_size_compiles_nothing():
-    points = cloud(2, n=3100)
+    points = cloud(2, n=3000)
     jaxgng.fit(points, seed=0, config=SMALL)
     compiled = []
     with jax.log_compiles(True):
@@ -293,7 +293,7 @@ def test_second_fit_of_same_size_compiles_nothing():
         logger = logging.getLogger("jax._src.dispatch")
         logger.addHandler(handler)
         try:
-            jaxgng.fit(cloud(3, n=3100), seed=1, config=SMALL)
+            jaxgng.fit(cloud(3, n=3000), seed=1, config=SMALL)
         finally:
             logger.removeHandler(handler)
     assert not [m for m in compiled if "Compiling" in m or "Finished XLA compilation" in m], (
@@ -306,9 +306,9 @@ def test_phase_traces_once():
 
     traced = chex.assert_max_traces(fit_module._phase, n=SMALL.n_phases)
     jitted = jax.jit(traced, static_argnames=("phase", "cfg"))
-    points = jnp.asarray(cloud(4, n=2900))
+    points = jnp.asarray(cloud(4, n=3072))
     points, _, state, labels, per_region = fit_module._start_jit(
-        points, jnp.ones(2900, bool), jax.random.key(0), cfg=SMALL
+        points, jnp.ones(3072, bool), jax.random.key(0), cfg=SMALL
     )
     # Epochs 1, 2 and 3 pick other slot bounds, but the epoch is traced: no retrace.
     for epoch in (1, 2, 3):
@@ -438,17 +438,22 @@ def test_quantization_error_matches_brute_force():
 
 
 def test_export_graph_rejects_batched_state():
-    padded, valid = jaxgng.pad_clouds([cloud(11, n=3000)])
-    batch = jaxgng.fit_batch(padded, valid, config=SMALL)
+    # the three clouds of test_fit_batch_equals_fitting_each_cloud_alone: its program
+    padded, valid = jaxgng.pad_clouds([cloud(5, n=3000), cloud(6, n=3600), cloud(7, n=3300)])
+    batch = jaxgng.fit_batch(padded, valid, seeds=[10, 11, 12], config=SMALL)
     with pytest.raises(ValueError, match="select"):
         jaxgng.export_graph(batch)
 
 
+@pytest.mark.xdist_group("default_fit_50k")  # the registration tests' program (their file)
 def test_fit_real_frame(data_dir):
     from jaxgng.io import read_cloud
 
     points = read_cloud(data_dir / "clouds/7scenes_redkitchen/frame-000999.ply")
-    points = points[::8]  # 37k points keep the test quick; the benchmark runs the full frame
+    # 50,000 of its points keep the test quick (the benchmark runs the full frame) and fit the
+    # shape that tests/test_registration.py's maps compile
+    keep = np.sort(np.random.default_rng(0).choice(len(points), 50_000, replace=False))
+    points = points[keep]
     state, info = jaxgng.fit(points, seed=0, return_info=True)
     nodes, _ = jaxgng.export_graph(state)
     assert 1900 <= len(nodes) <= 2000 and bool(info.reached_capacity)

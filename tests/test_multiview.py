@@ -12,6 +12,10 @@ from jaxgng.greedy import colour_fitness, pair_seed
 from jaxgng.multiview import build_map
 from jaxgng.posegraph import optimise_pose_graph
 
+# The synthetic-room tests fit the 4-camera demo scene, as the CLI's calibrate test does: one
+# xdist worker runs them all, so the fit compiles once per run (tests/conftest.py).
+pytestmark = pytest.mark.xdist_group("demo_scene_4")
+
 
 def random_pose(rng, shift=2.0):
     q = rng.normal(size=4)

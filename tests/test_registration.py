@@ -50,8 +50,10 @@ def read_gt(path, source, target):
 
 
 # Every map of this file is fitted to a cloud of FIT_POINTS points with the default config, so
-# the whole file compiles the fit once.
+# the whole file compiles the fit once; the group keeps the file (and the other tests that fit
+# FIT_POINTS points with the default config) on one xdist worker, so it compiles once per run.
 FIT_POINTS = 50_000
+pytestmark = pytest.mark.xdist_group("default_fit_50k")
 
 
 def fit_map(cloud, seed):
