@@ -8,8 +8,6 @@ with no edge between them as clusters. ``clusters`` labels them, largest first, 
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 # Twenty distinct colours (matplotlib's tab20, reordered so neighbouring labels contrast);
 # labels past twenty wrap around. Unlabelled nodes (-1) are grey.
@@ -42,6 +40,10 @@ def clusters(nodes, edges, *, min_size: int = 1) -> np.ndarray:
     m = len(nodes)
     if isinstance(min_size, bool) or not isinstance(min_size, (int, np.integer)) or min_size < 1:
         raise ValueError(f"min_size must be a positive int; got {min_size!r}")
+    # imported here: scipy.sparse costs 0.3-0.5 s of `import jaxgng` for users who never call this
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
     graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(m, m))
     n_parts, raw = connected_components(graph, directed=False)
     sizes = np.bincount(raw, minlength=n_parts)
