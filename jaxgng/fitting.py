@@ -121,6 +121,8 @@ _phase_jit = StoredProgram(_phase, "phase", static_argnames=("phase", "cfg"))
 
 def _start_jit(points, valid, key, cfg: GNGConfig):
     """A fresh fit's start: the cloud in Hilbert order, its initial map, regions and region size."""
+    # The sorted cloud has the input's shapes, so its program can be prepared alongside.
+    _initialise_jit.prefetch(points, valid, key, cfg=cfg)
     points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
     return (points, valid, *_initialise_jit(points, valid, key, cfg=cfg))
 
@@ -197,6 +199,7 @@ _phase_batch = StoredProgram(
 
 def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
     """``_start_jit`` of every camera."""
+    _initialise_batch.prefetch(points, valid, keys, cfg=cfg, mesh=mesh)
     points, valid, _, _ = _order_batch(points, valid, n_regions=cfg.n_starts, mesh=mesh)
     return (points, valid, *_initialise_batch(points, valid, keys, cfg=cfg, mesh=mesh))
 
@@ -269,6 +272,11 @@ def fit(
         if init is not None and epoch == 1:
             # on the host while XLA sorts and shuffles the cloud (dispatch does not wait)
             state, _ = refresh(init, cloud)
+        if epoch == 1:  # every phase's program at once, over the cores (programs.py)
+            for phase in phases:
+                _phase_jit.prefetch(
+                    state, points_j, order, per_region, key, number, phase=phase, cfg=cfg
+                )
         for phase in phases:
             state = _phase_jit(
                 state, points_j, order, per_region, key, number, phase=phase, cfg=cfg
@@ -389,6 +397,20 @@ def fit_batch(
         number = epoch if init is None else continued_epoch(epoch, cfg)
         order = _shuffle_batch(labels, per_region, keys, number, n_regions=cfg.n_starts, mesh=mesh)
         epochs[~done] = epoch
+        if epoch == 1:  # every phase's program at once, over the cores (programs.py)
+            for phase in phases:
+                _phase_batch.prefetch(
+                    state,
+                    points_j,
+                    order,
+                    per_region,
+                    keys,
+                    number,
+                    place(done),
+                    phase=phase,
+                    cfg=cfg,
+                    mesh=mesh,
+                )
         for phase in phases:
             state = _phase_batch(
                 state,

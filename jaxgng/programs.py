@@ -20,6 +20,13 @@ not deleted either: a few hundred kilobytes each.
 
 When a program cannot be stored (``flatbuffers``, which ``jax.export`` serialises with, is
 missing, or exporting fails), the call falls back to the plain ``jax.jit`` with one warning.
+
+Prefetch: a fit's phases are one program each, called one after another, and each first call
+waits for its program to compile (an empty cache) or to be read (XLA deserialises each
+executable in about 0.16 s on this CPU). ``StoredProgram.prefetch`` prepares a program for
+given inputs on a thread pool (one thread per core), so ``fit`` asks for all of an epoch's
+phase programs at once and the cores prepare them side by side; the call then waits for its
+own. The compiled program is the same either way (``Compiled`` of the same lowering).
 """
 
 from __future__ import annotations
@@ -29,8 +36,10 @@ import hashlib
 import inspect
 import os
 import tempfile
+import threading
 import warnings
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import jax
@@ -113,7 +122,8 @@ class StoredProgram:
         order = list(self._signature.parameters)
         if any(order.index(s) < len(order) - len(self._static) for s in self._static):
             raise ValueError(f"{name}: the static parameters {self._static} must come last")
-        self._loaded: dict = {}
+        self._loaded: dict = {}  # memo -> compiled program, or the Future of one being prepared
+        self._lock = threading.Lock()
         self._failed = False
         functools.update_wrapper(self, fn)
 
@@ -122,31 +132,70 @@ class StoredProgram:
         return getattr(self.jitted, name)
 
     def __call__(self, *args, **kwargs):
+        found = self._resolve(args, kwargs)
+        if found is None:
+            return self.jitted(*args, **kwargs)
+        memo, dynamic, statics = found
+        with self._lock:
+            call = self._loaded.get(memo)
+        if call is None:
+            call = self._prepare(memo, dynamic, statics)
+        elif isinstance(call, Future):
+            call = call.result()
+        if call is None:  # storing failed: the plain jit still works
+            return self.jitted(*args, **kwargs)
+        return call(*dynamic)
+
+    def prefetch(self, *args, **kwargs) -> None:
+        """Load (or export) and compile the program for these inputs in a background thread.
+
+        A fit calls its phase programs one after another; preparing them all at once spreads
+        their compilation, or their reads from the persistent cache, over the cores. The call
+        with the same inputs' shapes then waits for it. Arrays still being computed are fine:
+        only their shapes and dtypes are read. Does nothing when programs are not stored.
+        """
+        found = self._resolve(args, kwargs)
+        if found is None:
+            return
+        memo, dynamic, statics = found
+        with self._lock:
+            if memo not in self._loaded:
+                self._loaded[memo] = _pool().submit(self._prepare, memo, dynamic, statics)
+
+    def _resolve(self, args, kwargs):
+        """``(memo, dynamic inputs, statics)`` of a call on the stored path, else None (jit)."""
         folder = program_dir()
         bound = self._signature.bind(*args, **kwargs)
         bound.apply_defaults()
         statics = {k: v for k, v in bound.arguments.items() if k in self._static}
         # A program sharded over a mesh is left to jit: it is traced per mesh anyway.
         if folder is None or self._failed or statics.get("mesh") is not None:
-            return self.jitted(*args, **kwargs)
+            return None
         dynamic = tuple(v for k, v in bound.arguments.items() if k not in self._static)
-        description = _describe(dynamic)
-        memo = (description, tuple(sorted(statics.items())))
-        call = self._loaded.get(memo)
-        if call is None:
-            try:
-                call = self._load_or_export(folder, dynamic, statics, description)
-            except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
+        return (_describe(dynamic), tuple(sorted(statics.items()))), dynamic, statics
+
+    def _prepare(self, memo, dynamic, statics):
+        """The compiled program for ``memo`` (also kept for later calls), or None on failure."""
+        try:
+            folder = program_dir()
+            if folder is None:
+                raise RuntimeError("the compilation cache was turned off during a call")
+            loaded = self._load_or_export(folder, dynamic, statics, memo[0])
+            call = loaded.lower(*dynamic).compile()
+        except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
+            with self._lock:
                 self._failed = True
-                warnings.warn(
-                    f"jaxgng could not store its program {self.name!r} ({error}); it will be "
-                    "traced in every process (install flatbuffers, or set JAXGNG_CACHE_DIR=off "
-                    "to silence this)",
-                    stacklevel=2,
-                )
-                return self.jitted(*args, **kwargs)
+                self._loaded.pop(memo, None)
+            warnings.warn(
+                f"jaxgng could not store its program {self.name!r} ({error}); it will be "
+                "traced in every process (install flatbuffers, or set JAXGNG_CACHE_DIR=off "
+                "to silence this)",
+                stacklevel=3,
+            )
+            return None
+        with self._lock:
             self._loaded[memo] = call
-        return call(*dynamic)
+        return call
 
     def key(self, statics: dict, description: str) -> str:
         """The file name of this program for these statics and inputs."""
@@ -177,6 +226,13 @@ class StoredProgram:
             exported = export.export(self.jitted)(*args, **statics)
             _write_atomic(path, exported.serialize())
         return jax.jit(exported.call)
+
+
+@functools.cache
+def _pool() -> ThreadPoolExecutor:
+    """The threads ``prefetch`` prepares programs on: one per core (XLA compiles and
+    deserialises a program on one thread, and releases the GIL while it does)."""
+    return ThreadPoolExecutor(max_workers=os.cpu_count() or 2, thread_name_prefix="jaxgng-programs")
 
 
 def _write_atomic(path: Path, data: bytes) -> None:

@@ -392,6 +392,45 @@ def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_stor
     assert not list(tmp_path.glob(".*.tmp"))
 
 
+def test_prefetched_programs_are_prepared_once_and_give_the_jit_result(tmp_path, monkeypatch):
+    from concurrent.futures import Future
+
+    from jaxgng import programs
+
+    def scaled(x, offset, power: int):
+        return (x**power).sum() + offset
+
+    program = programs.StoredProgram(scaled, "test_scaled", static_argnames=("power",))
+    prepared = []
+    real_prepare = programs.StoredProgram._prepare
+
+    def counted(self, memo, dynamic, statics):
+        prepared.append(statics["power"])
+        return real_prepare(self, memo, dynamic, statics)
+
+    monkeypatch.setattr(programs.StoredProgram, "_prepare", counted)
+    monkeypatch.setattr(programs, "program_dir", lambda: None)
+    x = jnp.arange(6, dtype=jnp.float32)
+    program.prefetch(x, 1.0, power=2)  # programs not stored: nothing to prepare
+    assert not program._loaded and not prepared
+    expected = {power: program.jitted(x, 1.0, power=power) for power in (2, 3)}
+
+    monkeypatch.setattr(programs, "program_dir", lambda: tmp_path)
+    for power in (2, 3, 2):
+        program.prefetch(x, 1.0, power=power)
+    assert len(program._loaded) == 2  # the repeated prefetch is not submitted again
+    for pending in list(program._loaded.values()):
+        if isinstance(pending, Future):
+            pending.result()  # they run on other threads
+    assert sorted(prepared) == [2, 3]
+    for power in (2, 3):
+        assert program(x, 1.0, power=power) == expected[power]
+        assert program(x + 1, 2.0, power=power) == program.jitted(x + 1, 2.0, power=power)
+    assert sorted(prepared) == [2, 3]  # the calls used the prefetched programs
+    assert not any(isinstance(v, Future) for v in program._loaded.values())
+    assert len(list(tmp_path.glob("test_scaled-*.jaxexport"))) == 2
+
+
 def test_a_program_that_cannot_be_stored_falls_back_to_jit(program_store, monkeypatch):
     from jax import export
 
