@@ -59,6 +59,14 @@ def test_table7_smoke(tmp_path):
 
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
+def test_bench_first_fit_smoke(tmp_path):
+    run_smoke("bench_first_fit.py", tmp_path)
+    result = json.loads((tmp_path / "first_fit.json").read_text())
+    assert all(len(runs) == 2 for runs in result["runs"].values())
+    assert result["same_map"]  # prepared side by side or not, compiled or read: one map
+
+
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_posegraph_variants_smoke(tmp_path):
     run_smoke("posegraph_variants.py", tmp_path)
     table = json.loads((tmp_path / "variants.json").read_text())["table"]
