@@ -74,7 +74,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cloud", type=Path, help="default: 7-Scenes frame-000999")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "first_fit")
-    parser.add_argument("--smoke", action="store_true", help="a generated room, 64 nodes")
+    parser.add_argument("--smoke", action="store_true", help="a generated room, 150 nodes")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     extra = []
@@ -85,7 +85,7 @@ def main() -> None:
 
         cloud = args.out / "room.ply"
         write_cloud(cloud, room_cloud(4000, seed=0), overwrite=True)
-        extra = ["--max-nodes", "64"]
+        extra = ["--max-nodes", "150"]
     elif args.cloud is not None:
         cloud = args.cloud
     else:
