@@ -272,15 +272,12 @@ def fit(
         if init is not None and epoch == 1:
             # on the host while XLA sorts and shuffles the cloud (dispatch does not wait)
             state, _ = refresh(init, cloud)
+        inputs = (points_j, order, per_region, key, number)
         if epoch == 1:  # every phase's program at once, over the cores (programs.py)
             for phase in phases:
-                _phase_jit.prefetch(
-                    state, points_j, order, per_region, key, number, phase=phase, cfg=cfg
-                )
+                _phase_jit.prefetch(state, *inputs, phase=phase, cfg=cfg)
         for phase in phases:
-            state = _phase_jit(
-                state, points_j, order, per_region, key, number, phase=phase, cfg=cfg
-            )
+            state = _phase_jit(state, *inputs, phase=phase, cfg=cfg)
             _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=state.n_active())
         if int(state.n_active()) >= cfg.max_nodes:
             break
@@ -397,33 +394,12 @@ def fit_batch(
         number = epoch if init is None else continued_epoch(epoch, cfg)
         order = _shuffle_batch(labels, per_region, keys, number, n_regions=cfg.n_starts, mesh=mesh)
         epochs[~done] = epoch
+        inputs = (points_j, order, per_region, keys, number, place(done))
         if epoch == 1:  # every phase's program at once, over the cores (programs.py)
             for phase in phases:
-                _phase_batch.prefetch(
-                    state,
-                    points_j,
-                    order,
-                    per_region,
-                    keys,
-                    number,
-                    place(done),
-                    phase=phase,
-                    cfg=cfg,
-                    mesh=mesh,
-                )
+                _phase_batch.prefetch(state, *inputs, phase=phase, cfg=cfg, mesh=mesh)
         for phase in phases:
-            state = _phase_batch(
-                state,
-                points_j,
-                order,
-                per_region,
-                keys,
-                number,
-                place(done),
-                phase=phase,
-                cfg=cfg,
-                mesh=mesh,
-            )
+            state = _phase_batch(state, *inputs, phase=phase, cfg=cfg, mesh=mesh)
             _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=report(state))
         done = done | (np.asarray(state.n_active()) >= cfg.max_nodes)
         if done.all():
