@@ -16,12 +16,17 @@ import struct
 import zlib
 from pathlib import Path
 
-# PLY scalar types and their sizes in bytes (both naming schemes of the PLY format)
-_PLY_SIZES = {
-    **dict.fromkeys(("char", "uchar", "int8", "uint8"), 1),
-    **dict.fromkeys(("short", "ushort", "int16", "uint16"), 2),
-    **dict.fromkeys(("int", "uint", "int32", "uint32", "float", "float32"), 4),
-    **dict.fromkeys(("double", "float64"), 8),
+# PLY scalar type names (both naming schemes of the PLY format) -> numpy type codes without
+# byte order; the digit is the size in bytes
+PLY_TYPES = {
+    **dict.fromkeys(("char", "int8"), "i1"),
+    **dict.fromkeys(("uchar", "uint8"), "u1"),
+    **dict.fromkeys(("short", "int16"), "i2"),
+    **dict.fromkeys(("ushort", "uint16"), "u2"),
+    **dict.fromkeys(("int", "int32"), "i4"),
+    **dict.fromkeys(("uint", "uint32"), "u4"),
+    **dict.fromkeys(("float", "float32"), "f4"),
+    **dict.fromkeys(("double", "float64"), "f8"),
 }
 _TEXT_WIDTHS = {".xyz": 3, ".xyzrgb": 6, ".xyzn": 6}  # numbers per line
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -92,12 +97,20 @@ def _read_header(path: Path, last: bytes) -> tuple[list[str], int]:
             return lines, position
 
 
-def _check_ply(path: Path, size: int) -> None:
+def read_ply_header(path: Path):
+    """A PLY's header: ``(format, elements, data offset)``.
+
+    ``elements`` is a list of ``[name, count, properties]``, each property
+    ``(name, type code, is_list)`` with a ``PLY_TYPES`` code (a list's is that of its count).
+
+    Raises:
+      ValueError: the file does not start with 'ply' or a header line is broken.
+    """
     with open(path, "rb") as handle:
         if handle.read(3) != b"ply":
             raise ValueError(f"{path} is not a PLY file (it does not start with 'ply')")
     lines, offset = _read_header(path, b"end_header")
-    form, elements = None, []  # elements: [name, count, [(kind, size) per property]]
+    form, elements = None, []
     for line in lines[1:-1]:
         words = line.split()
         try:
@@ -106,11 +119,17 @@ def _check_ply(path: Path, size: int) -> None:
             elif words[:1] == ["element"]:
                 elements.append([words[1], int(words[2]), []])
             elif words[:2] == ["property", "list"]:
-                elements[-1][2].append(("list", _PLY_SIZES[words[2]]))
+                # (a property without a name is left for the reader to judge)
+                elements[-1][2].append(("".join(words[4:5]), PLY_TYPES[words[2]], True))
             elif words[:1] == ["property"]:
-                elements[-1][2].append(("scalar", _PLY_SIZES[words[1]]))
+                elements[-1][2].append(("".join(words[2:3]), PLY_TYPES[words[1]], False))
         except (IndexError, KeyError, ValueError):
             raise ValueError(f"{path}: broken PLY header line {line!r}") from None
+    return form, elements, offset
+
+
+def _check_ply(path: Path, size: int) -> None:
+    form, elements, offset = read_ply_header(path)
     if form not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise ValueError(f"{path}: unknown PLY format {form!r}")
     if any(count < 0 for _, count, _ in elements):
@@ -120,12 +139,12 @@ def _check_ply(path: Path, size: int) -> None:
         rows = sum(count for _, count, _ in elements)
         last = elements[-1][2] if elements else []
         # a row of scalars has one number per property; list rows vary, so are not counted
-        width = len(last) if last and all(kind == "scalar" for kind, _ in last) else None
+        width = len(last) if last and not any(is_list for _, _, is_list in last) else None
         body = path.read_bytes()[offset:]
         _check_ascii_rows(path, body, rows, width, f"its {described}")
         return
     # binary: a row of scalars has a fixed size; a list row holds at least its count
-    needed = sum(count * sum(size for _, size in props) for _, count, props in elements)
+    needed = sum(count * sum(int(code[1]) for _, code, _ in props) for _, count, props in elements)
     if size - offset < needed:
         raise ValueError(
             f"{path} is truncated: {size - offset} bytes after the header, but its "

@@ -15,19 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgng.filecheck import _read_header
+from jaxgng.filecheck import read_ply_header
 
-# PLY scalar type names (both naming schemes) -> numpy type codes without byte order
-_PLY_TYPES = {
-    **dict.fromkeys(("char", "int8"), "i1"),
-    **dict.fromkeys(("uchar", "uint8"), "u1"),
-    **dict.fromkeys(("short", "int16"), "i2"),
-    **dict.fromkeys(("ushort", "uint16"), "u2"),
-    **dict.fromkeys(("int", "int32"), "i4"),
-    **dict.fromkeys(("uint", "uint32"), "u4"),
-    **dict.fromkeys(("float", "float32"), "f4"),
-    **dict.fromkeys(("double", "float64"), "f8"),
-}
 _ORDER = {"binary_little_endian": "<", "binary_big_endian": ">"}
 _COLOURS = ("red", "green", "blue")
 
@@ -42,26 +31,15 @@ def read_ply_vertices(path, *, colors: bool = True) -> np.ndarray | None:
       path: a .ply file.
       colors: keep the colours when the file has them.
     """
-    path = Path(path)
-    lines, offset = _read_header(path, b"end_header")
-    order, elements = None, []  # elements: (name, count, [(property, type code) or None])
-    for line in lines[1:-1]:
-        words = line.split()
-        if words[:1] == ["format"]:
-            order = _ORDER.get(words[1])
-        elif words[:1] == ["element"]:
-            elements.append((words[1], int(words[2]), []))
-        elif words[:2] == ["property", "list"]:
-            elements[-1][2].append(None)
-        elif words[:1] == ["property"]:
-            elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
-    if order is None or not elements or elements[0][0] != "vertex":
+    form, elements, offset = read_ply_header(Path(path))
+    if form not in _ORDER or not elements or elements[0][0] != "vertex":
         return None
     _, count, properties = elements[0]
-    if None in properties:
+    if any(is_list for _, _, is_list in properties):
         return None
+    properties = [(name, code) for name, code, _ in properties]
     names = [name for name, _ in properties]
-    if len(set(names)) != len(names):
+    if "" in names or len(set(names)) != len(names):
         return None
     types = dict(properties)
     if any(types.get(axis) not in ("f4", "f8") for axis in "xyz"):
@@ -69,6 +47,7 @@ def read_ply_vertices(path, *, colors: bool = True) -> np.ndarray | None:
     has_colour = any(name in types for name in _COLOURS)
     if has_colour and any(types.get(name) != "u1" for name in _COLOURS):
         return None
+    order = _ORDER[form]
     row = np.dtype([(name, order + code) for name, code in properties])
     with open(path, "rb") as handle:
         handle.seek(offset)
