@@ -207,9 +207,8 @@ def refresh(state: GNGState, cloud: np.ndarray) -> tuple[GNGState, dict]:
     # A KD-tree, not ``assign``'s exact search: which of two equally near nodes a point goes
     # to does not matter here, and the tree is faster on small sets (25 ms against 80 ms for
     # a 60k-point frame).
-    from scipy.spatial import (
-        cKDTree,
-    )  # here: importing scipy.spatial costs 0.5 s of `import jaxgng`
+    # imported here: scipy.spatial costs 0.5 s of `import jaxgng` for users who never continue
+    from scipy.spatial import cKDTree
 
     distance, nearest = cKDTree(weights[ids, :3]).query(xyz, workers=-1)
     wins = np.bincount(nearest, minlength=len(ids))

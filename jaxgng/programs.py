@@ -135,11 +135,11 @@ class StoredProgram:
         found = self._resolve(args, kwargs)
         if found is None:
             return self.jitted(*args, **kwargs)
-        memo, dynamic, statics = found
+        memo, dynamic, statics, folder = found
         with self._lock:
             call = self._loaded.get(memo)
         if call is None:
-            call = self._prepare(memo, dynamic, statics)
+            call = self._prepare(memo, dynamic, statics, folder)
         elif isinstance(call, Future):
             call = call.result()
         if call is None:  # storing failed: the plain jit still works
@@ -157,13 +157,13 @@ class StoredProgram:
         found = self._resolve(args, kwargs)
         if found is None:
             return
-        memo, dynamic, statics = found
+        memo, dynamic, statics, folder = found
         with self._lock:
             if memo not in self._loaded:
-                self._loaded[memo] = _pool().submit(self._prepare, memo, dynamic, statics)
+                self._loaded[memo] = _pool().submit(self._prepare, memo, dynamic, statics, folder)
 
     def _resolve(self, args, kwargs):
-        """``(memo, dynamic inputs, statics)`` of a call on the stored path, else None (jit)."""
+        """``(memo, dynamic inputs, statics, folder)`` of a call on the stored path, else None."""
         folder = program_dir()
         bound = self._signature.bind(*args, **kwargs)
         bound.apply_defaults()
@@ -172,14 +172,11 @@ class StoredProgram:
         if folder is None or self._failed or statics.get("mesh") is not None:
             return None
         dynamic = tuple(v for k, v in bound.arguments.items() if k not in self._static)
-        return (_describe(dynamic), tuple(sorted(statics.items()))), dynamic, statics
+        return (_describe(dynamic), tuple(sorted(statics.items()))), dynamic, statics, folder
 
-    def _prepare(self, memo, dynamic, statics):
+    def _prepare(self, memo, dynamic, statics, folder):
         """The compiled program for ``memo`` (also kept for later calls), or None on failure."""
         try:
-            folder = program_dir()
-            if folder is None:
-                raise RuntimeError("the compilation cache was turned off during a call")
             loaded = self._load_or_export(folder, dynamic, statics, memo[0])
             call = loaded.lower(*dynamic).compile()
         except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
@@ -230,8 +227,9 @@ class StoredProgram:
 
 @functools.cache
 def _pool() -> ThreadPoolExecutor:
-    """The threads ``prefetch`` prepares programs on: one per core (XLA compiles and
-    deserialises a program on one thread, and releases the GIL while it does)."""
+    """The threads ``prefetch`` prepares programs on, one per core: XLA deserialises a cached
+    program on one thread and releases the GIL while it does (compiling already uses every
+    core, so an empty cache gains little; docs/algorithm.md)."""
     return ThreadPoolExecutor(max_workers=os.cpu_count() or 2, thread_name_prefix="jaxgng-programs")
 
 

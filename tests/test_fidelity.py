@@ -404,9 +404,9 @@ def test_prefetched_programs_are_prepared_once_and_give_the_jit_result(tmp_path,
     prepared = []
     real_prepare = programs.StoredProgram._prepare
 
-    def counted(self, memo, dynamic, statics):
+    def counted(self, memo, dynamic, statics, folder):
         prepared.append(statics["power"])
-        return real_prepare(self, memo, dynamic, statics)
+        return real_prepare(self, memo, dynamic, statics, folder)
 
     monkeypatch.setattr(programs.StoredProgram, "_prepare", counted)
     monkeypatch.setattr(programs, "program_dir", lambda: None)
