@@ -6,8 +6,11 @@ For each way, `jaxgng fit CLOUD -o map.npz --json` runs twice in new processes s
 compilation cache: the first compiles every program, the second reads them from the cache.
 "one after another" is the fit with `StoredProgram.prefetch` turned into a no-op (each phase's
 program prepared when it is first called, as before session 10); "side by side" is the default
-(all of an epoch's phase programs prepared at once on one thread per core). The ways alternate
-(A B B A) so that a drift of the machine's speed does not favour one. Prints a table, writes JSON.
+(all of an epoch's phase programs prepared at once on one thread per core, programs new to the
+cache compiled one at a time, ``programs._COMPILING``); "side by side, compiled together" lifts
+that lock (as in session 10). The ways alternate (A B C C B A) so that a drift of the machine's
+speed does not favour one. Each run's peak RSS is the child's own (``os.wait4``). Prints a
+table, writes JSON.
 """
 
 from __future__ import annotations
@@ -32,36 +35,51 @@ SEQUENTIAL = (
     "sys.exit(main(sys.argv[1:]))\n"
 )
 DEFAULT = "import sys\nfrom jaxgng.cli import main\nsys.exit(main(sys.argv[1:]))\n"
-WAYS = {"one after another": SEQUENTIAL, "side by side (default)": DEFAULT}
-ORDER = ("one after another", "side by side (default)")
+TOGETHER = (
+    "import contextlib, sys, jaxgng.programs as p\n"
+    "p._COMPILING = contextlib.nullcontext()\n"
+    "from jaxgng.cli import main\n"
+    "sys.exit(main(sys.argv[1:]))\n"
+)
+WAYS = {
+    "one after another": SEQUENTIAL,
+    "side by side (default)": DEFAULT,
+    "side by side, compiled together": TOGETHER,
+}
+ORDER = tuple(WAYS)
 ORDER = ORDER + ORDER[::-1]  # A B B A
 
 
 def run_twice(code: str, cloud: Path, extra: list[str], out: Path) -> dict:
-    """Two CLI fits in new processes sharing an empty cache: wall and fit seconds of each."""
+    """Two CLI fits in new processes sharing an empty cache: wall and fit seconds, peak RSS."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
         runs = []
         for _ in range(2):
             target = out / "first_fit_map.npz"
-            start = time.perf_counter()
-            done = subprocess.run(
-                [sys.executable, "-c", code, "fit", str(cloud), "-o", str(target), "--force"]
-                + ["--json", *extra],
-                env=env,
-                capture_output=True,
-                text=True,
-            )
-            wall = time.perf_counter() - start
-            if done.returncode != 0:
-                sys.exit(f"jaxgng fit failed:\n{done.stderr[-3000:]}")
-            summary = json.loads(done.stdout)
+            with tempfile.TemporaryFile("w+") as stdout, tempfile.TemporaryFile("w+") as stderr:
+                start = time.perf_counter()
+                child = subprocess.Popen(
+                    [sys.executable, "-c", code, "fit", str(cloud), "-o", str(target), "--force"]
+                    + ["--json", *extra],
+                    env=env,
+                    stdout=stdout,
+                    stderr=stderr,
+                )
+                _, status, usage = os.wait4(child.pid, 0)
+                wall = time.perf_counter() - start
+                if os.waitstatus_to_exitcode(status) != 0:
+                    stderr.seek(0)
+                    sys.exit(f"jaxgng fit failed:\n{stderr.read()[-3000:]}")
+                stdout.seek(0)
+                summary = json.loads(stdout.read())
             with np.load(target) as saved:  # the map itself, to show both ways give the same
                 digest = hashlib.sha256(b"".join(saved[k].tobytes() for k in sorted(saved)))
             runs.append(
                 {
                     "wall_s": wall,
                     "fit_s": summary["seconds"],
+                    "peak_rss_gb": usage.ru_maxrss / 2**20,  # KiB on Linux
                     "nodes": summary["nodes"],
                     "map_sha256": digest.hexdigest(),
                 }
@@ -98,23 +116,27 @@ def main() -> None:
         result = run_twice(WAYS[way], cloud, extra, args.out)
         measured[way].append(result)
         print(
-            f"  {way}: first {result['first']['wall_s']:.1f} s wall, second "
-            f"{result['second']['wall_s']:.1f} s wall",
+            f"  {way}: first {result['first']['wall_s']:.1f} s wall "
+            f"({result['first']['peak_rss_gb']:.2f} GB), second "
+            f"{result['second']['wall_s']:.1f} s wall ({result['second']['peak_rss_gb']:.2f} GB)",
             flush=True,
         )
     lines = [
-        "| programs prepared | first process: wall s | its fit s | second process: wall s "
-        "| its fit s |",
-        "|---|---|---|---|---|",
+        "| programs prepared | first process: wall s | its fit s | its peak RSS GB "
+        "| second process: wall s | its fit s | its peak RSS GB |",
+        "|---|---|---|---|---|---|---|",
     ]
     for way, results in measured.items():
 
         def cell(run, field, results=results):
             return " / ".join(f"{r[run][field]:.1f}" for r in results)
 
+        def rss(run, results=results):
+            return " / ".join(f"{r[run]['peak_rss_gb']:.2f}" for r in results)
+
         lines.append(
-            f"| {way} | {cell('first', 'wall_s')} | {cell('first', 'fit_s')} | "
-            f"{cell('second', 'wall_s')} | {cell('second', 'fit_s')} |"
+            f"| {way} | {cell('first', 'wall_s')} | {cell('first', 'fit_s')} | {rss('first')} | "
+            f"{cell('second', 'wall_s')} | {cell('second', 'fit_s')} | {rss('second')} |"
         )
     medians = {
         way: {

@@ -10,9 +10,10 @@ maps computed the slow way: the baseline of the speed-up) and, for the fused clo
 8192-node fit, which takes minutes; median, compilation excluded), the XLA compilations, the
 quantization error (eq. 36), the share of winner-search chunks that fell back to the full search
 in the last phase, and where the time of one fit goes (initialisation, each epoch's shuffle +
-phases). Open3D's voxel downsampling to the
-same point count gives the QE reference. Then ``jaxgng fit`` on the command line, twice, in new
-processes with an empty persistent compilation cache: the second run finds every program cached.
+phases). Open3D's voxel downsampling to the same point count gives the QE reference. Then
+``jaxgng fit`` on the command line for each cloud, twice, in new processes with an empty
+persistent compilation cache: the second run finds every program cached, and its peak RSS is
+the fit's own (the first run's includes XLA's compiler).
 Prints a markdown table and writes JSON.
 """
 
@@ -160,28 +161,42 @@ def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
 
 
 def bench_cli(path: str, out: Path) -> dict:
-    """``jaxgng fit PATH -o map.npz`` twice in new processes sharing an empty cache."""
+    """``jaxgng fit PATH -o map.npz`` twice in new processes sharing an empty cache.
+
+    Returns each run's wall time and peak RSS (the child's own, from ``os.wait4``): the first
+    run's includes XLA's compiler, the second's (every program read from the cache) is the fit's.
+    """
     import os
     import tempfile
 
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
-        walls = []
+        walls, peaks = [], []
         for run in range(2):
             target = out / f"cli_map_{run}.npz"
             target.unlink(missing_ok=True)
-            start = time.perf_counter()
-            done = subprocess.run(
-                ["jaxgng", "fit", path, "-o", str(target), "--force"],
-                env=env,
-                capture_output=True,
-                text=True,
-            )
-            walls.append(time.perf_counter() - start)
-            if done.returncode != 0:
-                sys.exit(f"jaxgng fit failed:\n{done.stderr[-3000:]}")
+            with tempfile.TemporaryFile("w+") as log:
+                start = time.perf_counter()
+                child = subprocess.Popen(
+                    ["jaxgng", "fit", path, "-o", str(target), "--force"],
+                    env=env,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                )
+                _, status, usage = os.wait4(child.pid, 0)
+                walls.append(time.perf_counter() - start)
+                if os.waitstatus_to_exitcode(status) != 0:
+                    log.seek(0)
+                    sys.exit(f"jaxgng fit failed:\n{log.read()[-3000:]}")
+            peaks.append(usage.ru_maxrss / 2**20)  # KiB on Linux
             target.unlink(missing_ok=True)
-    return {"cloud": Path(path).stem, "first_wall_s": walls[0], "second_wall_s": walls[1]}
+    return {
+        "cloud": Path(path).stem,
+        "first_wall_s": walls[0],
+        "second_wall_s": walls[1],
+        "first_peak_rss_gb": peaks[0],
+        "second_peak_rss_gb": peaks[1],
+    }
 
 
 def table(rows: list[dict]) -> str:
@@ -240,14 +255,18 @@ def main():
         print("\n".join(table(rows[-1:]).splitlines()[2:]), flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     markdown = table(rows)
-    cli = None
+    cli = []
     if not args.smoke:
-        cli = bench_cli(paths[-1], args.out)
-        markdown += (
-            f"\n\n`jaxgng fit {cli['cloud']}.ply -o map.npz` in a new process: "
-            f"{cli['first_wall_s']:.1f} s with an empty compilation cache, "
-            f"{cli['second_wall_s']:.1f} s the second time (wall, interpreter start included)."
-        )
+        for path in paths:
+            cli.append(bench_cli(path, args.out))
+            run = cli[-1]
+            markdown += (
+                f"\n\n`jaxgng fit {run['cloud']}.ply -o map.npz` in a new process: "
+                f"{run['first_wall_s']:.1f} s (peak RSS {run['first_peak_rss_gb']:.2f} GB) "
+                "with an empty compilation cache, "
+                f"{run['second_wall_s']:.1f} s (peak RSS {run['second_peak_rss_gb']:.2f} GB) "
+                "the second time (wall, interpreter start included)."
+            )
     print(markdown)
     (args.out / "bench_fit.md").write_text(markdown + "\n")
     (args.out / "bench_fit.json").write_text(json.dumps(dict(fits=rows, cli=cli), indent=1))

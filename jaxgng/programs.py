@@ -26,11 +26,14 @@ waits for its program to compile (an empty cache) or to be read (XLA deserialise
 executable in about 0.16 s on this CPU). ``StoredProgram.prefetch`` prepares a program for
 given inputs on a thread pool (one thread per core), so ``fit`` asks for all of an epoch's
 phase programs at once and the cores prepare them side by side; the call then waits for its
-own. The compiled program is the same either way (``Compiled`` of the same lowering).
+own. Programs not stored before are compiled one at a time (``_COMPILING``): XLA's compiler
+already uses every core, and two compilations at once only add their memory. The compiled
+program is the same either way (``Compiled`` of the same lowering).
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import inspect
@@ -176,9 +179,13 @@ class StoredProgram:
 
     def _prepare(self, memo, dynamic, statics, folder):
         """The compiled program for ``memo`` (also kept for later calls), or None on failure."""
+        path = folder / f"{self.name}-{self.key(statics, memo[0])}.jaxexport"
         try:
-            loaded = self._load_or_export(folder, dynamic, statics, memo[0])
-            call = loaded.lower(*dynamic).compile()
+            # A program stored before has its compiled code in the cache: reading it is light,
+            # and several are read side by side. A new one is compiled one at a time.
+            with contextlib.nullcontext() if path.exists() else _COMPILING:
+                loaded = self._load_or_export(path, dynamic, statics)
+                call = loaded.lower(*dynamic).compile()
         except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
             with self._lock:
                 self._failed = True
@@ -208,11 +215,10 @@ class StoredProgram:
         ]
         return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
-    def _load_or_export(self, folder: Path, args, statics: dict, description: str):
+    def _load_or_export(self, path: Path, args, statics: dict):
         from jax import export
 
         _register_state()
-        path = folder / f"{self.name}-{self.key(statics, description)}.jaxexport"
         exported = None
         if path.exists():
             try:
@@ -223,6 +229,14 @@ class StoredProgram:
             exported = export.export(self.jitted)(*args, **statics)
             _write_atomic(path, exported.serialize())
         return jax.jit(exported.call)
+
+
+# Held while a program not stored before is traced and compiled. XLA's compiler already uses
+# every core, so compiling two at once does not finish sooner and adds their memory: the first
+# `jaxgng fit frame-000999.ply` of a new process peaked at 1.59-1.62 GB RSS compiled together,
+# 1.04-1.08 GB one at a time, in the same time within the machine's drift
+# (experiments/bench_first_fit.py, docs/algorithm.md).
+_COMPILING = threading.Lock()
 
 
 @functools.cache

@@ -431,6 +431,51 @@ def test_prefetched_programs_are_prepared_once_and_give_the_jit_result(tmp_path,
     assert len(list(tmp_path.glob("test_scaled-*.jaxexport"))) == 2
 
 
+def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_path, monkeypatch):
+    import threading
+    import time
+
+    from jaxgng import programs
+
+    def scaled(x, offset, power: int):
+        return (x**power).sum() + offset
+
+    monkeypatch.setattr(programs, "program_dir", lambda: tmp_path)
+    running, most = [0], [0]
+    guard = threading.Lock()
+    real_load = programs.StoredProgram._load_or_export
+
+    def watched(self, path, args, statics):
+        with guard:
+            running[0] += 1
+            most[0] = max(most[0], running[0])
+        time.sleep(0.2)  # long enough for the pool's other thread to start its own
+        try:
+            return real_load(self, path, args, statics)
+        finally:
+            with guard:
+                running[0] -= 1
+
+    monkeypatch.setattr(programs.StoredProgram, "_load_or_export", watched)
+    x = jnp.arange(6, dtype=jnp.float32)
+    powers = (2, 3, 4)
+    first = programs.StoredProgram(scaled, "test_serial", static_argnames=("power",))
+    for power in powers:
+        first.prefetch(x, 1.0, power=power)
+    results = [first(x, 1.0, power=power) for power in powers]
+    assert most[0] == 1  # nothing was stored: compiled one after another
+    assert len(list(tmp_path.glob("test_serial-*.jaxexport"))) == len(powers)
+
+    most[0] = 0
+    later = programs.StoredProgram(
+        scaled, "test_serial", static_argnames=("power",)
+    )  # a new process
+    for power in powers:
+        later.prefetch(x, 1.0, power=power)
+    assert [later(x, 1.0, power=power) for power in powers] == results
+    assert most[0] == min(len(powers), programs._pool()._max_workers)
+
+
 def test_a_program_that_cannot_be_stored_falls_back_to_jit(program_store, monkeypatch):
     from jax import export
 
