@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -101,7 +103,43 @@ def mix32(x: jax.Array) -> jax.Array:
     return x ^ (x >> 16)
 
 
-def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConfig):
+# Clouds of at least this many rows (after bucketing) are compacted during the initialisation.
+# Each stage is one more loop body to compile (1.7 s -> 4.1 s for the initialisation of a
+# 327,680-row bucket), for 45 ms of a frame-000999 fit (191-203 -> 148-162 ms) and 157 ms of the
+# fused cloud's (848 -> 691 ms): worth it where a fit takes seconds, not for small clouds.
+COMPACT_ROWS = 1 << 18
+
+
+def start_stages(n_starts: int) -> list[int]:
+    """The starts after which ``initialise`` compacts its arrays: half and three quarters in.
+
+    After start t at most ``D (1 - t / n_starts) + t`` rows are left (``_left_bound``), so from
+    the middle on each pass reads half the rows, from three quarters on a quarter: about 28 %
+    fewer row passes for 50 starts; a third compaction (seven eighths in) saved 4 % more.
+    """
+    stages = sorted({n_starts // 2, (3 * n_starts) // 4} - {0, n_starts})
+    return [t for t in stages if 0 < t < n_starts]
+
+
+def _left_bound(n_rows: int, done: int, n_starts: int) -> int:
+    """The most rows that can remain after ``done`` starts over ``n_rows`` rows (a static size).
+
+    ``n_valid - done * (n_valid // n_starts) <= n_valid (1 - done / n_starts) + done``, rounded
+    up to a multiple of 1024: XLA:CPU ran the starts over 655,385 rows twice as long as over
+    655,360 or 655,488 (its loops vectorise whole blocks of rows).
+    """
+    bound = -(-n_rows * (n_starts - done) // n_starts) + done
+    return min(n_rows, -(-bound // 1024) * 1024)
+
+
+def initialise(
+    points: jax.Array,
+    valid: jax.Array,
+    key: jax.Array,
+    cfg: GNGConfig,
+    *,
+    compact_rows: int = COMPACT_ROWS,
+):
     """Place ``n_starts`` pairs of nodes spread over the cloud and split it into regions.
 
     For each start t (eqs. 7-13): pick a random point of the "far end" of the remaining data,
@@ -113,11 +151,17 @@ def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConf
     any sorting, the paper's "last batch" is whatever the input order puts last (the bottom rows
     of a depth image), which should not matter to the user.
 
+    The points already in a region take no further part, so in clouds of ``compact_rows`` rows
+    or more, at ``start_stages`` the remaining rows are gathered, in their order, into arrays
+    of the static size ``_left_bound``: every choice (the tickets, hashed from the original
+    row; the ties, to the lower row) is the same as without compacting, bit for bit (tested).
+
     Args:
       points: f32[D, F].
       valid: bool[D] which rows are points (False rows are padding and never used).
       key: the random key of the initialisation.
       cfg: static config.
+      compact_rows: static; compact clouds of at least this many rows (``COMPACT_ROWS``).
 
     Returns:
       state: the initial network, ``2 * n_starts`` nodes.
@@ -127,18 +171,16 @@ def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConf
     """
     n_points, n_features = points.shape
     eta = cfg.n_starts
-    index = jnp.arange(n_points, dtype=jnp.uint32)
-    planes = [points[:, k] for k in range(3)]  # one array per coordinate: faster on XLA:CPU
     n_valid = jnp.sum(valid, dtype=jnp.int32)
     per_region = n_valid // eta
     state = empty_state(cfg.max_nodes, n_features)
 
-    def start(t, carry):
+    def start(rows, planes, t, carry):
         weights, edges, labels, remaining, candidates = carry
         # A uniform pick among the candidates: the largest hashed ticket, the hash seeded by one
         # random word per start (threefry for every point would cost more than the selection).
         salt = jax.random.bits(jax.random.fold_in(key, t), (), jnp.uint32)
-        first = pick_candidate(candidates, mix32(index ^ salt))
+        first = pick_candidate(candidates, mix32(rows.astype(jnp.uint32) ^ salt))
         dist = sum((plane - plane[first]) ** 2 for plane in planes)
         # The start is rank 0; drop it and the next ranks below neighbour_rank.
         dist = jnp.where(remaining, dist, jnp.inf)
@@ -157,15 +199,35 @@ def initialise(points: jax.Array, valid: jax.Array, key: jax.Array, cfg: GNGConf
         remaining = remaining & ~region
         candidates = remaining & ~near
 
-        weights = weights.at[2 * t].set(points[first]).at[2 * t + 1].set(points[second])
+        weights = weights.at[2 * t].set(points[rows[first]]).at[2 * t + 1].set(points[rows[second]])
         edges = edges.at[2 * t, 2 * t + 1].set(True).at[2 * t + 1, 2 * t].set(True)
         return weights, edges, labels, remaining, candidates
 
+    rows = jnp.arange(n_points, dtype=jnp.int32)
+    planes = [points[:, k] for k in range(3)]  # one array per coordinate: faster on XLA:CPU
     labels = jnp.full((n_points,), eta, jnp.int32)
     carry = (state.weights, state.edges, labels, valid, valid)
-    weights, edges, labels, _, _ = lax.fori_loop(0, eta, start, carry)
+    stages = start_stages(eta) if n_points >= compact_rows else []
+    done, labels_out = 0, labels
+    for stop in [*stages, eta]:
+        # rows and planes are the loop's constants, not its carry (a carry is copied)
+        body = functools.partial(start, rows, planes)
+        weights, edges, labels, remaining, candidates = lax.fori_loop(done, stop, body, carry)
+        # The rows this stage labelled go back to their places (a leftover row keeps eta).
+        labels_out = labels_out.at[rows].set(labels, mode="drop")
+        done = stop
+        if stop < eta:
+            size = _left_bound(n_points, done, eta)
+            (keep,) = jnp.nonzero(remaining, size=size, fill_value=n_points)
+            gather = jnp.minimum(keep, n_points - 1)
+            filled = keep < n_points
+            # the compacted rows index the current arrays: map them to the cloud's rows
+            rows = jnp.where(filled, rows[gather], n_points)
+            planes = [plane[gather] for plane in planes]
+            remaining, candidates = (mask[gather] & filled for mask in (remaining, candidates))
+            carry = (weights, edges, jnp.full((size,), eta, jnp.int32), remaining, candidates)
     active = jnp.arange(cfg.max_nodes) < 2 * eta
     state = GNGState(
         weights=weights, error=state.error, active=active, edges=edges, fresh=state.fresh
     )
-    return state, labels, per_region
+    return state, labels_out, per_region

@@ -215,6 +215,26 @@ def test_initialise_regions_and_pairs():
         assert bool(state.edges[2 * t, 2 * t + 1])
 
 
+@pytest.mark.parametrize("seed", range(2))
+def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed):
+    """The large-cloud initialisation gathers the remaining rows twice: same map, same regions."""
+    rng = np.random.default_rng(seed)
+    grid = np.stack(np.meshgrid(*[np.arange(30.0)] * 2, [0.0], indexing="ij"), -1)
+    tied = np.repeat(grid.reshape(-1, 3), 18, axis=0)  # exact distance ties everywhere
+    points = np.c_[tied, rng.uniform(0, 1, (len(tied), 3))].astype(np.float32)  # 16,200 rows
+    valid = rng.uniform(size=len(points)) < 0.9  # padding rows among the points
+    cfg = jaxgng.GNGConfig(max_nodes=64, n_starts=13, n_phases=3)
+    args = (jnp.asarray(points), jnp.asarray(valid), jax.random.key(seed), cfg)
+    run = jax.jit(initialise, static_argnames=("cfg", "compact_rows"))
+    plain = run(*args, compact_rows=len(points) + 1)
+    compacted = run(*args, compact_rows=0)
+    chex.assert_trees_all_equal(compacted, plain)
+    # the stages really shrank the arrays: fewer rows left than the cloud holds
+    from jaxgng.initialise import _left_bound, start_stages
+
+    assert [_left_bound(len(points), t, 13) for t in start_stages(13)] == [9216, 5120]
+
+
 def test_phase_batches_are_disjoint_and_balanced():
     rng = np.random.default_rng(2)
     points = rng.uniform(0, 1, (4099, 3)).astype(np.float32)
