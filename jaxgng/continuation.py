@@ -25,8 +25,11 @@ Which phases. A fresh map needs every phase: the small early batches spread its 
 quickly, the last phase (half the cloud) refines them. A continued map is already in place, so
 each continued epoch runs only the middle phases ``L-3 .. L-1`` (3, 4, 5 of the paper's six),
 whose batches read 28 of the 64 blocks (44 %) of the cloud: on 7-Scenes frames ten apart
-that gives 1.02x the QE of a fresh fit (median) in 0.4x its time, where the full epoch
-gains 2-4 % more QE for twice the time (experiments/live_update.py, docs/algorithm.md).
+that gives 1.02x the QE of a fresh fit (median) in 0.46x its time, where the full epoch
+gains 2-4 % more QE for twice the time (experiments/live_update.py, docs/algorithm.md). The
+continued fit searches a fifth of a fresh fit's points, but all six of its learnings run at the
+full capacity (the old nodes may sit in any slot), and the batches of phases 3-4 hold 2-5 points
+per node, too few for the candidate search to prove most chunks (docs/algorithm.md).
 Far, disconnected new points (no existing edge leads there) are reached more slowly than by
 a fresh fit, since growth only splits existing edges.
 
