@@ -3,7 +3,8 @@
 python experiments/bench_fit.py --out results/bench_fit        (--smoke: a generated room, seconds)
 
 For the fused 7-Scenes cloud (1,087,409 points) and one raw frame (293,525 points), each in a fresh
-subprocess so that its peak RSS is its own, three configurations side by side in that process:
+subprocess with an empty compilation cache (its first fit is a new user's, and its peak RSS its
+own), three configurations side by side in that process:
 ``jaxgng`` (the defaults: candidate winner search), ``full search`` (``candidates=0``, the same
 maps computed the slow way: the baseline of the speed-up) and, for the fused cloud,
 ``max_nodes=8192``. For each: one fit that compiles, then ``--repeats`` timed fits (one for the
@@ -21,10 +22,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -166,9 +169,6 @@ def bench_cli(path: str, out: Path) -> dict:
     Returns each run's wall time and peak RSS (the child's own, from ``os.wait4``): the first
     run's includes XLA's compiler, the second's (every program read from the cache) is the fit's.
     """
-    import os
-    import tempfile
-
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
         walls, peaks = [], []
@@ -247,8 +247,11 @@ def main():
     for path in paths:
         command = [sys.executable, __file__, "--one", path, "--repeats", str(args.repeats)]
         command += ["--smoke"] if args.smoke else []
-        # stderr passes through: each configuration reports its time as it finishes
-        done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False)
+        # stderr passes through: each configuration reports its time as it finishes. An empty
+        # compilation cache, so that "compile s" and the peak RSS are a new user's first fit.
+        with tempfile.TemporaryDirectory() as cache:
+            env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
+            done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False, env=env)
         if done.returncode != 0:
             sys.exit(f"benchmark of {path or 'smoke cloud'} failed (its error is above)")
         rows.append(json.loads(done.stdout.strip().splitlines()[-1]))
