@@ -210,11 +210,10 @@ def initialise(
     stages = start_stages(eta) if n_points >= compact_rows else []
     done, labels_out = 0, labels
     for stop in [*stages, eta]:
-        # rows and planes are the loop's constants, not its carry (a carry is copied)
-        body = functools.partial(start, rows, planes)
+        body = functools.partial(start, rows, planes)  # this stage's rows: the loop's constants
         weights, edges, labels, remaining, candidates = lax.fori_loop(done, stop, body, carry)
-        # The rows this stage labelled go back to their places (a leftover row keeps eta).
-        labels_out = labels_out.at[rows].set(labels, mode="drop")
+        # The rows a later stage labelled go back to their places (a leftover row keeps eta).
+        labels_out = labels if done == 0 else labels_out.at[rows].set(labels, mode="drop")
         done = stop
         if stop < eta:
             size = _left_bound(n_points, done, eta)
