@@ -1,7 +1,12 @@
 """Shared by the table scripts: markdown tables, JSON written atomically, resumable records,
-one section of experiments/RESULTS.md between markers, a QE-vs-time plot."""
+one section of experiments/RESULTS.md between markers, a QE-vs-time plot, a child process's
+wall time and peak RSS."""
 
 import json
+import os
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,6 +25,29 @@ def replace_section(path: Path, name: str, text: str) -> None:
     else:
         new = old.rstrip("\n") + "\n\n" + block
     write_text_atomic(path, new)
+
+
+def peak_rss_gb(max_rss_kib: int) -> float:
+    """``ru_maxrss`` (KiB on Linux) / 1e6: the unit of every peak RSS the benchmarks report."""
+    return max_rss_kib / 1e6
+
+
+def run_measured(command: list[str], env: dict) -> tuple[float, float, str]:
+    """Run ``command`` in a new process: its wall seconds, its own peak RSS (GB) and its stdout.
+
+    The peak is the child's alone (``os.wait4``), not this process's. On a non-zero exit,
+    stops this script with the tail of the child's stderr.
+    """
+    with tempfile.TemporaryFile("w+") as stdout, tempfile.TemporaryFile("w+") as stderr:
+        start = time.perf_counter()
+        child = subprocess.Popen(command, env=env, stdout=stdout, stderr=stderr)
+        _, status, usage = os.wait4(child.pid, 0)
+        wall = time.perf_counter() - start
+        if os.waitstatus_to_exitcode(status) != 0:
+            stderr.seek(0)
+            sys.exit(f"{' '.join(command[:3])} ... failed:\n{stderr.read()[-3000:]}")
+        stdout.seek(0)
+        return wall, peak_rss_gb(usage.ru_maxrss), stdout.read()
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -9,7 +9,7 @@ program prepared when it is first called, as before session 10); "side by side" 
 (all of an epoch's phase programs prepared at once on one thread per core, programs new to the
 cache compiled one at a time, ``programs._COMPILING``); "side by side, compiled together" lifts
 that lock (as in session 10). The ways alternate (A B C C B A) so that a drift of the machine's
-speed does not favour one. Each run's peak RSS is the child's own (``os.wait4``). Prints a
+speed does not favour one. Each run's peak RSS is the child's own. Prints a
 table, writes JSON.
 """
 
@@ -19,13 +19,14 @@ import argparse
 import hashlib
 import json
 import os
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import run_measured  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SEQUENTIAL = (
@@ -47,7 +48,7 @@ WAYS = {
     "side by side, compiled together": TOGETHER,
 }
 ORDER = tuple(WAYS)
-ORDER = ORDER + ORDER[::-1]  # A B B A
+ORDER = ORDER + ORDER[::-1]  # A B C C B A
 
 
 def run_twice(code: str, cloud: Path, extra: list[str], out: Path) -> dict:
@@ -57,29 +58,16 @@ def run_twice(code: str, cloud: Path, extra: list[str], out: Path) -> dict:
         runs = []
         for _ in range(2):
             target = out / "first_fit_map.npz"
-            with tempfile.TemporaryFile("w+") as stdout, tempfile.TemporaryFile("w+") as stderr:
-                start = time.perf_counter()
-                child = subprocess.Popen(
-                    [sys.executable, "-c", code, "fit", str(cloud), "-o", str(target), "--force"]
-                    + ["--json", *extra],
-                    env=env,
-                    stdout=stdout,
-                    stderr=stderr,
-                )
-                _, status, usage = os.wait4(child.pid, 0)
-                wall = time.perf_counter() - start
-                if os.waitstatus_to_exitcode(status) != 0:
-                    stderr.seek(0)
-                    sys.exit(f"jaxgng fit failed:\n{stderr.read()[-3000:]}")
-                stdout.seek(0)
-                summary = json.loads(stdout.read())
+            command = [sys.executable, "-c", code, "fit", str(cloud), "-o", str(target)]
+            wall, peak, stdout = run_measured([*command, "--force", "--json", *extra], env)
+            summary = json.loads(stdout)
             with np.load(target) as saved:  # the map itself, to show both ways give the same
                 digest = hashlib.sha256(b"".join(saved[k].tobytes() for k in sorted(saved)))
             runs.append(
                 {
                     "wall_s": wall,
                     "fit_s": summary["seconds"],
-                    "peak_rss_gb": usage.ru_maxrss / 2**20,  # KiB on Linux
+                    "peak_rss_gb": peak,
                     "nodes": summary["nodes"],
                     "map_sha256": digest.hexdigest(),
                 }

@@ -31,6 +31,9 @@ import tempfile
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _results import peak_rss_gb, run_measured  # noqa: E402
+
 TARGETS = {"7scenes_redkitchen_fused_world": 2.0, "frame-000999": 0.7}
 
 
@@ -143,11 +146,11 @@ def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
     runs, peak_rss = {}, None
     for label, config in configs.items():
         if label.startswith("max_nodes"):  # the peak RSS of the default capacity, before it
-            peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+            peak_rss = peak_rss_gb(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
         # the 8192-node fit takes minutes: timed once
         runs[label] = bench_config(points, config, 1 if large_m(label) else repeats, counter)
         print(f"{name} {label}: {runs[label]['fit_s']:.2f} s", file=sys.stderr, flush=True)
-    peak_all = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    peak_all = peak_rss_gb(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
     voxel = voxel_to_count(points, runs["jaxgng"]["nodes"])
     return {
         "cloud": name,
@@ -175,20 +178,10 @@ def bench_cli(path: str, out: Path) -> dict:
         for run in range(2):
             target = out / f"cli_map_{run}.npz"
             target.unlink(missing_ok=True)
-            with tempfile.TemporaryFile("w+") as log:
-                start = time.perf_counter()
-                child = subprocess.Popen(
-                    ["jaxgng", "fit", path, "-o", str(target), "--force"],
-                    env=env,
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                )
-                _, status, usage = os.wait4(child.pid, 0)
-                walls.append(time.perf_counter() - start)
-                if os.waitstatus_to_exitcode(status) != 0:
-                    log.seek(0)
-                    sys.exit(f"jaxgng fit failed:\n{log.read()[-3000:]}")
-            peaks.append(usage.ru_maxrss / 2**20)  # KiB on Linux
+            command = ["jaxgng", "fit", path, "-o", str(target), "--force"]
+            wall, peak, _ = run_measured(command, env)
+            walls.append(wall)
+            peaks.append(peak)
             target.unlink(missing_ok=True)
     return {
         "cloud": Path(path).stem,

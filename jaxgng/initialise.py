@@ -117,8 +117,7 @@ def start_stages(n_starts: int) -> list[int]:
     the middle on each pass reads half the rows, from three quarters on a quarter: about 28 %
     fewer row passes for 50 starts; a third compaction (seven eighths in) saved 4 % more.
     """
-    stages = sorted({n_starts // 2, (3 * n_starts) // 4} - {0, n_starts})
-    return [t for t in stages if 0 < t < n_starts]
+    return sorted(t for t in {n_starts // 2, (3 * n_starts) // 4} if 0 < t < n_starts)
 
 
 def _left_bound(n_rows: int, done: int, n_starts: int) -> int:
