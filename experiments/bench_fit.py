@@ -57,18 +57,21 @@ def _fallback_share(points, state, config) -> float:
 
     import jaxgng
     from jaxgng import fitting
-    from jaxgng.batches import phase_batch
-    from jaxgng.learning import learn
+    from jaxgng.batches import phase_span
+    from jaxgng.learning import learn_rows, phase_chunk
 
     padded, valid = jaxgng.pad_clouds([points], length=jaxgng.bucket_length(len(points)))
     points_j, valid_j = jnp.asarray(padded[0]), jnp.asarray(valid[0])
     key = jax.random.key(0)
     start = fitting._start_jit(points_j, valid_j, key, cfg=config)
     points_j, valid_j, _, labels, per_region = start
-    order = fitting._shuffle_jit(labels, per_region, key, 2, n_regions=config.n_starts)
-    batch, ok = phase_batch(points_j, order, per_region, config.n_phases, config)
-    acc = jax.jit(learn, static_argnames="cfg")(state, batch, ok, cfg=config)
-    chunks = -(-int(ok.sum()) // config.chunk_size)
+    rows = fitting._shuffle_jit(labels, per_region, key, 2, cfg=config)
+    first, length = phase_span(config.n_phases, per_region, config)
+    # the chunks the phase program searches the last phase in, against all M slots
+    chunk = phase_chunk(len(points_j), config.max_nodes, config)
+    learn_last = jax.jit(learn_rows, static_argnames=("cfg", "chunk"))
+    acc = learn_last(state, points_j, rows, first, length, cfg=config, chunk=chunk)
+    chunks = -(-int(length) // chunk)
     return int(acc.full_searches) / chunks
 
 

@@ -96,21 +96,19 @@ def phase_memory(points, valid, seeds, config, mesh) -> int:
         padded, masks, keys = put(padded), put(masks), put(keys)
     start = fitting._start_batch(padded, masks, keys, cfg=config, mesh=mesh)
     padded, masks, state, labels, per_region = start
-    order = fitting._shuffle_batch(
-        labels, per_region, keys, 1, n_regions=config.n_starts, mesh=mesh
-    )
+    rows = fitting._shuffle_batch(labels, per_region, keys, 1, cfg=config, mesh=mesh)
     done = jnp.zeros(keys.shape, bool)
     if mesh is not None:
         done = jax.device_put(done, camera_sharding(mesh))
     lowered = fitting._phase_batch.lower(
         state,
         padded,
-        order,
+        rows,
         per_region,
         keys,
         1,
         done,
-        phase=config.n_phases,
+        config.n_phases,
         cfg=config,
         mesh=mesh,
     )

@@ -31,7 +31,7 @@ from _results import markdown_table, save_records, write_text_atomic  # noqa: E4
 import jaxgng  # noqa: E402
 from jaxgng.baselines import StandardGNGConfig, voxel_downsample  # noqa: E402
 from jaxgng.baselines import standard as std  # noqa: E402
-from jaxgng.batches import phase_batch  # noqa: E402
+from jaxgng.batches import phase_span  # noqa: E402
 from jaxgng.fitting import _phase_jit, _shuffle_jit, _start_jit, pad_clouds  # noqa: E402
 from jaxgng.scale import bucket_length  # noqa: E402
 
@@ -97,11 +97,10 @@ def trace_ours(cloud, seed, cfg, extra_epochs):
     points, valid, state, labels, per_region = _start_jit(points, valid, key, cfg=cfg)
     phases, stop_epoch, seen = [], None, 0
     for epoch in range(1, cfg.max_epochs + 1 + extra_epochs):
-        order = _shuffle_jit(labels, per_region, key, epoch, n_regions=cfg.n_starts)
+        rows = _shuffle_jit(labels, per_region, key, epoch, cfg=cfg)
         for phase in range(1, cfg.n_phases + 1):
-            _, in_batch = phase_batch(points, order, per_region, phase, cfg)
-            n = int(jnp.sum(in_batch)) * cfg.learnings_per_phase
-            state = _phase_jit(state, points, order, per_region, key, epoch, phase=phase, cfg=cfg)
+            n = int(phase_span(phase, per_region, cfg)[1]) * cfg.learnings_per_phase
+            state = _phase_jit(state, points, rows, per_region, key, epoch, phase, cfg=cfg)
             seen += n
             phases.append(
                 dict(

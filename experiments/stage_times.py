@@ -42,18 +42,14 @@ def stages(points, cfg, seed) -> tuple[list[tuple[str, float]], jaxgng.GNGState]
         "initialise", fitting._start_jit, points_j, valid, key, cfg=cfg
     )
     for epoch in range(1, cfg.max_epochs + 1):
-        order = timed(
-            f"epoch {epoch} shuffle",
-            fitting._shuffle_jit,
-            *(labels, per_region, key, epoch),
-            n_regions=cfg.n_starts,
+        rows = timed(
+            f"epoch {epoch} shuffle", fitting._shuffle_jit, labels, per_region, key, epoch, cfg=cfg
         )
         for phase in range(1, cfg.n_phases + 1):
             state = timed(
                 f"epoch {epoch} phase {phase}",
                 fitting._phase_jit,
-                *(state, points_j, order, per_region, key, epoch),
-                phase=phase,
+                *(state, points_j, rows, per_region, key, epoch, phase),
                 cfg=cfg,
             )
         if int(state.n_active()) >= cfg.max_nodes:

@@ -140,6 +140,54 @@ def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
     return points[jnp.minimum(index, n_points - 1)], valid
 
 
+def phase_rows(order: jax.Array, per_region: jax.Array, cfg: GNGConfig) -> jax.Array:
+    """i32[D]: the rows of every phase's mini-batch, phase after phase, each in index order.
+
+    Phase ``l``'s batch is the run ``[phase_span(l)]`` of the result: the points
+    ``phase_batch`` gathers for it (the same rows in the same order, without its padding).
+    One sort per epoch of packed ``phase, row`` keys replaces a sort per phase, and lets every
+    phase be one program (``fitting._phase``) whose phase is an argument, not a constant:
+    a batch's length is then a number, not a shape. Rows no phase reads (group 1 of every
+    region, the leftovers and padding) come last.
+
+    Args:
+      order: i32[D] from ``shuffle_regions``.
+      per_region: i32[] points per region (``B``).
+      cfg: static config.
+    """
+    n_points = order.shape[0]
+    eta, groups = cfg.n_starts, cfg.group_count
+    group_phase = np.full(groups, cfg.n_phases + 1, np.uint32)  # unread unless a phase reads it
+    for phase in range(1, cfg.n_phases + 1):
+        first, count = phase_groups(phase, cfg)
+        group_phase[first : first + count] = phase
+    slot = jnp.arange(n_points, dtype=jnp.int32)
+    size = jnp.maximum(per_region, 1)
+    group_size = jnp.maximum(per_region // groups, 1)
+    region, group = slot // size, (slot % size) // group_size
+    read = (region < eta) & (group < groups) & (per_region >= groups)
+    in_group = jnp.asarray(group_phase)[jnp.minimum(group, groups - 1)]
+    phase_of = jnp.where(read, in_group, np.uint32(cfg.n_phases + 1))
+    index_bits = max(1, (n_points - 1).bit_length())
+    if index_bits + (cfg.n_phases + 1).bit_length() <= 32:
+        packed = (phase_of << index_bits) | order.astype(jnp.uint32)
+        return (jnp.sort(packed) & np.uint32((1 << index_bits) - 1)).astype(jnp.int32)
+    return lax.sort((phase_of, order), num_keys=2)[1]
+
+
+def phase_span(phase: jax.Array, per_region: jax.Array, cfg: GNGConfig):
+    """(start, length), i32[] each: where phase ``phase`` (1-based, traced) lies in ``phase_rows``.
+
+    Phase ``l`` reads ``count_l`` groups of ``B // 2^L`` points from every region (1 group for
+    l = 1, ``2^(l-1)`` after); the phases before it hold ``2^(l-1) - 1`` groups per region.
+    """
+    phase = jnp.asarray(phase, jnp.int32)
+    group = per_region // cfg.group_count
+    before = jnp.left_shift(1, phase - 1) - 1
+    count = jnp.where(phase == 1, 1, jnp.left_shift(1, phase - 1))
+    return cfg.n_starts * group * before, cfg.n_starts * group * count
+
+
 def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
     """i32[N]: the rows sorted by their Hilbert code, the invalid rows last.
 

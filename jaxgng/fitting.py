@@ -13,7 +13,7 @@ import numpy as np
 from jax import lax
 
 from jaxgng._open3d import as_points
-from jaxgng.batches import phase_batch, shuffle_regions, spatial_order
+from jaxgng.batches import phase_rows, phase_span, shuffle_regions, spatial_order
 from jaxgng.config import GNGConfig
 from jaxgng.continuation import (
     check_init,
@@ -23,10 +23,10 @@ from jaxgng.continuation import (
     refresh,
 )
 from jaxgng.initialise import initialise
-from jaxgng.learning import grow, learn, slot_bounds, update
+from jaxgng.learning import grow, learn_rows, phase_chunk, search_slots, slot_bounds, update
 from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length, camera_sharding, check_mesh, over_cameras
-from jaxgng.state import GNGState, select
+from jaxgng.state import GNGState, empty_state, select
 
 Progress = Callable[[dict], None]
 
@@ -76,34 +76,48 @@ def _epoch_keys(key, epoch):
     return jax.random.split(epoch_key, 2)
 
 
-def _shuffle(labels, per_region, key, epoch, n_regions: int):
+def _shuffle(labels, per_region, key, epoch, cfg: GNGConfig):
+    """i32[D]: the epoch's rows of every phase, phase after phase (``batches.phase_rows``)."""
     shuffle_key, _ = _epoch_keys(key, epoch)
-    return shuffle_regions(labels, per_region, shuffle_key, n_regions)
+    order = shuffle_regions(labels, per_region, shuffle_key, cfg.n_starts)
+    return phase_rows(order, per_region, cfg)
 
 
-def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGConfig):
-    """One learning phase: its mini-batch learned ``learnings_per_phase`` times (Alg. 2)."""
-    batch, valid = phase_batch(points, order, per_region, phase, cfg)
+def _phase(state, points, rows, per_region, key, epoch, phase, cfg: GNGConfig):
+    """One learning phase: its mini-batch learned ``learnings_per_phase`` times (Alg. 2).
+
+    ``epoch`` and ``phase`` are traced: one program serves every phase of every epoch, as the
+    mini-batch is a run of ``rows`` (``batches.phase_span``) whose length is a number, not a
+    shape. The winner search covers the smallest of ``learning.search_slots`` that bounds
+    this learning's slots (``slot_bounds``): a switch of one learning step per bound.
+    """
+    start, length = phase_span(phase, per_region, cfg)
     _, update_key = _epoch_keys(key, epoch)
-    # Slot bounds of this phase's learnings, one row per epoch (the last row, all M, serves
-    # every later epoch); each distinct bound is one branch of a switch. The epoch is the same
-    # for every camera of a batch, so under vmap the switch stays a switch.
-    sizes = [bounds[phase - 1] for bounds in slot_bounds(cfg)]
-    sizes.append([cfg.max_nodes] * cfg.learnings_per_phase)
-    distinct = sorted({size for per_epoch in sizes for size in per_epoch})
-    branches = [functools.partial(learn, cfg=cfg, slots=size) for size in distinct]
-    which = jnp.asarray([[distinct.index(size) for size in per_epoch] for per_epoch in sizes])
-    row = which[jnp.minimum(epoch - 1, len(sizes) - 1)]
-
+    # Slot bounds per [epoch][phase][learning]; the last row, all M, serves every later epoch.
+    table = slot_bounds(cfg)
+    table.append([[cfg.max_nodes] * cfg.learnings_per_phase] * cfg.n_phases)
+    bounds = jnp.asarray(table, jnp.int32)[jnp.minimum(epoch - 1, len(table) - 1), phase - 1]
+    variants = search_slots(cfg)
+    branches = [
+        functools.partial(
+            learn_rows,
+            cfg=cfg,
+            slots=slots,
+            chunk=phase_chunk(points.shape[0], slots, cfg),
+        )
+        for slots in variants
+    ]
     # GNGConfig.min_batch_ratio: a batch too small for the map is not learned.
-    n_batch = jnp.sum(valid, dtype=jnp.int32).astype(jnp.float32)
+    n_batch = length.astype(jnp.float32)
 
     def learning(repeat, state):
         # A loop, not an unrolled sequence, so each phase compiles its step once.
         step_key = jax.random.fold_in(update_key, phase * cfg.learnings_per_phase + repeat)
+        which = jnp.sum(jnp.asarray(variants[:-1], jnp.int32) < bounds[repeat])
 
         def step(state):
-            acc = lax.switch(row[repeat], branches, state, batch, valid)
+            args = (state, points, rows, start, length)
+            acc = lax.switch(which, branches, *args) if len(branches) > 1 else branches[0](*args)
             return grow(update(state, acc, step_key, cfg), cfg)
 
         large = n_batch >= cfg.min_batch_ratio * state.n_active().astype(jnp.float32)
@@ -115,8 +129,8 @@ def _phase(state, points, order, per_region, key, epoch, phase: int, cfg: GNGCon
 # Stored programs: a later process reads them instead of tracing them again (programs.py).
 _order_jit = StoredProgram(_order, "order", static_argnames=("n_regions",))
 _initialise_jit = StoredProgram(_initialise, "initialise", static_argnames=("cfg",))
-_shuffle_jit = StoredProgram(_shuffle, "shuffle", static_argnames=("n_regions",))
-_phase_jit = StoredProgram(_phase, "phase", static_argnames=("phase", "cfg"))
+_shuffle_jit = StoredProgram(_shuffle, "shuffle", static_argnames=("cfg",))
+_phase_jit = StoredProgram(_phase, "phase", static_argnames=("cfg",))
 
 
 def _start_jit(points, valid, key, cfg: GNGConfig):
@@ -125,6 +139,25 @@ def _start_jit(points, valid, key, cfg: GNGConfig):
     _initialise_jit.prefetch(points, valid, key, cfg=cfg)
     points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
     return (points, valid, *_initialise_jit(points, valid, key, cfg=cfg))
+
+
+def _prefetch_learning(shuffle, phase, points, keys, cfg: GNGConfig, **statics) -> None:
+    """Prepare an epoch's two programs (``programs.StoredProgram.prefetch``) from shapes alone.
+
+    They are needed once the map is initialised; preparing them now reads them from the
+    cache side by side with the start's programs (or queues their compilation behind them).
+    ``points`` f32[..., D, F] and ``keys`` (one key, or C keys) give the shapes.
+    """
+    lead = points.shape[:-2]  # () for one cloud, (C,) for a batch
+    rows = jax.ShapeDtypeStruct((*lead, points.shape[-2]), jnp.int32)
+    per_region = jax.ShapeDtypeStruct(lead, jnp.int32)
+    state = jax.eval_shape(lambda: empty_state(cfg.max_nodes, points.shape[-1]))
+    state = jax.tree_util.tree_map(
+        lambda a: jax.ShapeDtypeStruct((*lead, *a.shape), a.dtype), state
+    )
+    shuffle.prefetch(rows, per_region, keys, 1, cfg=cfg, **statics)
+    extra = (jax.ShapeDtypeStruct(lead, bool),) if lead else ()  # fit_batch's ``done``
+    phase.prefetch(state, points, rows, per_region, keys, 1, *extra, 1, cfg=cfg, **statics)
 
 
 # The batched units. Each applies the one-cloud unit to every camera (``_each_camera``) and,
@@ -166,22 +199,21 @@ def _initialise_cameras(points, valid, keys, cfg, mesh=None):
     return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
 
 
-def _shuffle_cameras(labels, per_region, keys, epoch, n_regions, mesh=None):
-    shuffle = _each_camera(functools.partial(_shuffle, n_regions=n_regions), (0, 0, 0, None))
+def _shuffle_cameras(labels, per_region, keys, epoch, cfg, mesh=None):
+    shuffle = _each_camera(functools.partial(_shuffle, cfg=cfg), (0, 0, 0, None))
     return over_cameras(shuffle, mesh, (True, True, True, False))(labels, per_region, keys, epoch)
 
 
-def _phase_cameras(state, points, order, per_region, keys, epoch, done, phase, cfg, mesh=None):
-    def phase_one(state, points, order, per_region, key, epoch, done):
+def _phase_cameras(state, points, rows, per_region, keys, epoch, done, phase, cfg, mesh=None):
+    def phase_one(state, points, rows, per_region, key, epoch, done, phase):
         # A camera that has finished keeps its map, so it never depends on its batch-mates.
-        step = functools.partial(_phase, phase=phase, cfg=cfg)
-        new = step(state, points, order, per_region, key, epoch)
+        new = _phase(state, points, rows, per_region, key, epoch, phase, cfg=cfg)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, new)
 
-    phase_all = _each_camera(phase_one, (0, 0, 0, 0, 0, None, 0))
-    batched = (True, True, True, True, True, False, True)
+    phase_all = _each_camera(phase_one, (0, 0, 0, 0, 0, None, 0, None))
+    batched = (True, True, True, True, True, False, True, False)
     return over_cameras(phase_all, mesh, batched)(
-        state, points, order, per_region, keys, epoch, done
+        state, points, rows, per_region, keys, epoch, done, phase
     )
 
 
@@ -189,12 +221,8 @@ _order_batch = StoredProgram(_order_cameras, "order_batch", static_argnames=("n_
 _initialise_batch = StoredProgram(
     _initialise_cameras, "initialise_batch", static_argnames=("cfg", "mesh")
 )
-_shuffle_batch = StoredProgram(
-    _shuffle_cameras, "shuffle_batch", static_argnames=("n_regions", "mesh")
-)
-_phase_batch = StoredProgram(
-    _phase_cameras, "phase_batch", static_argnames=("phase", "cfg", "mesh")
-)
+_shuffle_batch = StoredProgram(_shuffle_cameras, "shuffle_batch", static_argnames=("cfg", "mesh"))
+_phase_batch = StoredProgram(_phase_cameras, "phase_batch", static_argnames=("cfg", "mesh"))
 
 
 def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
@@ -258,6 +286,7 @@ def fit(
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
+    _prefetch_learning(_shuffle_jit, _phase_jit, points_j, key, cfg)
     if init is None:
         points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
     else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
@@ -268,16 +297,13 @@ def fit(
     epoch = 0
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
-        order = _shuffle_jit(labels, per_region, key, number, n_regions=cfg.n_starts)
+        rows = _shuffle_jit(labels, per_region, key, number, cfg=cfg)
         if init is not None and epoch == 1:
             # on the host while XLA sorts and shuffles the cloud (dispatch does not wait)
             state, _ = refresh(init, cloud)
-        inputs = (points_j, order, per_region, key, number)
-        if epoch == 1:  # every phase's program at once, over the cores (programs.py)
-            for phase in phases:
-                _phase_jit.prefetch(state, *inputs, phase=phase, cfg=cfg)
-        for phase in phases:
-            state = _phase_jit(state, *inputs, phase=phase, cfg=cfg)
+        inputs = (points_j, rows, per_region, key, number)
+        for phase in phases:  # one program for every phase
+            state = _phase_jit(state, *inputs, phase, cfg=cfg)
             _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=state.n_active())
         if int(state.n_active()) >= cfg.max_nodes:
             break
@@ -372,6 +398,7 @@ def fit_batch(
         else functools.partial(jax.device_put, device=camera_sharding(mesh))
     )
     points_j, valid_j, keys = place(padded), place(masks), place(keys)
+    _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
     if init is None:
         points_j, valid_j, state, labels, per_region = _start_batch(
             points_j, valid_j, keys, cfg=cfg, mesh=mesh
@@ -392,14 +419,11 @@ def fit_batch(
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
-        order = _shuffle_batch(labels, per_region, keys, number, n_regions=cfg.n_starts, mesh=mesh)
+        rows = _shuffle_batch(labels, per_region, keys, number, cfg=cfg, mesh=mesh)
         epochs[~done] = epoch
-        inputs = (points_j, order, per_region, keys, number, place(done))
-        if epoch == 1:  # every phase's program at once, over the cores (programs.py)
-            for phase in phases:
-                _phase_batch.prefetch(state, *inputs, phase=phase, cfg=cfg, mesh=mesh)
-        for phase in phases:
-            state = _phase_batch(state, *inputs, phase=phase, cfg=cfg, mesh=mesh)
+        inputs = (points_j, rows, per_region, keys, number, place(done))
+        for phase in phases:  # one program for every phase
+            state = _phase_batch(state, *inputs, phase, cfg=cfg, mesh=mesh)
             _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=report(state))
         done = done | (np.asarray(state.n_active()) >= cfg.max_nodes)
         if done.all():

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxgng.config import GNGConfig
-from jaxgng.nearest import two_nearest, two_nearest_chunks
+from jaxgng.nearest import two_nearest, two_nearest_block
 from jaxgng.state import GNGState
 
 
@@ -91,6 +91,38 @@ def search_chunk(n_rows: int, slots: int, largest: int) -> int:
     return min(largest, max(32, 1 << max(0, math.ceil(math.log2(max(share, 1.0))))))
 
 
+def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
+    """The slot bounds ``fit``'s phase program is compiled for, ascending: about M/4, M/2 and M.
+
+    Each is one copy of the learning step in the program (``fitting._phase``), and a learning
+    searches the smallest that covers its ``slot_bounds``: the first epoch's map of 100-600
+    nodes searches 512 slots, not 2000. Measured in one process per cloud, the same map every
+    time (docs/algorithm.md): against two bounds (M/4, M), three saved 7 % of the fused
+    cloud's warm fit (1.98 -> 1.84 s) for 0.5 s more compiling; four (M/8 too) saved nothing
+    more on either cloud for another 0.5 s.
+    """
+    smallest = -(-cfg.max_nodes // (4 * block)) * block
+    return tuple(sorted({min(cfg.max_nodes, smallest << k) for k in range(2)} | {cfg.max_nodes}))
+
+
+def phase_chunk(n_points: int, slots: int, cfg: GNGConfig) -> int:
+    """Points per chunk of the candidate search in ``fit``'s phase program (one for all phases).
+
+    ``search_chunk`` fits a chunk to one batch; the phase program learns batches from ``D / 64``
+    to ``D / 2`` points with one chunk size, so it takes one that suits the phases that cost
+    the most: ``11 * sqrt(s)``, ``s`` the points per slot of phase ``L - 1`` (``D / 4``
+    points), rounded to a power of two. Measured on 7-Scenes against a full map of 2000 nodes,
+    each phase's batch learned once, milliseconds summed over the six phases: frame-000999
+    194 in 64-point chunks (the rule's), 208 in 128, 184 with each phase's own
+    ``search_chunk``; the fused cloud 509 in 128 (the rule's), 547 in 64, 593 in 256, 469 with
+    ``search_chunk``. Whole warm fits of the fused cloud (one process): 1.81 s with the factor
+    11, 2.12 s with 7, 2.02 s with 16. The chunking changes no result.
+    """
+    share = n_points / 4 / max(slots, 1)
+    size = 1 << max(0, round(math.log2(11.0 * math.sqrt(max(share, 1.0)))))
+    return max(32, min(cfg.chunk_size, size))
+
+
 def point_error(d2: jax.Array, cfg: GNGConfig) -> jax.Array:
     """f32[C]: what eq. 19 adds per point (before alpha), from squared distances d2 f32[C]."""
     if cfg.node_error == "squared":
@@ -110,11 +142,7 @@ def learn(
     Winners are found by position only (the first three features), as DT-GNG does; colour, if
     present, moves with the same deltas. The batch is processed in chunks of at most
     ``cfg.chunk_size`` points (``search_chunk``) so that at most ``chunk_size * M`` distances
-    exist at once. Everything the paper
-    writes as products with one-hot or adjacency matrices reduces to per-node sums of the
-    points each node won (``sum_x``, ``n_won``): the neighbour terms are then
-    ``edges @ sum_x`` and ``edges @ n_won``, an [M, M] x [M, F] product instead of a
-    [lambda, M] one.
+    exist at once (``learn_rows``, which ``fit``'s phases call with the batch's rows).
 
     Args:
       state: the network.
@@ -127,50 +155,103 @@ def learn(
     Returns:
       The accumulators of this mini-batch.
     """
-    n_rows, n_features = batch.shape
+    n_rows = batch.shape[0]
+    slots = state.capacity if slots is None else min(slots, state.capacity)
+    chunk = search_chunk(n_rows, slots, cfg.chunk_size) if 0 < cfg.candidates < slots else None
+    rows = jnp.arange(n_rows, dtype=jnp.int32)
+    return learn_rows(state, batch, rows, 0, n_rows, cfg, slots=slots, chunk=chunk, valid=valid)
+
+
+def learn_rows(
+    state: GNGState,
+    points: jax.Array,
+    rows: jax.Array,
+    start: jax.Array,
+    length: jax.Array,
+    cfg: GNGConfig,
+    slots: int | None = None,
+    chunk: int | None = None,
+    valid: jax.Array | None = None,
+) -> Accumulators:
+    """``learn`` of the mini-batch ``points[rows[start : start + length]]``; its length is traced.
+
+    The batch is read ``16 * chunk`` rows at a time (a loop whose trip count follows
+    ``length``), so one compiled program learns batches of every length: ``fit`` compiles one
+    phase program for all phases. Each step searches its chunks' winners
+    (``nearest.two_nearest_block``, or the full search with ``cfg.candidates = 0``) and adds
+    them to the per-node sums in row order, so the sums are the one-scatter sums of the whole
+    batch. Everything the paper writes as products with one-hot or adjacency matrices reduces
+    to per-node sums of the points each node won (``sum_x``, ``n_won``): the neighbour terms
+    are then ``edges @ sum_x`` and ``edges @ n_won``, an [M, M] x [M, F] product instead of a
+    [lambda, M] one.
+
+    Args:
+      state: the network.
+      points: f32[D, F] the cloud.
+      rows: i32[R] row indices into ``points`` (``batches.phase_rows``); the batch's rows
+        should be in Hilbert order, so that each chunk is compact.
+      start, length: i32[] the batch is ``rows[start : start + length]``.
+      cfg: static config.
+      slots: static, as for ``learn``.
+      chunk: static, points per chunk of the candidate search (``phase_chunk``); default
+        ``cfg.chunk_size``.
+      valid: bool[D] optional: rows of ``points`` to leave out (``learn``'s mask).
+    """
+    points, rows = jnp.asarray(points), jnp.asarray(rows)  # numpy inputs are indexed by tracers
+    valid = None if valid is None else jnp.asarray(valid)
     m = state.capacity
+    n_features = points.shape[1]
     slots = m if slots is None else min(slots, m)
     candidate_search = 0 < cfg.candidates < slots
-    chunk = search_chunk(n_rows, slots, cfg.chunk_size) if candidate_search else cfg.chunk_size
-    chunk = min(chunk, n_rows)
-    n_chunks = -(-n_rows // chunk)
-    pad = n_chunks * chunk - n_rows
-    batch = jnp.pad(batch, ((0, pad), (0, 0)))
-    valid = jnp.pad(valid, (0, pad))
+    chunk = min(chunk or cfg.chunk_size, rows.shape[0])
+    n_chunks = min(16, -(-rows.shape[0] // chunk))  # chunks per step
+    step = n_chunks * chunk
     nodes_xyz = state.weights[:slots, :3]
     searched = state.active[:slots]
-    chunks = batch[:, :3].reshape(n_chunks, chunk, 3)
-    valid_chunks = valid.reshape(n_chunks, chunk)
-    if candidate_search:
-        s1, s2, d1, fell_back = two_nearest_chunks(
-            chunks, valid_chunks, nodes_xyz, searched, cfg.candidates
-        )
-    else:
+    end = start + length
+    zero = jnp.zeros(n_chunks * chunk, jnp.int32), jnp.zeros(n_chunks * chunk, jnp.float32)
+
+    def search(planes, ok):
+        if candidate_search:
+            return two_nearest_block(planes, ok, nodes_xyz, searched, cfg.candidates)
 
         def full_search(xs):
-            # Padding sits at the end of the batch (see batches.phase_batch): chunks holding no
-            # point are skipped.
-            points, ok = xs
-            skip = lambda: (  # noqa: E731
-                jnp.zeros(chunk, jnp.int32),
-                jnp.zeros(chunk, jnp.int32),
-                jnp.zeros(chunk, jnp.float32),
-            )
-            return lax.cond(jnp.any(ok), lambda: two_nearest(points, nodes_xyz, searched), skip)
+            xyz, inside = jnp.stack(xs[:3], axis=1), xs[3]
+            skip = lambda: (zero[0][:chunk], zero[0][:chunk], zero[1][:chunk])  # noqa: E731
+            return lax.cond(jnp.any(inside), lambda: two_nearest(xyz, nodes_xyz, searched), skip)
 
-        s1, s2, d1 = lax.map(full_search, (chunks, valid_chunks))
-        fell_back = jnp.any(valid_chunks, axis=1)
-    s1, s2, d1 = s1.reshape(-1), s2.reshape(-1), d1.reshape(-1)
-    s2 = jnp.where(s2 == slots, m, s2)
-    first = jnp.where(valid, s1, m)  # out of range: dropped by the scatters below
-    second = jnp.where(valid, s2, m)
-    # One scatter per sum over the whole batch (per-chunk scatters in a loop cost more).
-    sum_x = jnp.zeros((m, n_features), jnp.float32).at[first].add(batch, mode="drop")
-    n_won = jnp.zeros((m,), jnp.float32).at[first].add(1.0, mode="drop")
-    error = jnp.zeros((m,), jnp.float32).at[first].add(point_error(d1, cfg), mode="drop")
-    full = jnp.sum(fell_back, dtype=jnp.int32)
-    pairs = jnp.zeros((m, m), bool).at[first, second].set(True, mode="drop")
-    pairs = pairs.at[second, first].set(True, mode="drop")  # eq. 26's edges are undirected
+        s1, s2, d1 = lax.map(full_search, (*planes, ok))
+        return s1, s2, d1, jnp.any(ok, axis=1)
+
+    def learn_step(i, sums):
+        sum_x, n_won, error, pairs, full = sums
+        position = start + i * step + jnp.arange(step, dtype=jnp.int32)
+        ok = position < end
+        index = rows[jnp.minimum(position, rows.shape[0] - 1)]
+        if valid is not None:
+            ok = ok & valid[index]
+        block = points[index]
+        planes = [block[:, j].reshape(n_chunks, chunk) for j in range(3)]
+        s1, s2, d1, fell_back = search(planes, ok.reshape(n_chunks, chunk))
+        s1, s2, d1 = s1.reshape(-1), s2.reshape(-1), d1.reshape(-1)
+        first = jnp.where(ok, s1, m)  # out of range: dropped by the scatters below
+        second = jnp.where(ok & (s2 < slots), s2, m)
+        sum_x = sum_x.at[first].add(block, mode="drop")
+        n_won = n_won.at[first].add(1.0, mode="drop")
+        error = error.at[first].add(point_error(d1, cfg), mode="drop")
+        pairs = pairs.at[first, second].set(True, mode="drop")
+        pairs = pairs.at[second, first].set(True, mode="drop")  # eq. 26's edges are undirected
+        return sum_x, n_won, error, pairs, full + jnp.sum(fell_back, dtype=jnp.int32)
+
+    sums = (
+        jnp.zeros((m, n_features), jnp.float32),
+        jnp.zeros((m,), jnp.float32),
+        jnp.zeros((m,), jnp.float32),
+        jnp.zeros((m, m), bool),
+        jnp.zeros((), jnp.int32),
+    )
+    n_steps = (jnp.maximum(length, 0) + step - 1) // step
+    sum_x, n_won, error, pairs, full = lax.fori_loop(0, n_steps, learn_step, sums)
 
     weights = state.weights
     adjacency = state.edges.astype(jnp.float32)

@@ -149,14 +149,40 @@ def two_nearest_boxed(planes, valid: jax.Array, nodes: jax.Array, active: jax.Ar
     return s1, s2, d1, proved
 
 
-def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
-    """``two_nearest`` of every chunk: the proved candidate search, the full one where it fails.
+def two_nearest_block(planes, valid: jax.Array, nodes: jax.Array, active: jax.Array, k: int):
+    """``two_nearest`` for G chunks: the proved candidate search, the full one where it fails.
 
-    Every chunk is searched with ``k`` candidates (``two_nearest_boxed``), ``block`` chunks per
-    vectorised step (XLA:CPU runs a loop of small steps far below its speed on large ones);
-    the chunks it cannot prove, and only those, are then searched in full, one by one. (A
-    second tier, the failed chunks again with ``4 k`` candidates, was 10-15 % faster over the
-    fused cloud but doubled what each phase compiles: not adopted.)
+    The G chunks are searched together with ``k`` candidates (``two_nearest_boxed``: one
+    vectorised step, since XLA:CPU runs a loop of small steps far below its speed on large
+    ones); the chunks it cannot prove, and only those, are then searched in full, one by one.
+    (A second tier, the failed chunks again with ``4 k`` candidates, was 10-15 % faster over
+    the fused cloud but doubled what is compiled: not adopted.)
+
+    Args:
+      planes: three f32[G, C], the chunks' x, y, z; valid: bool[G, C].
+      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``.
+
+    Returns:
+      s1, s2: i32[G, C]; d1: f32[G, C] as ``two_nearest``; fell_back: bool[G], the chunks that
+      needed the full search.
+    """
+    s1, s2, d1, proved = two_nearest_boxed(planes, valid, nodes, active, k)
+    fell_back = ~proved
+    (failed,) = jnp.nonzero(fell_back, size=len(fell_back), fill_value=0)
+
+    def full(i, found):
+        chunk = failed[i]
+        points = jnp.stack([q[chunk] for q in planes], axis=1)
+        exact = two_nearest(points, nodes, active)
+        return tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
+
+    found = lax.fori_loop(0, jnp.sum(fell_back, dtype=jnp.int32), full, (s1, s2, d1))
+    return (*found, fell_back)
+
+
+def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
+    """``two_nearest_block`` over n chunks, ``block`` chunks per step (blocks without a point
+    are skipped).
 
     Args:
       points: f32[n, C, 3] chunks of compact point sets; valid: bool[n, C].
@@ -179,28 +205,18 @@ def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
         jnp.zeros((block, size), jnp.int32),
         jnp.zeros((block, size), jnp.int32),
         jnp.zeros((block, size), jnp.float32),
-        jnp.ones(block, bool),
+        jnp.zeros(block, bool),
     )
 
     def near(xs):
-        # A batch's padding sits at its end (batches.phase_batch): skip blocks without a point.
-        search = lambda: two_nearest_boxed(xs[:3], xs[3], nodes, active, k)  # noqa: E731
+        search = lambda: two_nearest_block(xs[:3], xs[3], nodes, active, k)  # noqa: E731
         return lax.cond(jnp.any(xs[3]), search, lambda: empty)
 
     grouped = tuple(
         q.reshape(rows // block, block, size) for q in (*(points[:, :, j] for j in range(3)), valid)
     )
-    s1, s2, d1, proved = (f.reshape(rows, *f.shape[2:]) for f in lax.map(near, grouped))
-    fell_back = ~proved
-    (failed,) = jnp.nonzero(fell_back, size=rows, fill_value=0)
-
-    def full(i, found):
-        chunk = failed[i]
-        exact = two_nearest(points[chunk], nodes, active)
-        return tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
-
-    found = lax.fori_loop(0, jnp.sum(fell_back, dtype=jnp.int32), full, (s1, s2, d1))
-    return (*(f[:n] for f in found), fell_back[:n])
+    found = lax.map(near, grouped)
+    return tuple(f.reshape(rows, *f.shape[2:])[:n] for f in found)
 
 
 def nearest_distances(points_xyz, nodes_xyz) -> np.ndarray:

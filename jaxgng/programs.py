@@ -3,7 +3,8 @@
 The persistent compilation cache (``jaxgng/cache.py``) stores compiled code, but a new process
 must still trace and lower every program to find its entry: for a fit of a 293k-point frame
 that was about 7 s of a second process's 9.7 s first fit (measured with cProfile; the fit
-itself takes 2 s), since each phase traces ``learn`` once per slot bound. ``jax.export``
+itself takes 2 s), when each of six phase programs traced ``learn`` once per slot bound (the
+four programs of a fit now trace in about 1.4 s on this CPU). ``jax.export``
 serialises a traced, lowered program; a later process deserialises it in milliseconds and
 compiles it, which the persistent cache answers. The maps are the same bit for bit: the
 program is the same StableHLO either way (``tests/test_fidelity.py`` checks it).
@@ -21,14 +22,15 @@ not deleted either: a few hundred kilobytes each.
 When a program cannot be stored (``flatbuffers``, which ``jax.export`` serialises with, is
 missing, or exporting fails), the call falls back to the plain ``jax.jit`` with one warning.
 
-Prefetch: a fit's phases are one program each, called one after another, and each first call
-waits for its program to compile (an empty cache) or to be read (XLA deserialises each
-executable in about 0.16 s on this CPU). ``StoredProgram.prefetch`` prepares a program for
-given inputs on a thread pool (one thread per core), so ``fit`` asks for all of an epoch's
-phase programs at once and the cores prepare them side by side; the call then waits for its
-own. Programs not stored before are compiled one at a time (``_COMPILING``): XLA's compiler
-already uses every core, and two compilations at once only add their memory. The compiled
-program is the same either way (``Compiled`` of the same lowering).
+Prefetch: a fit calls its four programs (order, initialise, shuffle, phase) one after another,
+and each first call waits for its program to compile (an empty cache) or to be read (XLA
+deserialises each executable in about 0.16 s on this CPU). ``StoredProgram.prefetch`` prepares
+a program for given inputs (arrays or ``jax.ShapeDtypeStruct``s) on a thread pool (one thread
+per core), so ``fit`` asks for all of them at its start and the cores prepare them side by
+side; each call then waits for its own. Programs not stored before are compiled one at a time
+(``_COMPILING``): XLA's compiler already uses every core, and two compilations at once only
+add their memory. The compiled program is the same either way (``Compiled`` of the same
+lowering).
 """
 
 from __future__ import annotations
@@ -152,10 +154,10 @@ class StoredProgram:
     def prefetch(self, *args, **kwargs) -> None:
         """Load (or export) and compile the program for these inputs in a background thread.
 
-        A fit calls its phase programs one after another; preparing them all at once spreads
-        their compilation, or their reads from the persistent cache, over the cores. The call
-        with the same inputs' shapes then waits for it. Arrays still being computed are fine:
-        only their shapes and dtypes are read. Does nothing when programs are not stored.
+        A fit calls its programs one after another; preparing them all at once spreads their
+        reads from the persistent cache over the cores. The call with the same inputs' shapes
+        then waits for it. Only shapes and dtypes are read: arrays still being computed and
+        ``jax.ShapeDtypeStruct``s are fine. Does nothing when programs are not stored.
         """
         found = self._resolve(args, kwargs)
         if found is None:

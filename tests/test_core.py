@@ -12,7 +12,7 @@ import pytest
 from reference import grow_reference, learn_reference, update_reference
 
 import jaxgng
-from jaxgng.batches import phase_batch, phase_groups, shuffle_regions
+from jaxgng.batches import phase_batch, phase_groups, phase_rows, phase_span, shuffle_regions
 from jaxgng.initialise import initialise, smallest_k_mask
 from jaxgng.learning import grow, growth_count, learn, update
 
@@ -235,6 +235,30 @@ def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed):
     assert [_left_bound(len(points), t, 13) for t in start_stages(13)] == [9216, 5120]
 
 
+@pytest.mark.parametrize("n_valid", [4099, 3500])
+def test_phase_rows_hold_each_phase_batch_in_its_order(n_valid):
+    """``phase_rows[phase_span(l)]`` is phase l's batch: ``phase_batch``'s points, in its order."""
+    rng = np.random.default_rng(n_valid)
+    points = rng.uniform(0, 1, (4099, 3)).astype(np.float32)
+    valid = np.arange(4099) < n_valid  # padding rows at the end, as fit pads
+    cfg = jaxgng.GNGConfig(max_nodes=64, n_starts=5, n_phases=4)
+    _, labels, per_region = initialise(
+        jnp.asarray(points), jnp.asarray(valid), jax.random.key(3), cfg
+    )
+    order = shuffle_regions(labels, per_region, jax.random.key(4), cfg.n_starts)
+    rows = np.asarray(phase_rows(order, per_region, cfg))
+    assert sorted(rows.tolist()) == list(range(4099))  # a permutation of the rows
+    ends = []
+    for phase in range(1, cfg.n_phases + 1):
+        batch, ok = phase_batch(jnp.asarray(points), order, per_region, phase, cfg)
+        start, length = (int(v) for v in phase_span(jnp.int32(phase), per_region, cfg))
+        want = np.asarray(batch)[np.asarray(ok)]
+        np.testing.assert_array_equal(points[rows[start : start + length]], want)
+        ends.append((start, start + length))
+    # the phases follow one another from row 0, group 1 of every region after them
+    assert ends[0][0] == 0 and all(a[1] == b[0] for a, b in zip(ends, ends[1:]))
+
+
 def test_phase_batches_are_disjoint_and_balanced():
     rng = np.random.default_rng(2)
     points = rng.uniform(0, 1, (4099, 3)).astype(np.float32)
@@ -324,21 +348,18 @@ def test_second_fit_of_same_size_compiles_nothing():
 def test_phase_traces_once():
     from jaxgng import fitting as fit_module
 
-    traced = chex.assert_max_traces(fit_module._phase, n=SMALL.n_phases)
-    jitted = jax.jit(traced, static_argnames=("phase", "cfg"))
+    # One program for every phase of every epoch: phase and epoch are traced.
+    traced = chex.assert_max_traces(fit_module._phase, n=1)
+    jitted = jax.jit(traced, static_argnames=("cfg",))
     points = jnp.asarray(cloud(4, n=3072))
     points, _, state, labels, per_region = fit_module._start_jit(
         points, jnp.ones(3072, bool), jax.random.key(0), cfg=SMALL
     )
     # Epochs 1, 2 and 3 pick other slot bounds, but the epoch is traced: no retrace.
     for epoch in (1, 2, 3):
-        order = fit_module._shuffle_jit(
-            labels, per_region, jax.random.key(0), epoch, n_regions=SMALL.n_starts
-        )
+        rows = fit_module._shuffle_jit(labels, per_region, jax.random.key(0), epoch, cfg=SMALL)
         for phase in range(1, SMALL.n_phases + 1):
-            state = jitted(
-                state, points, order, per_region, jax.random.key(0), epoch, phase=phase, cfg=SMALL
-            )
+            state = jitted(state, points, rows, per_region, jax.random.key(0), epoch, phase, SMALL)
     chex.clear_trace_counter()
 
 
@@ -500,18 +521,16 @@ def test_slot_bounds_hold_during_a_fit():
         points, jnp.ones(20000, bool), key, cfg=cfg
     )
 
-    @functools.partial(jax.jit, static_argnames="phase")
-    def batch_of(order, phase):
-        return phase_batch(points, order, per_region, phase, cfg)
-
     @jax.jit
     def step(state, batch, valid, step_key):
         return grow(update(state, learn(state, batch, valid, cfg), step_key, cfg), cfg)
 
     for epoch, epoch_bounds in enumerate(bounds, start=1):
-        order = fitting._shuffle_jit(labels, per_region, key, epoch, n_regions=cfg.n_starts)
+        rows = fitting._shuffle_jit(labels, per_region, key, epoch, cfg=cfg)
         for phase in range(1, cfg.n_phases + 1):
-            batch, valid = batch_of(order, phase)
+            start, length = (int(v) for v in phase_span(jnp.int32(phase), per_region, cfg))
+            batch = points[rows[start : start + length]]
+            valid = jnp.ones(length, bool)
             for repeat in range(cfg.learnings_per_phase):
                 highest = int(np.flatnonzero(np.asarray(state.active)).max())
                 assert highest < epoch_bounds[phase - 1][repeat]

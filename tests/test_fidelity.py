@@ -245,14 +245,14 @@ def test_a_batch_too_small_for_the_map_is_not_learned():
     points, _, state, labels, per_region = fitting._start_jit(
         points, jnp.ones(3200, bool), key, cfg=cfg
     )
-    order = fitting._shuffle_jit(labels, per_region, key, 1, n_regions=cfg.n_starts)
-    after = fitting._phase_jit(state, points, order, per_region, key, 1, phase=1, cfg=cfg)
+    rows = fitting._shuffle_jit(labels, per_region, key, 1, cfg=cfg)
+    after = fitting._phase_jit(state, points, rows, per_region, key, 1, phase=1, cfg=cfg)
     for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(state)):
         np.testing.assert_array_equal(a, b)
     learned = fitting._phase_jit(
         state,
         points,
-        order,
+        rows,
         per_region,
         key,
         1,
@@ -379,9 +379,11 @@ def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_stor
     jax.tree.map(np.testing.assert_array_equal, jaxgng.assign(cloud, nodes), assigned)
     files = sorted(tmp_path.glob("*.jaxexport"))
     names = sorted(path.name.split("-")[0] for path in files)
-    # the start (order, initialise), shuffle, one per phase, assign's search of >= 1 tier
-    assert names.count("phase") == config.n_phases and "search_groups" in names
-    assert names.count("order") == names.count("initialise") == names.count("shuffle") == 1
+    # the start (order, initialise), shuffle, one phase program for all phases, and assign's
+    # search of >= 1 tier: each prepared once, the prefetched ones under the same key
+    assert "search_groups" in names
+    for name in ("order", "initialise", "shuffle", "phase"):
+        assert names.count(name) == 1, names
     jax.tree.map(np.testing.assert_array_equal, stored, reference)
     for path in files:  # a damaged file is exported again, never trusted
         path.write_bytes(b"not a program")
