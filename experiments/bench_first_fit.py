@@ -1,13 +1,13 @@
-"""A new process's first fit, with the phase programs prepared one after another or side by side.
+"""A new process's first fit, with the fit's programs prepared one after another or side by side.
 
     python experiments/bench_first_fit.py --out results/first_fit    (--smoke: a generated room)
 
 For each way, `jaxgng fit CLOUD -o map.npz --json` runs twice in new processes sharing an empty
 compilation cache: the first compiles every program, the second reads them from the cache.
-"one after another" is the fit with `StoredProgram.prefetch` turned into a no-op (each phase's
-program prepared when it is first called, as before session 10); "side by side" is the default
-(all of an epoch's phase programs prepared at once on one thread per core, programs new to the
-cache compiled one at a time, ``programs._COMPILING``); "side by side, compiled together" lifts
+"one after another" is the fit with `StoredProgram.prefetch` turned into a no-op (each program
+prepared when it is first called, as before session 10); "side by side" is the default (the
+fit's four programs prepared at its start on one thread per core, programs new to the cache
+compiled one at a time, ``programs._COMPILING``); "side by side, compiled together" lifts
 that lock (as in session 10). The ways alternate (A B C C B A) so that a drift of the machine's
 speed does not favour one. Each run's peak RSS is the child's own. Prints a
 table, writes JSON.

@@ -203,7 +203,8 @@ def learn_rows(
     n_features = points.shape[1]
     slots = m if slots is None else min(slots, m)
     candidate_search = 0 < cfg.candidates < slots
-    chunk = min(chunk or cfg.chunk_size, rows.shape[0])
+    # The full search is fastest in chunk_size chunks; ``chunk`` fits the candidate search.
+    chunk = min((chunk if candidate_search else None) or cfg.chunk_size, rows.shape[0])
     n_chunks = min(16, -(-rows.shape[0] // chunk))  # chunks per step
     step = n_chunks * chunk
     nodes_xyz = state.weights[:slots, :3]
