@@ -273,7 +273,8 @@ def fit(
     Returns:
       The network (unbatched ``GNGState``); with ``return_info``, ``(state, info)``.
 
-    Every phase is one jitted program, compiled once per (size bucket, feature count, config):
+    A fit runs four jitted programs (the Hilbert sort, the initialisation, each epoch's shuffle,
+    and one program for every phase), compiled once per (size bucket, feature count, config):
     a second fit of a cloud in the same bucket compiles nothing.
     """
     cfg = config if config is not None else GNGConfig()
