@@ -104,20 +104,21 @@ def mix32(x: jax.Array) -> jax.Array:
 
 
 # Clouds of at least this many rows (after bucketing) are compacted during the initialisation.
-# Each stage is one more loop body to compile (1.7 s -> 4.1 s for the initialisation of a
-# 327,680-row bucket), for 45 ms of a frame-000999 fit (191-203 -> 148-162 ms) and 157 ms of the
-# fused cloud's (848 -> 691 ms): worth it where a fit takes seconds, not for small clouds.
+# The compaction is one more loop body to compile (1.6 s -> 3.2 s for the fused cloud's bucket
+# of 1,310,720 rows), for about 25 % of the initialisation of large clouds (fused cloud 924 ->
+# 707 ms): worth it where a fit takes seconds, not for small clouds.
 COMPACT_ROWS = 1 << 18
 
 
 def start_stages(n_starts: int) -> list[int]:
-    """The starts after which ``initialise`` compacts its arrays: half and three quarters in.
+    """The starts after which ``initialise`` compacts its arrays: half-way.
 
-    After start t at most ``D (1 - t / n_starts) + t`` rows are left (``_left_bound``), so from
-    the middle on each pass reads half the rows, from three quarters on a quarter: about 28 %
-    fewer row passes for 50 starts; a third compaction (seven eighths in) saved 4 % more.
+    After start t at most ``D (1 - t / n_starts) + t`` rows are left (``_left_bound``), so the
+    second half of the starts reads half the rows. A second compaction three quarters in (as
+    session 11 had) saved 5 % more of the fused cloud's initialisation (675 against 707 ms, 195
+    against 204 ms for frame-000999, the same maps) for 1.4 s more compiling: not kept.
     """
-    return sorted(t for t in {n_starts // 2, (3 * n_starts) // 4} if 0 < t < n_starts)
+    return [n_starts // 2] if n_starts >= 2 else []
 
 
 def _left_bound(n_rows: int, done: int, n_starts: int) -> int:

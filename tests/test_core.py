@@ -215,9 +215,16 @@ def test_initialise_regions_and_pairs():
         assert bool(state.edges[2 * t, 2 * t + 1])
 
 
-@pytest.mark.parametrize("seed", range(2))
-def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed):
-    """The large-cloud initialisation gathers the remaining rows twice: same map, same regions."""
+@pytest.mark.parametrize("seed, two_stages", [(0, False), (1, False), (0, True)])
+def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed, two_stages, monkeypatch):
+    """The large-cloud initialisation gathers the remaining rows half-way (and, if asked, a
+    second time): same map, same regions."""
+    from jaxgng import initialise as initialise_module
+    from jaxgng.initialise import _left_bound, start_stages
+
+    if two_stages:  # a compaction of compacted rows, which fit no longer runs but the code allows
+        monkeypatch.setattr(initialise_module, "start_stages", lambda n_starts: [4, 9])
+        jax.clear_caches()  # no trace of the one-stage version may serve this one
     rng = np.random.default_rng(seed)
     grid = np.stack(np.meshgrid(*[np.arange(30.0)] * 2, [0.0], indexing="ij"), -1)
     tied = np.repeat(grid.reshape(-1, 3), 18, axis=0)  # exact distance ties everywhere
@@ -230,9 +237,9 @@ def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed):
     compacted = run(*args, compact_rows=0)
     chex.assert_trees_all_equal(compacted, plain)
     # the stages really shrank the arrays: fewer rows left than the cloud holds
-    from jaxgng.initialise import _left_bound, start_stages
-
-    assert [_left_bound(len(points), t, 13) for t in start_stages(13)] == [9216, 5120]
+    assert [_left_bound(len(points), t, 13) for t in start_stages(13)] == [9216]
+    if two_stages:
+        assert [_left_bound(len(points), t, 13) for t in (4, 9)] == [11264, 5120]
 
 
 @pytest.mark.parametrize("n_valid", [4099, 3500])
