@@ -138,6 +138,7 @@ def _start_jit(points, valid, key, cfg: GNGConfig):
     # The sorted cloud has the input's shapes, so its program can be prepared alongside.
     _initialise_jit.prefetch(points, valid, key, cfg=cfg)
     points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
+    _prefetch_learning(_shuffle_jit, _phase_jit, points, key, cfg)
     return (points, valid, *_initialise_jit(points, valid, key, cfg=cfg))
 
 
@@ -229,6 +230,7 @@ def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
     """``_start_jit`` of every camera."""
     _initialise_batch.prefetch(points, valid, keys, cfg=cfg, mesh=mesh)
     points, valid, _, _ = _order_batch(points, valid, n_regions=cfg.n_starts, mesh=mesh)
+    _prefetch_learning(_shuffle_batch, _phase_batch, points, keys, cfg, mesh=mesh)
     return (points, valid, *_initialise_batch(points, valid, keys, cfg=cfg, mesh=mesh))
 
 
@@ -287,14 +289,14 @@ def fit(
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
-    _prefetch_learning(_shuffle_jit, _phase_jit, points_j, key, cfg)
     if init is None:
         points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
     else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
         points_j, valid, labels, per_region = _order_jit(points_j, valid, n_regions=cfg.n_starts)
+        _prefetch_learning(_shuffle_jit, _phase_jit, points_j, key, cfg)
         state = init  # refreshed once the first shuffle is dispatched
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
-    _report(progress, epoch=0, phase=0, stage="initialised", nodes=state.n_active())
+    _report(progress, state, epoch=0, phase=0, stage="initialised")
     epoch = 0
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
@@ -305,10 +307,10 @@ def fit(
         inputs = (points_j, rows, per_region, key, number)
         for phase in phases:  # one program for every phase
             state = _phase_jit(state, *inputs, phase, cfg=cfg)
-            _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=state.n_active())
-        if int(state.n_active()) >= cfg.max_nodes:
+            _report(progress, state, epoch=epoch, phase=phase, stage="phase")
+        if int(_node_counts(state)) >= cfg.max_nodes:
             break
-    nodes = np.asarray(state.n_active())
+    nodes = _node_counts(state)
     _warn_short(nodes, cfg)
     if not return_info:
         return state
@@ -399,7 +401,6 @@ def fit_batch(
         else functools.partial(jax.device_put, device=camera_sharding(mesh))
     )
     points_j, valid_j, keys = place(padded), place(masks), place(keys)
-    _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
     if init is None:
         points_j, valid_j, state, labels, per_region = _start_batch(
             points_j, valid_j, keys, cfg=cfg, mesh=mesh
@@ -408,14 +409,14 @@ def fit_batch(
         points_j, valid_j, labels, per_region = _order_batch(
             points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
         )
+        _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
         # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its map)
         refreshed = [refresh(select(init, c), clouds[c])[0] for c in range(n_cams)]
         refreshed += [refreshed[0]] * (n_total - n_cams)
         state = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
         state = state if mesh is None else jax.device_put(state, camera_sharding(mesh))
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
-    report = lambda state: state.n_active()[:n_cams]
-    _report(progress, epoch=0, phase=0, stage="initialised", nodes=report(state))
+    _report(progress, state, epoch=0, phase=0, stage="initialised", n_cams=n_cams)
     done = np.zeros(n_total, bool)
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
@@ -425,14 +426,14 @@ def fit_batch(
         inputs = (points_j, rows, per_region, keys, number, place(done))
         for phase in phases:  # one program for every phase
             state = _phase_batch(state, *inputs, phase, cfg=cfg, mesh=mesh)
-            _report(progress, epoch=epoch, phase=phase, stage="phase", nodes=report(state))
-        done = done | (np.asarray(state.n_active()) >= cfg.max_nodes)
+            _report(progress, state, epoch=epoch, phase=phase, stage="phase", n_cams=n_cams)
+        done = done | (_node_counts(state) >= cfg.max_nodes)
         if done.all():
             break
     if n_total != n_cams:
         state = jax.tree_util.tree_map(lambda a: a[:n_cams], state)
         epochs = epochs[:n_cams]
-    nodes = np.asarray(state.n_active())
+    nodes = _node_counts(state)
     _warn_short(nodes, cfg)
     if not return_info:
         return state
@@ -571,8 +572,14 @@ def _check_key(key):
     raise TypeError("key must be a jax.random.key (or legacy PRNGKey) array")
 
 
-def _report(progress, **event):
+def _node_counts(state: GNGState) -> np.ndarray:
+    """i32[] or i32[C]: active nodes, counted on the host (a device sum would be one more
+    program for a new process to compile)."""
+    return np.asarray(np.count_nonzero(np.asarray(state.active), axis=-1), np.int32)
+
+
+def _report(progress, state: GNGState, n_cams: int | None = None, **event):
     if progress is not None:
-        nodes = np.asarray(event["nodes"])
-        event["nodes"] = nodes.tolist()
+        nodes = _node_counts(state)
+        event["nodes"] = (nodes if n_cams is None else nodes[:n_cams]).tolist()
         progress(event)

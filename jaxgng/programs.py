@@ -184,10 +184,12 @@ class StoredProgram:
         path = folder / f"{self.name}-{self.key(statics, memo[0])}.jaxexport"
         try:
             # A program stored before has its compiled code in the cache: reading it is light,
-            # and several are read side by side. A new one is compiled one at a time.
-            with contextlib.nullcontext() if path.exists() else _COMPILING:
-                loaded = self._load_or_export(path, dynamic, statics)
-                call = loaded.lower(*dynamic).compile()
+            # and several are read side by side. A new one is traced and exported side by side
+            # (one core's work, little memory) but compiled one at a time.
+            stored = path.exists()
+            loaded = self._load_or_export(path, dynamic, statics)
+            with contextlib.nullcontext() if stored else _COMPILING:
+                call = self._compile(loaded, dynamic)
         except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
             with self._lock:
                 self._failed = True
@@ -217,6 +219,11 @@ class StoredProgram:
         ]
         return hashlib.sha256("\n".join(parts).encode()).hexdigest()
 
+    @staticmethod
+    def _compile(loaded, args):
+        """The executable of the loaded program: compiled, or read from the persistent cache."""
+        return loaded.lower(*args).compile()
+
     def _load_or_export(self, path: Path, args, statics: dict):
         from jax import export
 
@@ -233,7 +240,7 @@ class StoredProgram:
         return jax.jit(exported.call)
 
 
-# Held while a program not stored before is traced and compiled. XLA's compiler already uses
+# Held while a program not stored before is compiled. XLA's compiler already uses
 # every core, so compiling two at once does not finish sooner and adds their memory: the first
 # `jaxgng fit frame-000999.ply` of a new process peaked at 1.59-1.62 GB RSS compiled together,
 # 1.04-1.08 GB one at a time, in the same time within the machine's drift

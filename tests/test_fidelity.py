@@ -445,20 +445,20 @@ def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_pa
     monkeypatch.setattr(programs, "program_dir", lambda: tmp_path)
     running, most = [0], [0]
     guard = threading.Lock()
-    real_load = programs.StoredProgram._load_or_export
+    real_compile = programs.StoredProgram._compile
 
-    def watched(self, path, args, statics):
+    def watched(loaded, args):
         with guard:
             running[0] += 1
             most[0] = max(most[0], running[0])
         time.sleep(0.2)  # long enough for the pool's other thread to start its own
         try:
-            return real_load(self, path, args, statics)
+            return real_compile(loaded, args)
         finally:
             with guard:
                 running[0] -= 1
 
-    monkeypatch.setattr(programs.StoredProgram, "_load_or_export", watched)
+    monkeypatch.setattr(programs.StoredProgram, "_compile", staticmethod(watched))
     x = jnp.arange(6, dtype=jnp.float32)
     powers = (2, 3, 4)
     first = programs.StoredProgram(scaled, "test_serial", static_argnames=("power",))
