@@ -210,7 +210,6 @@ def learn_rows(
     nodes_xyz = state.weights[:slots, :3]
     searched = state.active[:slots]
     end = start + length
-    zero = jnp.zeros(n_chunks * chunk, jnp.int32), jnp.zeros(n_chunks * chunk, jnp.float32)
 
     def search(planes, ok):
         if candidate_search:
@@ -218,7 +217,8 @@ def learn_rows(
 
         def full_search(xs):
             xyz, inside = jnp.stack(xs[:3], axis=1), xs[3]
-            skip = lambda: (zero[0][:chunk], zero[0][:chunk], zero[1][:chunk])  # noqa: E731
+            no_ids, no_d = jnp.zeros(chunk, jnp.int32), jnp.zeros(chunk, jnp.float32)
+            skip = lambda: (no_ids, no_ids, no_d)  # noqa: E731  a chunk without a point
             return lax.cond(jnp.any(inside), lambda: two_nearest(xyz, nodes_xyz, searched), skip)
 
         s1, s2, d1 = lax.map(full_search, (*planes, ok))
