@@ -62,9 +62,9 @@ def bucket_length(n_points: int) -> int:
 class CompileCount:
     """The XLA programs a process built inside ``count_compilations``.
 
-    ``count`` is every program the process did not already hold in memory: compiled (taking
-    ``seconds``) or read from the persistent compilation cache (``loaded`` of them). Counting
-    both makes "compiles nothing" mean the same with the cache on or off.
+    ``count`` is every program the process did not already hold in memory: compiled or read
+    from the persistent compilation cache (``loaded`` of them); ``seconds`` is XLA's time for
+    them all. Counting both makes "compiles nothing" mean the same with the cache on or off.
     """
 
     count: int = 0
@@ -83,11 +83,12 @@ def count_compilations():
     counter = CompileCount()
 
     def listen(event, duration, **_):
+        # JAX reports a backend compile for a program read from the persistent cache too (with
+        # a cache-read event beside it): one program each, the reads counted apart.
         if event == _COMPILE_EVENT:
             counter.count += 1
             counter.seconds += float(duration)
         elif event == _CACHE_READ_EVENT:
-            counter.count += 1
             counter.loaded += 1
 
     jax.monitoring.register_event_duration_secs_listener(listen)

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -80,6 +81,20 @@ def test_fits_of_many_sizes_compile_once_per_bucket(bucketed_fit):
     assert counts[3] > 0, counts  # a new bucket compiles ...
     assert counts[3] <= first, counts  # ... no more than the first fit did
     assert counts[:3] + counts[4:] == [0] * 5, counts  # and nothing else does
+
+
+def test_a_program_read_from_the_persistent_cache_counts_once():
+    """JAX reports a backend compile for a cache read too: it must not count twice."""
+    step = jax.jit(lambda x: jnp.sin(x) * 3.0 + 0.4321)  # a program no other test builds
+    x = jnp.arange(7, dtype=jnp.float32)
+    with count_compilations() as first:
+        step(x).block_until_ready()
+    assert (first.count, first.loaded) == (1, 0)
+    jax.clear_caches()  # the process forgets it; the persistent cache (when on) keeps it
+    with count_compilations() as again:
+        step(x).block_until_ready()
+    cached = bool(jax.config.jax_compilation_cache_dir)
+    assert (again.count, again.loaded) == (1, int(cached)), (again, cached)
 
 
 def test_second_batch_in_the_same_bucket_compiles_nothing():
