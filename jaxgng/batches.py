@@ -57,12 +57,7 @@ def shuffle_regions(labels: jax.Array, per_region: jax.Array, key: jax.Array, n_
     """
     n_points = labels.shape[0]
     index = jnp.arange(n_points, dtype=jnp.int32)
-    index_bits = max(1, (n_points - 1).bit_length())
-    if index_bits + n_regions.bit_length() <= 32:
-        packed = (labels.astype(jnp.uint32) << index_bits) | index.astype(jnp.uint32)
-        by_region = (jnp.sort(packed) & np.uint32((1 << index_bits) - 1)).astype(jnp.int32)
-    else:
-        by_region = lax.sort((labels, index), num_keys=1, is_stable=True)[1]
+    by_region = sort_by_key(labels, index, n_regions)
     size = jnp.maximum(per_region, 1)
     region, inside = index // size, index % size
     words = jax.random.bits(key, (n_regions, 4), jnp.uint32)
@@ -168,11 +163,21 @@ def phase_rows(order: jax.Array, per_region: jax.Array, cfg: GNGConfig) -> jax.A
     read = (region < eta) & (group < groups) & (per_region >= groups)
     in_group = jnp.asarray(group_phase)[jnp.minimum(group, groups - 1)]
     phase_of = jnp.where(read, in_group, np.uint32(cfg.n_phases + 1))
-    index_bits = max(1, (n_points - 1).bit_length())
-    if index_bits + (cfg.n_phases + 1).bit_length() <= 32:
-        packed = (phase_of << index_bits) | order.astype(jnp.uint32)
-        return (jnp.sort(packed) & np.uint32((1 << index_bits) - 1)).astype(jnp.int32)
-    return lax.sort((phase_of, order), num_keys=2)[1]
+    return sort_by_key(phase_of, order, cfg.n_phases + 1)
+
+
+def sort_by_key(keys: jax.Array, values: jax.Array, largest_key: int) -> jax.Array:
+    """i32[N]: ``values`` sorted by ``keys``, equal keys by value.
+
+    ``values`` lie in ``[0, N)`` and ``keys`` in ``[0, largest_key]``. When both fit in 32 bits
+    together this is one sort of packed ``key, value`` words: XLA:CPU sorts one array of
+    32-bit keys 15x faster than keys with a payload (see ``spatial_order``).
+    """
+    value_bits = max(1, (values.shape[0] - 1).bit_length())
+    if value_bits + largest_key.bit_length() <= 32:
+        packed = (keys.astype(jnp.uint32) << value_bits) | values.astype(jnp.uint32)
+        return (jnp.sort(packed) & np.uint32((1 << value_bits) - 1)).astype(jnp.int32)
+    return lax.sort((keys, values), num_keys=2)[1]
 
 
 def phase_span(phase: jax.Array, per_region: jax.Array, cfg: GNGConfig):

@@ -12,7 +12,14 @@ import pytest
 from reference import grow_reference, learn_reference, update_reference
 
 import jaxgng
-from jaxgng.batches import phase_batch, phase_groups, phase_rows, phase_span, shuffle_regions
+from jaxgng.batches import (
+    phase_batch,
+    phase_groups,
+    phase_rows,
+    phase_span,
+    shuffle_regions,
+    sort_by_key,
+)
 from jaxgng.initialise import initialise, smallest_k_mask
 from jaxgng.learning import grow, growth_count, learn, update
 
@@ -240,6 +247,15 @@ def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed, two_stages,
     assert [_left_bound(len(points), t, 13) for t in start_stages(13)] == [9216]
     if two_stages:
         assert [_left_bound(len(points), t, 13) for t in (4, 9)] == [11264, 5120]
+
+
+@pytest.mark.parametrize("largest_key", [9, 2**31 - 1])  # packed words, and the two-array sort
+def test_sort_by_key_orders_by_key_then_value(largest_key):
+    rng = np.random.default_rng(7)
+    values = rng.permutation(5000).astype(np.int32)
+    keys = rng.integers(0, 10, 5000).astype(np.uint32)
+    got = np.asarray(sort_by_key(jnp.asarray(keys), jnp.asarray(values), largest_key))
+    np.testing.assert_array_equal(got, values[np.lexsort((values, keys))])
 
 
 @pytest.mark.parametrize("n_valid", [4099, 3500])
