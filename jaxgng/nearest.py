@@ -180,45 +180,6 @@ def two_nearest_block(planes, valid: jax.Array, nodes: jax.Array, active: jax.Ar
     return (*found, fell_back)
 
 
-def two_nearest_chunks(points, valid, nodes, active, k: int, block: int = 16):
-    """``two_nearest_block`` over n chunks, ``block`` chunks per step (blocks without a point
-    are skipped).
-
-    Args:
-      points: f32[n, C, 3] chunks of compact point sets; valid: bool[n, C].
-      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``, candidates per chunk.
-      block: static, chunks per vectorised step.
-
-    Returns:
-      s1, s2: i32[n, C]; d1: f32[n, C] as ``two_nearest``; and fell_back: bool[n], the chunks
-      that needed the full search.
-    """
-    n, size, _ = points.shape
-    # Whole blocks only: a remainder would be a second vectorised copy of the search to compile.
-    block = min(block, n)
-    extra = -n % block
-    if extra:
-        points = jnp.pad(points, ((0, extra), (0, 0), (0, 0)))
-        valid = jnp.pad(valid, ((0, extra), (0, 0)))
-    rows = points.shape[0]
-    empty = (
-        jnp.zeros((block, size), jnp.int32),
-        jnp.zeros((block, size), jnp.int32),
-        jnp.zeros((block, size), jnp.float32),
-        jnp.zeros(block, bool),
-    )
-
-    def near(xs):
-        search = lambda: two_nearest_block(xs[:3], xs[3], nodes, active, k)  # noqa: E731
-        return lax.cond(jnp.any(xs[3]), search, lambda: empty)
-
-    grouped = tuple(
-        q.reshape(rows // block, block, size) for q in (*(points[:, :, j] for j in range(3)), valid)
-    )
-    found = lax.map(near, grouped)
-    return tuple(f.reshape(rows, *f.shape[2:])[:n] for f in found)
-
-
 def nearest_distances(points_xyz, nodes_xyz) -> np.ndarray:
     """f32[D]: the exact Euclidean distance from each point to its nearest node.
 

@@ -15,7 +15,7 @@ from jaxgng.batches import shuffle_regions, spatial_order
 from jaxgng.curves import hilbert_codes
 from jaxgng.initialise import initialise, pick_candidate, smallest_k_mask
 from jaxgng.learning import learn, search_chunk, update
-from jaxgng.nearest import two_nearest, two_nearest_boxed, two_nearest_chunks
+from jaxgng.nearest import two_nearest, two_nearest_block, two_nearest_boxed
 
 
 def sheet(seed, n):
@@ -77,17 +77,23 @@ def test_boxed_search_equals_full_search_with_ties():
 def test_chunked_search_equals_full_search_on_both_paths():
     points, valid, nodes, active = tied_grid_case()
     points[::4096] += 5.0  # far outliers: their chunks need the full search
-    valid[-2048:] = False  # a padded tail: the last two blocks hold no point and are skipped
-    chunks, ok = points.reshape(-1, 64, 3), valid.reshape(-1, 64)
-    search = jax.jit(two_nearest_chunks, static_argnames=("k", "block"))
-    full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(chunks)
+    valid[-2048:] = False  # a padded tail: two blocks hold no point
+    # blocks of 16 chunks of 64 points, as learn_rows searches them
+    blocks = points.reshape(-1, 16, 64, 3)
+    ok = valid.reshape(-1, 16, 64)
+    search = jax.jit(two_nearest_block, static_argnames="k")
+    full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(points.reshape(-1, 64, 3))
     falls = []
     for k in (8, 32, 128):
-        *got, fell_back = search(chunks, ok, nodes, active, k=k, block=16)
+        found = [
+            search([b[..., j] for j in range(3)], o, nodes, active, k=k) for b, o in zip(blocks, ok)
+        ]
+        *got, fell_back = (np.concatenate([np.asarray(f[i]) for f in found]) for i in range(4))
         falls.append(int(np.sum(fell_back)))
-        assert 0 < falls[-1] < len(chunks), k  # both paths are taken
+        assert 0 < falls[-1] < len(fell_back), k  # both paths are taken
+        mask = valid.reshape(-1, 64)
         for g, want in zip(got, full):
-            np.testing.assert_array_equal(np.asarray(g)[ok], np.asarray(want)[ok])
+            np.testing.assert_array_equal(g[mask], np.asarray(want)[mask])
     assert falls[0] > falls[1] > falls[2], falls  # more candidates prove more chunks
 
 
