@@ -116,8 +116,7 @@ def _phase(state, points, rows, per_region, key, epoch, phase, cfg: GNGConfig):
         which = jnp.sum(jnp.asarray(variants[:-1], jnp.int32) < bounds[repeat])
 
         def step(state):
-            args = (state, points, rows, start, length)
-            acc = lax.switch(which, branches, *args) if len(branches) > 1 else branches[0](*args)
+            acc = lax.switch(which, branches, state, points, rows, start, length)
             return grow(update(state, acc, step_key, cfg), cfg)
 
         large = n_batch >= cfg.min_batch_ratio * state.n_active().astype(jnp.float32)
