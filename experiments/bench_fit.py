@@ -58,7 +58,7 @@ def _fallback_share(points, state, config) -> float:
     import jaxgng
     from jaxgng import fitting
     from jaxgng.batches import phase_span
-    from jaxgng.learning import learn_rows, phase_chunk
+    from jaxgng.learning import SEARCH_CHUNK, learn_rows
 
     padded, valid = jaxgng.pad_clouds([points], length=jaxgng.bucket_length(len(points)))
     points_j, valid_j = jnp.asarray(padded[0]), jnp.asarray(valid[0])
@@ -68,10 +68,9 @@ def _fallback_share(points, state, config) -> float:
     rows = fitting._shuffle_jit(labels, per_region, key, 2, cfg=config)
     first, length = phase_span(config.n_phases, per_region, config)
     # the chunks the phase program searches the last phase in, against all M slots
-    chunk = phase_chunk(len(points_j), config.max_nodes, config)
-    learn_last = jax.jit(learn_rows, static_argnames=("cfg", "chunk"))
-    acc = learn_last(state, points_j, rows, first, length, cfg=config, chunk=chunk)
-    chunks = -(-int(length) // chunk)
+    learn_last = jax.jit(learn_rows, static_argnames=("cfg",))
+    acc = learn_last(state, points_j, rows, first, length, cfg=config)
+    chunks = -(-int(length) // SEARCH_CHUNK)
     return int(acc.full_searches) / chunks
 
 

@@ -51,10 +51,10 @@ class GNGConfig:
         first epoch whose final node count reaches ``max_nodes`` (section 5.4).
       chunk_size: points per chunk of the winner search; bounds memory to
         ``chunk_size * max_nodes`` distances whatever the cloud size.
-      candidates: the winners of a chunk are searched among at most this many nodes near the
-        chunk's box and proved exact, falling back to the full search where the proof fails
-        (``nearest.two_nearest_boxed``); the maps are those of the full search. 0 always
-        searches all nodes.
+      candidates: the winners of a chunk are searched among this many nodes near the chunk's
+        box (rounded up to whole blocks of ``nearest.NODE_BLOCK`` nodes) and proved exact,
+        falling back to the full search where the proof fails (``nearest.two_nearest_block``);
+        the maps are those of the full search. 0 always searches all nodes.
     """
 
     max_nodes: int = 2000
@@ -75,7 +75,7 @@ class GNGConfig:
     neighbour_rank: int = 2
     max_epochs: int = 8
     chunk_size: int = 256
-    candidates: int = 64
+    candidates: int = 128
 
     def __post_init__(self):
         ints = (

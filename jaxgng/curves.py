@@ -70,3 +70,29 @@ def hilbert_codes(cells: list[jax.Array], bits: int = BITS) -> jax.Array:
         q >>= 1
     x = [c ^ flip for c in x]
     return (spread_bits(x[0]) << 2) | (spread_bits(x[1]) << 1) | spread_bits(x[2])
+
+
+def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
+    """i32[N]: the rows sorted by their Hilbert code, the invalid rows last.
+
+    The code (``curves.hilbert_codes``) has 10 bits per axis on a grid spanning the valid
+    rows' bounding box; equal codes keep their row order, so the order is a function of the
+    data. XLA:CPU sorts one array of 32-bit keys 15x faster than keys with a payload, so this
+    is a radix sort by one-array sorts: each pass sorts ``digit << b | position`` (``b`` bits
+    for a row's position, ``32 - b`` bits of the code per pass, least significant digit first;
+    the position makes each pass stable and says where each key came from).
+    """
+    n_rows = xyz.shape[0]
+    code = hilbert_codes(grid_cells(xyz, valid))
+    code = jnp.where(valid, code, np.uint32(1 << 30))  # 31 bits: invalid rows after any code
+    position_bits = max(1, (n_rows - 1).bit_length())
+    digit_bits = 32 - position_bits
+    if digit_bits < 1:
+        raise ValueError(f"spatial_order sorts at most 2**31 rows; got {n_rows}")
+    order = jnp.arange(n_rows, dtype=jnp.int32)
+    position_mask = np.uint32((1 << position_bits) - 1)
+    for shift in range(0, 31, digit_bits):
+        digit = (code[order] >> shift) & np.uint32((1 << min(digit_bits, 31 - shift)) - 1)
+        keys = (digit << position_bits) | jnp.arange(n_rows, dtype=jnp.uint32)
+        order = order[(jnp.sort(keys) & position_mask).astype(jnp.int32)]
+    return order

@@ -23,7 +23,7 @@ from jaxgng.continuation import (
     refresh,
 )
 from jaxgng.initialise import initialise
-from jaxgng.learning import grow, learn_rows, phase_chunk, search_slots, slot_bounds, update
+from jaxgng.learning import grow, learn_rows, search_slots, slot_bounds, update
 from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length, camera_sharding, check_mesh, over_cameras
 from jaxgng.state import GNGState, empty_state, select
@@ -98,15 +98,7 @@ def _phase(state, points, rows, per_region, key, epoch, phase, cfg: GNGConfig):
     table.append([[cfg.max_nodes] * cfg.learnings_per_phase] * cfg.n_phases)
     bounds = jnp.asarray(table, jnp.int32)[jnp.minimum(epoch - 1, len(table) - 1), phase - 1]
     variants = search_slots(cfg)
-    branches = [
-        functools.partial(
-            learn_rows,
-            cfg=cfg,
-            slots=slots,
-            chunk=phase_chunk(points.shape[0], slots, cfg),
-        )
-        for slots in variants
-    ]
+    branches = [functools.partial(learn_rows, cfg=cfg, slots=slots) for slots in variants]
     # GNGConfig.min_batch_ratio: a batch too small for the map is not learned.
     n_batch = length.astype(jnp.float32)
 

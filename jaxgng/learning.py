@@ -7,14 +7,14 @@ under jit: a full network stops growing and says so through its node count.
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
 from jax import lax
 
+from jaxgng.assignment import lowest_id_at_min
 from jaxgng.config import GNGConfig
-from jaxgng.nearest import two_nearest, two_nearest_block
+from jaxgng.nearest import NODE_BLOCK, node_blocks, two_nearest, two_nearest_block
 from jaxgng.state import GNGState
 
 
@@ -76,21 +76,6 @@ def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
             return epochs
 
 
-def search_chunk(n_rows: int, slots: int, largest: int) -> int:
-    """Points per chunk of the winner search: about one node's share of the batch.
-
-    A chunk is a run of the batch in Hilbert order; its box then holds a node or two, and a
-    few dozen candidates prove its winners. A sparse batch (the early phases of a full map: 17
-    points per node in phase 1 of the fused cloud) gets short chunks, whose boxes stay small;
-    a dense one gets ``largest``. Measured on the fused cloud against 2000 nodes (with a
-    two-tier search, 32 then 128 candidates): 34k points, 85 ms in 32-point chunks and 121 ms
-    in 256-point ones; the whole cloud, 440 ms in 256-point chunks and 847 ms in 64-point
-    ones. The chunking changes no result.
-    """
-    share = n_rows / max(slots, 1)
-    return min(largest, max(32, 1 << max(0, math.ceil(math.log2(max(share, 1.0))))))
-
-
 def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
     """The slot bounds ``fit``'s phase program is compiled for, ascending: about M/4, M/2 and M.
 
@@ -105,22 +90,10 @@ def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
     return tuple(sorted({min(cfg.max_nodes, smallest << k) for k in range(2)} | {cfg.max_nodes}))
 
 
-def phase_chunk(n_points: int, slots: int, cfg: GNGConfig) -> int:
-    """Points per chunk of the candidate search in ``fit``'s phase program (one for all phases).
-
-    ``search_chunk`` fits a chunk to one batch; the phase program learns batches from ``D / 64``
-    to ``D / 2`` points with one chunk size, so it takes one that suits the phases that cost
-    the most: ``11 * sqrt(s)``, ``s`` the points per slot of phase ``L - 1`` (``D / 4``
-    points), rounded to a power of two. Measured on 7-Scenes against a full map of 2000 nodes,
-    each phase's batch learned once, milliseconds summed over the six phases: frame-000999
-    194 in 64-point chunks (the rule's), 208 in 128, 184 with each phase's own
-    ``search_chunk``; the fused cloud 509 in 128 (the rule's), 547 in 64, 593 in 256, 469 with
-    ``search_chunk``. Whole warm fits of the fused cloud (one process): 1.81 s with the factor
-    11, 2.12 s with 7, 2.02 s with 16. The chunking changes no result.
-    """
-    share = n_points / 4 / max(slots, 1)
-    size = 1 << max(0, round(math.log2(11.0 * math.sqrt(max(share, 1.0)))))
-    return max(32, min(cfg.chunk_size, size))
+# Points per chunk of the candidate search: a run of 32 points in Hilbert order has a box a few
+# node spacings wide whether a batch holds 2 points per node (a continued fit's phase 3) or 270
+# (the fused cloud's last phase), and its 8 nearest node blocks prove it 96-99 % of the time.
+SEARCH_CHUNK = 32
 
 
 def point_error(d2: jax.Array, cfg: GNGConfig) -> jax.Array:
@@ -140,9 +113,10 @@ def learn(
     """Learn one mini-batch (eqs. 16-24) without touching the network.
 
     Winners are found by position only (the first three features), as DT-GNG does; colour, if
-    present, moves with the same deltas. The batch is processed in chunks of at most
-    ``cfg.chunk_size`` points (``search_chunk``) so that at most ``chunk_size * M`` distances
-    exist at once (``learn_rows``, which ``fit``'s phases call with the batch's rows).
+    present, moves with the same deltas. The batch is processed in chunks (``SEARCH_CHUNK``
+    points for the candidate search, at most ``cfg.chunk_size`` for the full one) so that at
+    most ``chunk_size * M`` distances exist at once (``learn_rows``, which ``fit``'s phases
+    call with the batch's rows).
 
     Args:
       state: the network.
@@ -157,9 +131,8 @@ def learn(
     """
     n_rows = batch.shape[0]
     slots = state.capacity if slots is None else min(slots, state.capacity)
-    chunk = search_chunk(n_rows, slots, cfg.chunk_size) if 0 < cfg.candidates < slots else None
     rows = jnp.arange(n_rows, dtype=jnp.int32)
-    return learn_rows(state, batch, rows, 0, n_rows, cfg, slots=slots, chunk=chunk, valid=valid)
+    return learn_rows(state, batch, rows, 0, n_rows, cfg, slots=slots, valid=valid)
 
 
 def learn_rows(
@@ -193,8 +166,7 @@ def learn_rows(
       start, length: i32[] the batch is ``rows[start : start + length]``.
       cfg: static config.
       slots: static, as for ``learn``.
-      chunk: static, points per chunk of the candidate search (``phase_chunk``); default
-        ``cfg.chunk_size``.
+      chunk: static, points per chunk of the candidate search; default ``SEARCH_CHUNK``.
       valid: bool[D] optional: rows of ``points`` to leave out (``learn``'s mask).
     """
     points, rows = jnp.asarray(points), jnp.asarray(rows)  # numpy inputs are indexed by tracers
@@ -203,17 +175,20 @@ def learn_rows(
     n_features = points.shape[1]
     slots = m if slots is None else min(slots, m)
     candidate_search = 0 < cfg.candidates < slots
-    # The full search is fastest in chunk_size chunks; ``chunk`` fits the candidate search.
-    chunk = min((chunk if candidate_search else None) or cfg.chunk_size, rows.shape[0])
+    # The full search is fastest in chunk_size chunks, the candidate search in short ones.
+    chunk = min((chunk or SEARCH_CHUNK) if candidate_search else cfg.chunk_size, rows.shape[0])
     n_chunks = min(16, -(-rows.shape[0] // chunk))  # chunks per step
     step = n_chunks * chunk
     nodes_xyz = state.weights[:slots, :3]
     searched = state.active[:slots]
     end = start + length
+    if candidate_search:  # the nodes do not move during the batch: index them once
+        blocks = node_blocks(nodes_xyz, searched)
+        n_pick = -(-cfg.candidates // NODE_BLOCK)
 
     def search(planes, ok):
         if candidate_search:
-            return two_nearest_block(planes, ok, nodes_xyz, searched, cfg.candidates)
+            return two_nearest_block(planes, ok, nodes_xyz, searched, blocks, n_pick)
 
         def full_search(xs):
             xyz, inside = jnp.stack(xs[:3], axis=1), xs[3]
@@ -259,8 +234,11 @@ def learn_rows(
     # Sums of the points won by each node's neighbours. HIGHEST: accelerators would otherwise
     # multiply in TF32/bf16 (10-bit mantissas: millimetres lost on metre coordinates).
     highest = lax.Precision.HIGHEST
-    near_sum = jnp.matmul(adjacency, sum_x, precision=highest)
-    near_count = jnp.matmul(adjacency, n_won, precision=highest)
+    # one product for both sums: the [M, M] matrix is read once
+    near = jnp.matmul(
+        adjacency, jnp.concatenate([sum_x, n_won[:, None]], axis=1), precision=highest
+    )
+    near_sum, near_count = near[:, :n_features], near[:, n_features]
     return Accumulators(
         delta_winner=cfg.alpha * (sum_x - n_won[:, None] * weights),
         delta_neighbour=cfg.beta * (near_sum - near_count[:, None] * weights),
@@ -336,6 +314,12 @@ def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -
     return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh))
 
 
+def _first_max(values: jax.Array, ids: jax.Array) -> jax.Array:
+    """i32[]: ``argmax(values)`` (the first index of the maximum; 0 for all ``-inf``), as two
+    plain reductions: XLA:CPU's ``argmax`` does not vectorise (``nearest.first_min``)."""
+    return lowest_id_at_min(-values, ids)[1].astype(jnp.int32)
+
+
 def growth_count(state: GNGState, cfg: GNGConfig) -> jax.Array:
     """i32[]: g of eq. 30, the number of active nodes whose error exceeds the percentile.
 
@@ -364,15 +348,18 @@ def grow(state: GNGState, cfg: GNGConfig) -> GNGState:
     wanted = growth_count(state, cfg)
     n_inserts = jnp.minimum(wanted, m - jnp.sum(state.active, dtype=jnp.int32))
 
-    def insert(_, carry):
+    ids = jnp.arange(m, dtype=jnp.float32)
+    (free,) = jnp.nonzero(~state.active, size=m, fill_value=m - 1)
+
+    def insert(i, carry):
         # Scalar-conditional writes instead of a select over whole arrays: an [M, M] copy per
         # insertion would cost more than everything else in growth.
         state, has_edge = carry
         candidates = state.active & has_edge
         ok = jnp.any(candidates)
-        q1 = jnp.argmax(jnp.where(candidates, state.error, -jnp.inf))
-        q2 = jnp.argmax(jnp.where(state.edges[q1], state.error, -jnp.inf))
-        q3 = jnp.argmin(state.active)  # first free slot
+        q1 = _first_max(jnp.where(candidates, state.error, -jnp.inf), ids)
+        q2 = _first_max(jnp.where(state.edges[q1], state.error, -jnp.inf), ids)
+        q3 = free[i]  # the lowest free slot: insertions only fill slots
         e1 = jnp.where(ok, state.error[q1] * cfg.rho, state.error[q1])
         e2 = jnp.where(ok, state.error[q2] * cfg.rho, state.error[q2])
         # One scatter of six entries, all computed from the old values: XLA then updates the

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
-from jaxgng.assignment import check_xyz, lowest_id_at_min, near_boxes, nearest_nodes
+from jaxgng.assignment import check_xyz, lowest_id_at_min, nearest_nodes
+from jaxgng.curves import spatial_order
 
 
 def squared_distances(points: jax.Array, nodes: jax.Array) -> jax.Array:
@@ -81,92 +84,125 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
     return lowest, jnp.where(first < n, first, 0.0).astype(jnp.int32)
 
 
-_ANCHORS = 4  # nodes nearest a chunk's centre that bound its points' second-winner distances
+# Nodes per block of the winner search's node index: blocks of 16 Hilbert-consecutive nodes have
+# boxes a few node spacings wide, and 8 of them (128 candidates) prove 96-99 % of 32-point chunks.
+NODE_BLOCK = 16
 _HUGE = 3e38
 
 
-def _second_smallest(values: list[jax.Array]) -> jax.Array:
-    """The elementwise second smallest of four arrays (a sorting network: no sort)."""
-    low_a, high_a = jnp.minimum(values[0], values[1]), jnp.maximum(values[0], values[1])
-    low_b, high_b = jnp.minimum(values[2], values[3]), jnp.maximum(values[2], values[3])
-    return jnp.minimum(jnp.maximum(low_a, low_b), jnp.minimum(high_a, high_b))
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class NodeBlocks:
+    """The active nodes in Hilbert order, cut into blocks of ``NODE_BLOCK``, each with its box.
+
+    Built once per mini-batch (``node_blocks``): the nodes do not move while a batch is learned.
+
+    Attributes:
+      ids: f32[B, S] each entry's node index (f32: the ids are reduced as floats, exact below
+        2^24), ``M`` for the padding after the last active node.
+      planes: three f32[B, S], the entries' x, y, z; ``3e38`` for padding, so that its squared
+        distance to any point is ``inf``.
+      low, high: three f32[B] each, the corners of each block's box (of its active nodes).
+    """
+
+    ids: jax.Array
+    planes: list
+    low: list
+    high: list
 
 
-def two_nearest_boxed(planes, valid: jax.Array, nodes: jax.Array, active: jax.Array, k: int):
-    """``two_nearest`` for G compact chunks of points, each searched among at most ``k`` nodes.
+def node_blocks(nodes: jax.Array, active: jax.Array, size: int = NODE_BLOCK) -> NodeBlocks:
+    """The block index of the active nodes: nodes f32[M, 3], active bool[M]; size static."""
+    m = nodes.shape[0]
+    n_blocks = -(-m // size)
+    pad = n_blocks * size - m
+    order = spatial_order(nodes, active)  # active nodes first, along the Hilbert curve
+    order = jnp.concatenate([order, jnp.zeros(pad, jnp.int32)])
+    ok = (jnp.arange(n_blocks * size) < m) & active[order]
+    ids = jnp.where(ok, order, m).astype(jnp.float32).reshape(n_blocks, size)
+    planes = [jnp.where(ok, nodes[order, j], _HUGE).reshape(n_blocks, size) for j in range(3)]
+    ok = ok.reshape(n_blocks, size)
+    return NodeBlocks(
+        ids=ids,
+        planes=planes,
+        low=[jnp.min(q, axis=1) for q in planes],
+        high=[jnp.max(jnp.where(ok, q, -_HUGE), axis=1) for q in planes],
+    )
 
-    A chunk's candidates are the active nodes whose squared distance to the chunk's bounding
-    box is at most ``bound``: the largest, over the chunk's valid points, of the squared
-    distance to the second nearest of the ``_ANCHORS`` nodes nearest the box centre. Two
-    distinct nodes lie within ``bound`` of every point, so its first and second winners, and
-    every node tying with them, lie within ``bound`` of the point, hence of the box: they are
-    all candidates. In float32 too: a coordinate's gap to the box is at most its difference to
-    the point, and rounding is monotone, so a node's computed box distance never exceeds its
-    computed distance to a point of the box. The candidates are taken in index order and keep
-    their node indices as ids, so ties go to the lower index: when a chunk has at most ``k``
-    candidates (``proved``), its answer is the full search's, bit for bit.
 
-    Everything is on coordinate planes ([G, C] and [G, M] arrays): arrays with 3 or 4 in the
-    innermost axis do not vectorise on XLA:CPU (several times slower), and the anchors come
-    from masked minima, not ``top_k`` or a sort, for the same reason.
+def two_nearest_indexed(planes, valid: jax.Array, blocks: NodeBlocks, n_pick: int, none: int):
+    """``two_nearest`` for G compact chunks, each searched in the ``n_pick`` blocks nearest it.
+
+    A chunk's candidates are the nodes of the ``n_pick`` blocks whose boxes are nearest its
+    bounding box (``top_k`` over B block distances, not over M nodes: the cost of choosing
+    candidates no longer grows with the map). Its answer is proved when every other block
+    lies farther from the chunk's box than ``bound``, the largest squared distance from a
+    valid point of the chunk to its second winner among the candidates: a node outside them
+    is then farther from every point than that point's second candidate, so it is neither a
+    winner nor tied with one, and the candidates (which keep their node ids, so ties go to
+    the lower index) give the full search's answer bit for bit. In float32 too: a gap between
+    boxes is at most the difference of two coordinates in them, and rounding is monotone, so a
+    block's computed box distance never exceeds a computed point-to-node distance.
+
+    Everything is on coordinate planes: arrays with 3 in the innermost axis do not vectorise
+    on XLA:CPU.
 
     Args:
       planes: three f32[G, C], the chunks' x, y, z; valid: bool[G, C].
-      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``.
+      blocks: from ``node_blocks``; n_pick: static, blocks searched per chunk.
+      none: the id reported for a missing second winner (M).
 
     Returns:
-      s1, s2: i32[G, C] winners (``M`` for no second winner); d1: f32[G, C] squared distance
-      to the winner; proved: bool[G], True where the answer is exact (or the chunk is empty).
+      s1, s2: i32[G, C] winners; d1: f32[G, C] squared distance to the winner; proved: bool[G],
+      True where the answer is exact (or the chunk is empty).
     """
-    m = nodes.shape[0]
-    node_planes = [nodes[:, j] for j in range(3)]
+    n_blocks = blocks.ids.shape[0]
+    n_pick = min(n_pick, n_blocks)
     low = [jnp.min(jnp.where(valid, q, _HUGE), axis=1) for q in planes]
     high = [jnp.max(jnp.where(valid, q, -_HUGE), axis=1) for q in planes]
-    centre = [0.5 * (lo + hi) for lo, hi in zip(low, high)]
-    to_centre = sum((node_planes[j][None, :] - centre[j][:, None]) ** 2 for j in range(3))
-    to_centre = jnp.where(active[None, :], to_centre, jnp.inf)
-    ids = jnp.arange(m, dtype=jnp.float32)
-    to_anchor = []
-    for _ in range(_ANCHORS):
-        nearest, anchor = lowest_id_at_min(to_centre, ids[None, :])
-        anchor = jnp.minimum(anchor, m - 1).astype(jnp.int32)  # a row of inf: no active node
-        to_centre = jnp.where(
-            ids[None, :] == anchor[:, None].astype(jnp.float32), jnp.inf, to_centre
+    to_block = sum(
+        jnp.maximum(
+            jnp.maximum(
+                blocks.low[j][None, :] - high[j][:, None], low[j][:, None] - blocks.high[j][None, :]
+            ),
+            0.0,
         )
-        d = sum((planes[j] - node_planes[j][anchor][:, None]) ** 2 for j in range(3))
-        to_anchor.append(jnp.where(jnp.isfinite(nearest)[:, None], d, jnp.inf))
-    bound = jnp.max(jnp.where(valid, _second_smallest(to_anchor), 0.0), axis=1)  # [G]
-    near = active[None, :] & near_boxes(low, high, node_planes, bound)
-    n_near = jnp.sum(near, axis=1, dtype=jnp.int32)
-    # The k lowest node indices among the candidates (top_k's indices only, used whole: its
-    # fast path), padded with non-candidates that are masked out below.
-    slots = lax.top_k(jnp.where(near, -ids[None, :], -_HUGE), k)[1]  # [G, k]
-    usable = jnp.take_along_axis(near, slots, axis=1)
-    dist = sum((planes[j][:, :, None] - node_planes[j][slots][:, None, :]) ** 2 for j in range(3))
-    dist = jnp.where(usable[:, None, :], dist, jnp.inf)
-    s1, s2, d1 = _first_two(dist, slots.astype(jnp.float32)[:, None, :], none=m)
-    proved = ((n_near <= k) & jnp.isfinite(bound)) | ~jnp.any(valid, axis=1)
-    return s1, s2, d1, proved
+        ** 2
+        for j in range(3)
+    )  # [G, B]
+    pick = lax.top_k(-to_block, n_pick)[1]  # [G, n_pick]
+    n_chunks = pick.shape[0]
+    ids = blocks.ids[pick].reshape(n_chunks, 1, -1)
+    dist = sum(
+        (planes[j][:, :, None] - blocks.planes[j][pick].reshape(n_chunks, 1, -1)) ** 2
+        for j in range(3)
+    )
+    d1, s1 = lowest_id_at_min(dist, ids)
+    d2, s2 = lowest_id_at_min(jnp.where(ids == s1[..., None], jnp.inf, dist), ids)
+    bound = jnp.max(jnp.where(valid, d2, 0.0), axis=1)  # [G]
+    outside = jnp.sum(to_block <= bound[:, None], axis=1) <= n_pick  # only picked blocks are near
+    proved = (outside & jnp.isfinite(bound)) | ~jnp.any(valid, axis=1)
+    s2 = jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32))
+    return s1.astype(jnp.int32), s2, d1, proved
 
 
-def two_nearest_block(planes, valid: jax.Array, nodes: jax.Array, active: jax.Array, k: int):
-    """``two_nearest`` for G chunks: the proved candidate search, the full one where it fails.
+def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: int):
+    """``two_nearest`` for G chunks: the proved block search, the full one where it fails.
 
-    The G chunks are searched together with ``k`` candidates (``two_nearest_boxed``: one
-    vectorised step, since XLA:CPU runs a loop of small steps far below its speed on large
-    ones); the chunks it cannot prove, and only those, are then searched in full, one by one.
-    (A second tier, the failed chunks again with ``4 k`` candidates, was 10-15 % faster over
-    the fused cloud but doubled what is compiled: not adopted.)
+    The G chunks are searched together (``two_nearest_indexed``: one vectorised step, since
+    XLA:CPU runs a loop of small steps far below its speed on large ones); the chunks it
+    cannot prove, and only those, are then searched in full, one by one.
 
     Args:
       planes: three f32[G, C], the chunks' x, y, z; valid: bool[G, C].
-      nodes: f32[M, 3]; active: bool[M]; k: static, ``k < M``.
+      nodes: f32[M, 3]; active: bool[M]; blocks: ``node_blocks(nodes, active)``.
+      n_pick: static, blocks searched per chunk.
 
     Returns:
       s1, s2: i32[G, C]; d1: f32[G, C] as ``two_nearest``; fell_back: bool[G], the chunks that
       needed the full search.
     """
-    s1, s2, d1, proved = two_nearest_boxed(planes, valid, nodes, active, k)
+    s1, s2, d1, proved = two_nearest_indexed(planes, valid, blocks, n_pick, none=nodes.shape[0])
     fell_back = ~proved
     (failed,) = jnp.nonzero(fell_back, size=len(fell_back), fill_value=0)
 

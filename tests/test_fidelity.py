@@ -14,8 +14,8 @@ import jaxgng
 from jaxgng.batches import shuffle_regions, spatial_order
 from jaxgng.curves import hilbert_codes
 from jaxgng.initialise import initialise, pick_candidate, smallest_k_mask
-from jaxgng.learning import learn, search_chunk, update
-from jaxgng.nearest import two_nearest, two_nearest_block, two_nearest_boxed
+from jaxgng.learning import SEARCH_CHUNK, learn, update
+from jaxgng.nearest import node_blocks, two_nearest, two_nearest_block, two_nearest_indexed
 
 
 def sheet(seed, n):
@@ -60,11 +60,31 @@ def tied_grid_case():
     return points[order], valid[order], jnp.asarray(nodes), jnp.asarray(active)
 
 
-def test_boxed_search_equals_full_search_with_ties():
+def test_node_blocks_hold_every_active_node_once_inside_its_box():
+    _, _, nodes, active = tied_grid_case()
+    blocks = jax.jit(node_blocks)(nodes, active)
+    ids = np.asarray(blocks.ids)
+    m = len(nodes)
+    assert ids.shape == (-(-m // 16), 16)
+    held = ids[ids < m].astype(int)
+    np.testing.assert_array_equal(np.sort(held), np.flatnonzero(np.asarray(active)))
+    for j in range(3):
+        plane = np.asarray(blocks.planes[j])
+        np.testing.assert_array_equal(plane[ids < m], np.asarray(nodes)[held, j])
+        assert np.all(plane[ids == m] == 3e38)  # padding is infinitely far from every point
+        low, high = np.asarray(blocks.low[j]), np.asarray(blocks.high[j])
+        inside = ids < m
+        assert np.all(np.where(inside, plane >= low[:, None], True))
+        assert np.all(np.where(inside, plane <= high[:, None], True))
+
+
+def test_block_search_equals_full_search_with_ties():
     points, valid, nodes, active = tied_grid_case()
-    chunks, ok = points.reshape(-1, 128, 3), valid.reshape(-1, 128)
+    chunks, ok = points.reshape(-1, 32, 3), valid.reshape(-1, 32)
     planes = [chunks[:, :, j] for j in range(3)]
-    near = jax.jit(two_nearest_boxed, static_argnames="k")(planes, ok, nodes, active, k=32)
+    blocks = node_blocks(nodes, active)
+    search = jax.jit(two_nearest_indexed, static_argnames=("n_pick", "none"))
+    near = search(planes, ok, blocks, n_pick=2, none=len(nodes))
     full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(chunks)
     proved = np.asarray(near[3])
     assert 0 < proved.sum() < len(proved)  # both outcomes occur, so both are tested
@@ -77,31 +97,34 @@ def test_boxed_search_equals_full_search_with_ties():
 def test_chunked_search_equals_full_search_on_both_paths():
     points, valid, nodes, active = tied_grid_case()
     points[::4096] += 5.0  # far outliers: their chunks need the full search
-    valid[-2048:] = False  # a padded tail: two blocks hold no point
-    # blocks of 16 chunks of 64 points, as learn_rows searches them
-    blocks = points.reshape(-1, 16, 64, 3)
-    ok = valid.reshape(-1, 16, 64)
-    search = jax.jit(two_nearest_block, static_argnames="k")
-    full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(points.reshape(-1, 64, 3))
+    valid[-2048:] = False  # a padded tail: four steps hold no point
+    # steps of 16 chunks of 32 points, as learn_rows searches them
+    steps = points.reshape(-1, 16, 32, 3)
+    ok = valid.reshape(-1, 16, 32)
+    blocks = node_blocks(nodes, active)
+    search = jax.jit(two_nearest_block, static_argnames="n_pick")
+    full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(points.reshape(-1, 32, 3))
     falls = []
-    for k in (8, 32, 128):
+    for n_pick in (1, 2, 8):
         found = [
-            search([b[..., j] for j in range(3)], o, nodes, active, k=k) for b, o in zip(blocks, ok)
+            search([b[..., j] for j in range(3)], o, nodes, active, blocks, n_pick=n_pick)
+            for b, o in zip(steps, ok)
         ]
         *got, fell_back = (np.concatenate([np.asarray(f[i]) for f in found]) for i in range(4))
         falls.append(int(np.sum(fell_back)))
-        assert 0 < falls[-1] < len(fell_back), k  # both paths are taken
-        mask = valid.reshape(-1, 64)
+        assert 0 < falls[-1] < len(fell_back), n_pick  # both paths are taken
+        mask = valid.reshape(-1, 32)
         for g, want in zip(got, full):
             np.testing.assert_array_equal(g[mask], np.asarray(want)[mask])
     assert falls[0] > falls[1] > falls[2], falls  # more candidates prove more chunks
 
 
-def test_boxed_search_with_fewer_than_two_active_nodes_is_not_proved():
+def test_block_search_with_fewer_than_two_active_nodes_is_not_proved():
     nodes = jnp.asarray(np.eye(3, dtype=np.float32))
     active = jnp.asarray([True, False, False])
     planes = [jnp.zeros((1, 4)) + j for j in range(3)]
-    *_, proved = two_nearest_boxed(planes, jnp.ones((1, 4), bool), nodes, active, k=2)
+    blocks = node_blocks(nodes, active)
+    *_, proved = two_nearest_indexed(planes, jnp.ones((1, 4), bool), blocks, n_pick=1, none=3)
     assert not bool(proved[0])
 
 
@@ -145,7 +168,7 @@ def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir):
     full = jax.jit(learn, static_argnames="cfg")(
         state, batch, valid, cfg=dataclasses.replace(cfg, candidates=0)
     )
-    chunks = len(batch) // search_chunk(len(batch), m, cfg.chunk_size)
+    chunks = len(batch) // SEARCH_CHUNK
     assert int(fast.full_searches) < chunks // 2  # the proof works for most chunks ...
     assert int(full.full_searches) == len(batch) // cfg.chunk_size
     for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
