@@ -87,6 +87,8 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
 # Nodes per block of the winner search's node index: blocks of 16 Hilbert-consecutive nodes have
 # boxes a few node spacings wide, and 8 of them (128 candidates) prove 96-99 % of 32-point chunks.
 NODE_BLOCK = 16
+# A chunk the search cannot prove is searched again in this many times the blocks.
+RETRY_PICKS = 4
 _HUGE = 3e38
 
 
@@ -187,11 +189,14 @@ def two_nearest_indexed(planes, valid: jax.Array, blocks: NodeBlocks, n_pick: in
 
 
 def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: int):
-    """``two_nearest`` for G chunks: the proved block search, the full one where it fails.
+    """``two_nearest`` for G chunks: the proved block search, a wider one, the full one.
 
     The G chunks are searched together (``two_nearest_indexed``: one vectorised step, since
-    XLA:CPU runs a loop of small steps far below its speed on large ones); the chunks it
-    cannot prove, and only those, are then searched in full, one by one.
+    XLA:CPU runs a loop of small steps far below its speed on large ones); each chunk it
+    cannot prove is searched again, alone, in ``RETRY_PICKS`` times as many blocks, and only
+    a chunk that fails that too is searched in full. The retry is for sparse batches (a
+    continued fit's phase 3 holds 2 points per node: a 32-point chunk spans a dozen nodes and
+    half the chunks fail the first search): it reads a quarter of the full search's distances.
 
     Args:
       planes: three f32[G, C], the chunks' x, y, z; valid: bool[G, C].
@@ -202,17 +207,29 @@ def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: 
       s1, s2: i32[G, C]; d1: f32[G, C] as ``two_nearest``; fell_back: bool[G], the chunks that
       needed the full search.
     """
-    s1, s2, d1, proved = two_nearest_indexed(planes, valid, blocks, n_pick, none=nodes.shape[0])
-    fell_back = ~proved
-    (failed,) = jnp.nonzero(fell_back, size=len(fell_back), fill_value=0)
+    none = nodes.shape[0]
+    s1, s2, d1, proved = two_nearest_indexed(planes, valid, blocks, n_pick, none=none)
+    (failed,) = jnp.nonzero(~proved, size=len(proved), fill_value=0)
 
-    def full(i, found):
+    def retry(i, carry):
+        found, fell_back = carry
         chunk = failed[i]
+        one = [q[chunk][None] for q in planes]
+        *near, wide_proved = two_nearest_indexed(
+            one, valid[chunk][None], blocks, RETRY_PICKS * n_pick, none=none
+        )
         points = jnp.stack([q[chunk] for q in planes], axis=1)
-        exact = two_nearest(points, nodes, active)
-        return tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
+        exact = lax.cond(
+            wide_proved[0],
+            lambda: tuple(a[0] for a in near),
+            lambda: two_nearest(points, nodes, active),
+        )
+        found = tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
+        return found, fell_back.at[chunk].set(~wide_proved[0])
 
-    found = lax.fori_loop(0, jnp.sum(fell_back, dtype=jnp.int32), full, (s1, s2, d1))
+    n_failed = jnp.sum(~proved, dtype=jnp.int32)
+    start = ((s1, s2, d1), jnp.zeros_like(proved))
+    found, fell_back = lax.fori_loop(0, n_failed, retry, start)
     return (*found, fell_back)
 
 

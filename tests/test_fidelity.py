@@ -105,7 +105,7 @@ def test_chunked_search_equals_full_search_on_both_paths():
     search = jax.jit(two_nearest_block, static_argnames="n_pick")
     full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(points.reshape(-1, 32, 3))
     falls = []
-    for n_pick in (1, 2, 8):
+    for n_pick in (1, 2, 4):  # each chunk that fails is retried in 4 n_pick blocks of 32
         found = [
             search([b[..., j] for j in range(3)], o, nodes, active, blocks, n_pick=n_pick)
             for b, o in zip(steps, ok)
