@@ -25,11 +25,11 @@ Which phases. A fresh map needs every phase: the small early batches spread its 
 quickly, the last phase (half the cloud) refines them. A continued map is already in place, so
 each continued epoch runs only the middle phases ``L-3 .. L-1`` (3, 4, 5 of the paper's six),
 whose batches read 28 of the 64 blocks (44 %) of the cloud: on 7-Scenes frames ten apart
-that gives 1.02x the QE of a fresh fit (median) in 0.46x its time, where the full epoch
-gains 2-4 % more QE for twice the time (experiments/live_update.py, docs/algorithm.md). The
-continued fit searches a fifth of a fresh fit's points, but all six of its learnings run at the
-full capacity (the old nodes may sit in any slot), and the batches of phases 3-4 hold 2-5 points
-per node, too few for the candidate search to prove most chunks (docs/algorithm.md).
+that gives 1.02x the QE of a fresh fit (median) in 0.34x its time (session 13; 0.46x until
+the winner search indexed the nodes in blocks, since these batches hold 2-5 points per node,
+too sparse for the old search to prove most chunks), where the full epoch gains 2-4 % more QE
+for twice the time (experiments/live_update.py, docs/algorithm.md). All six learnings run at
+the full capacity (the old nodes may sit in any slot).
 Far, disconnected new points (no existing edge leads there) are reached more slowly than by
 a fresh fit, since growth only splits existing edges.
 
@@ -83,7 +83,7 @@ def curve_regions(valid: jax.Array, n_regions: int) -> tuple[jax.Array, jax.Arra
     """Regions of a cloud in Hilbert order: ``n_regions`` consecutive runs of ``B`` valid points.
 
     Args:
-      valid: bool[D] of a cloud sorted by ``batches.spatial_order`` (valid rows first).
+      valid: bool[D] of a cloud sorted by ``curves.spatial_order`` (valid rows first).
       n_regions: static, the region count (``GNGConfig.n_starts``).
 
     Returns:

@@ -193,10 +193,11 @@ def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: 
 
     The G chunks are searched together (``two_nearest_indexed``: one vectorised step, since
     XLA:CPU runs a loop of small steps far below its speed on large ones); each chunk it
-    cannot prove is searched again, alone, in ``RETRY_PICKS`` times as many blocks, and only
-    a chunk that fails that too is searched in full. The retry is for sparse batches (a
-    continued fit's phase 3 holds 2 points per node: a 32-point chunk spans a dozen nodes and
-    half the chunks fail the first search): it reads a quarter of the full search's distances.
+    cannot prove is searched again, alone, in ``RETRY_PICKS`` times as many blocks (when that
+    is under half of the nodes), and only a chunk that fails that too is searched in full.
+    The retry is for sparse batches (a continued fit's phase 3 holds 2 points per node: a
+    32-point chunk spans a dozen nodes and half the chunks fail the first search): at M = 2000
+    it reads a quarter of the full search's distances.
 
     Args:
       planes: three f32[G, C], the chunks' x, y, z; valid: bool[G, C].
@@ -211,14 +212,21 @@ def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: 
     s1, s2, d1, proved = two_nearest_indexed(planes, valid, blocks, n_pick, none=none)
     (failed,) = jnp.nonzero(~proved, size=len(proved), fill_value=0)
 
+    # A retry that reads half the nodes or more saves too little over the full search to pay
+    # for compiling it (the phase program's M/4 and M/2 slot bounds at M = 2000).
+    wide = RETRY_PICKS * n_pick
+    retried = 2 * wide * blocks.ids.shape[1] < nodes.shape[0]
+
     def retry(i, carry):
         found, fell_back = carry
         chunk = failed[i]
-        one = [q[chunk][None] for q in planes]
-        *near, wide_proved = two_nearest_indexed(
-            one, valid[chunk][None], blocks, RETRY_PICKS * n_pick, none=none
-        )
         points = jnp.stack([q[chunk] for q in planes], axis=1)
+        if not retried:
+            exact = two_nearest(points, nodes, active)
+            found = tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
+            return found, fell_back.at[chunk].set(True)
+        one = [q[chunk][None] for q in planes]
+        *near, wide_proved = two_nearest_indexed(one, valid[chunk][None], blocks, wide, none=none)
         exact = lax.cond(
             wide_proved[0],
             lambda: tuple(a[0] for a in near),

@@ -105,7 +105,8 @@ def test_chunked_search_equals_full_search_on_both_paths():
     search = jax.jit(two_nearest_block, static_argnames="n_pick")
     full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(points.reshape(-1, 32, 3))
     falls = []
-    for n_pick in (1, 2, 4):  # each chunk that fails is retried in 4 n_pick blocks of 32
+    first_tier = jax.jit(two_nearest_indexed, static_argnames=("n_pick", "none"))
+    for n_pick in (1, 2, 3):  # failed chunks are retried in 4 n_pick of the 32 blocks
         found = [
             search([b[..., j] for j in range(3)], o, nodes, active, blocks, n_pick=n_pick)
             for b, o in zip(steps, ok)
@@ -113,6 +114,19 @@ def test_chunked_search_equals_full_search_on_both_paths():
         *got, fell_back = (np.concatenate([np.asarray(f[i]) for f in found]) for i in range(4))
         falls.append(int(np.sum(fell_back)))
         assert 0 < falls[-1] < len(fell_back), n_pick  # both paths are taken
+        failed_first = sum(
+            int(
+                np.sum(
+                    ~np.asarray(
+                        first_tier(
+                            [b[..., j] for j in range(3)], o, blocks, n_pick=n_pick, none=len(nodes)
+                        )[3]
+                    )
+                )
+            )
+            for b, o in zip(steps, ok)
+        )
+        assert falls[-1] < failed_first, n_pick  # the retry proves some of the failed chunks
         mask = valid.reshape(-1, 32)
         for g, want in zip(got, full):
             np.testing.assert_array_equal(g[mask], np.asarray(want)[mask])
