@@ -270,3 +270,51 @@ def test_python_dash_m_jaxgng_runs_as_a_program(tmp_path):
     )
     assert bad.returncode == 1
     assert "does not exist" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_fit_continues_a_saved_map(tmp_path, capsys):
+    import jaxgng
+    from jaxgng.io import load_map, write_cloud
+    from jaxgng.synthetic import room_cloud
+
+    room = room_cloud(16000, seed=1)  # x spans 0 .. 4 m
+    first = write_cloud(tmp_path / "first.ply", room[room[:, 0] < 2.5])
+    later = room[room[:, 0] > 1.5]  # the camera moved: part old ground, part new
+    second = write_cloud(tmp_path / "second.ply", later)
+    old = tmp_path / "first.npz"
+    assert run(capsys, "fit", first, "-o", old, "--max-nodes", 150)[0] == 0
+    new = tmp_path / "second.npz"
+    code, stdout, _ = run(capsys, "fit", second, "-o", new, "--init", old, "--seed", 3, "--json")
+    assert code == 0  # --max-nodes defaults to the map's capacity
+    summary = json.loads(stdout)
+    assert summary["continued_from"] == str(old) and 2 < summary["nodes"] <= 150
+    state, meta = load_map(new, return_meta=True)
+    assert meta["continued_from"] == str(old) and meta["max_nodes"] == 150
+    # the command's map is the library's, bit for bit
+    cloud = jaxgng.io.read_cloud(second)
+    want = jaxgng.fit(cloud, seed=3, config=jaxgng.GNGConfig(max_nodes=150), init=load_map(old))
+    for got, expected in zip(jax_leaves(state), jax_leaves(want)):
+        np.testing.assert_array_equal(got, expected)
+
+    # mistakes: each named before any fit, nothing written
+    bad = tmp_path / "bad.npz"
+    for argv, message in [
+        (["--init", tmp_path / "missing.npz"], "does not exist"),
+        (["--init", first], "(.npz)"),
+        (["--init", old, "--max-nodes", 200], "--max-nodes 150"),
+    ]:
+        code, _, stderr = run(capsys, "fit", second, "-o", bad, *argv)
+        assert code != 0 and message in stderr, (argv, stderr)
+        assert not bad.exists()
+    (tmp_path / "junk.npz").write_bytes(b"not a map")
+    code, _, stderr = run(capsys, "fit", second, "-o", bad, "--init", tmp_path / "junk.npz")
+    assert code != 0 and "--init" in stderr and not bad.exists()
+    xyz = write_cloud(tmp_path / "xyz.ply", later[:, :3])
+    code, _, stderr = run(capsys, "fit", xyz, "-o", bad, "--init", old)
+    assert code != 0 and "features" in stderr and not bad.exists()
+
+
+def jax_leaves(state):
+    import jax
+
+    return [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(state)]

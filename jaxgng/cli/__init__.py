@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(
             "--max-nodes",
             type=_positive_int,
-            default=2000,
+            default=None,  # 2000 (GNGConfig's), or the capacity of fit's --init map
             help="node capacity of each map (default 2000)",
         )
         p.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
@@ -109,6 +109,12 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--ply", help="also export nodes + edges as this .ply")
     fit.add_argument(
         "--segments", help="also write the cloud coloured by segment (connected component)"
+    )
+    fit.add_argument(
+        "--init",
+        metavar="MAP",
+        help="continue this saved map (.npz from jaxgng fit) on the cloud instead of fitting "
+        "afresh; its capacity is the default --max-nodes",
     )
     common(fit)
     fit.set_defaults(handler=command_fit)

@@ -100,11 +100,12 @@ def check_outputs(paths, force: bool):
             raise UserError(f"cannot write into {parent} (check its permissions)")
 
 
-def gng_config(args):
+def gng_config(args, max_nodes: int = 2000):
+    """The ``GNGConfig`` of ``--max-nodes``; ``max_nodes`` where it is not given."""
     from jaxgng.config import GNGConfig
 
     try:
-        return GNGConfig(max_nodes=args.max_nodes)
+        return GNGConfig(max_nodes=max_nodes if args.max_nodes is None else args.max_nodes)
     except (ValueError, TypeError) as error:
         raise UserError(f"--max-nodes: {error}") from None
 

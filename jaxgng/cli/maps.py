@@ -42,12 +42,30 @@ def command_fit(args) -> int:
             f"--segments {args.segments}: give a cloud file name ({', '.join(CLOUD_SUFFIXES)})"
         )
     check_outputs(outputs, args.force)
-    cfg = gng_config(args)
+    init = _map_to_continue(args.init) if args.init else None
+    if init is not None and args.max_nodes not in (None, init.capacity):
+        raise UserError(
+            f"--init {args.init}: the map has capacity {init.capacity}, a continued map keeps "
+            f"it: drop --max-nodes (or pass --max-nodes {init.capacity})"
+        )
+    cfg = gng_config(args, 2000 if init is None else init.capacity)
     cloud = read_points(source)
+    if init is not None:
+        from jaxgng.continuation import check_init
+
+        try:  # before any work: capacity, feature width, a map with an edge
+            check_init(init, cfg, cloud.shape[1])
+        except ValueError as error:
+            raise UserError(f"--init {args.init}: {error}") from None
     bar = Progress(not args.json)
     start = time.perf_counter()
     state, info = jaxgng.fit(
-        cloud, seed=args.seed, config=cfg, progress=fit_progress(bar, cfg), return_info=True
+        cloud,
+        seed=args.seed,
+        config=cfg,
+        progress=fit_progress(bar, cfg),
+        return_info=True,
+        init=init,
     )
     bar.close()
     seconds = time.perf_counter() - start
@@ -56,6 +74,8 @@ def command_fit(args) -> int:
     qe = float(np.mean(distance, dtype=np.float64))
     labels = jaxgng.clusters(nodes, edges) if args.segments else None
     meta = {"source": str(source), "seed": args.seed, "max_nodes": cfg.max_nodes}
+    if args.init:
+        meta["continued_from"] = str(args.init)
     save_map(output, state, overwrite=args.force, meta=meta)
     if args.ply:
         export_graph_ply(args.ply, nodes, edges, overwrite=args.force)
@@ -83,6 +103,7 @@ def command_fit(args) -> int:
         "epochs": int(info.epochs),
         "quantization_error_m": float(qe),
         "segments": None if labels is None else int(labels.max() + 1),
+        "continued_from": args.init,
         "seconds": seconds,
         "outputs": [str(p) for p in outputs],
     }
@@ -96,6 +117,19 @@ def command_fit(args) -> int:
         ],
     )
     return EXIT_OK
+
+
+def _map_to_continue(name: str):
+    """The ``GNGState`` saved in ``name`` (``fit --init``), or a ``UserError`` naming the fix."""
+    from jaxgng.io import load_map
+
+    path = existing_file(name, "map to continue (--init)")
+    if path.suffix.lower() != ".npz":
+        raise UserError(f"--init {name}: give a map saved by jaxgng fit (.npz)")
+    try:
+        return load_map(path)
+    except ValueError as error:
+        raise UserError(f"--init {name}: {error}") from None
 
 
 def command_register(args) -> int:
