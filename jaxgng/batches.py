@@ -24,7 +24,6 @@ import numpy as np
 from jax import lax
 
 from jaxgng.config import GNGConfig
-from jaxgng.curves import spatial_order  # noqa: F401  (re-exported: batches sort by it)
 from jaxgng.initialise import mix32
 
 
@@ -129,8 +128,8 @@ def phase_batch(points, order, per_region, phase: int, cfg: GNGConfig):
     valid = row < eta * own
     position = region * per_region + first * group + offset
     # Learning sums over the batch, so its order is free: index order, which is Hilbert order
-    # since fit sorts the cloud by ``spatial_order`` first, puts each chunk of the winner search
-    # in a small box, where a few candidate nodes prove its winners. Padding sorts last.
+    # since fit sorts the cloud by ``curves.spatial_order`` first, puts each chunk of the winner
+    # search in a small box, where a few candidate nodes prove its winners. Padding sorts last.
     index = jnp.sort(jnp.where(valid, order[jnp.where(valid, position, 0)], n_points))
     return points[jnp.minimum(index, n_points - 1)], valid
 
@@ -171,7 +170,7 @@ def sort_by_key(keys: jax.Array, values: jax.Array, largest_key: int) -> jax.Arr
 
     ``values`` lie in ``[0, N)`` and ``keys`` in ``[0, largest_key]``. When both fit in 32 bits
     together this is one sort of packed ``key, value`` words: XLA:CPU sorts one array of
-    32-bit keys 15x faster than keys with a payload (see ``spatial_order``).
+    32-bit keys 15x faster than keys with a payload (see ``curves.spatial_order``).
     """
     value_bits = max(1, (values.shape[0] - 1).bit_length())
     if value_bits + largest_key.bit_length() <= 32:

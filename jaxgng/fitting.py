@@ -13,7 +13,7 @@ import numpy as np
 from jax import lax
 
 from jaxgng._open3d import as_points
-from jaxgng.batches import phase_rows, phase_span, shuffle_regions, spatial_order
+from jaxgng.batches import phase_rows, phase_span, shuffle_regions
 from jaxgng.config import GNGConfig
 from jaxgng.continuation import (
     check_init,
@@ -22,6 +22,7 @@ from jaxgng.continuation import (
     curve_regions,
     refresh,
 )
+from jaxgng.curves import spatial_order
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn_rows, search_slots, slot_bounds, update
 from jaxgng.programs import StoredProgram

@@ -130,7 +130,6 @@ def learn(
       The accumulators of this mini-batch.
     """
     n_rows = batch.shape[0]
-    slots = state.capacity if slots is None else min(slots, state.capacity)
     rows = jnp.arange(n_rows, dtype=jnp.int32)
     return learn_rows(state, batch, rows, 0, n_rows, cfg, slots=slots, valid=valid)
 

@@ -48,7 +48,7 @@ def two_nearest(points: jax.Array, nodes: jax.Array, active: jax.Array):
     """
     m = nodes.shape[0]
     dist = jnp.where(active[None, :], squared_distances(points, nodes), jnp.inf)
-    return _first_two(dist, jnp.arange(m, dtype=jnp.float32)[None, :], none=m)
+    return _first_two(dist, jnp.arange(m, dtype=jnp.float32)[None, :], none=m)[:3]
 
 
 def _first_two(dist: jax.Array, ids: jax.Array, none: int):
@@ -56,11 +56,11 @@ def _first_two(dist: jax.Array, ids: jax.Array, none: int):
 
     ``ids`` (f32, broadcast against ``dist``) name the nodes: ties go to the lowest id, and
     the winners are reported as ids; ``none`` marks a missing second winner (fewer than two
-    finite distances). Returns i32 s1, i32 s2 and f32 d1, the winner's distance.
+    finite distances). Returns i32 s1, i32 s2, and f32 d1 and d2, their distances.
     """
     d1, s1 = lowest_id_at_min(dist, ids)
     d2, s2 = lowest_id_at_min(jnp.where(ids == s1[..., None], jnp.inf, dist), ids)
-    return s1.astype(jnp.int32), jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32)), d1
+    return s1.astype(jnp.int32), jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32)), d1, d2
 
 
 def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -179,13 +179,11 @@ def two_nearest_indexed(planes, valid: jax.Array, blocks: NodeBlocks, n_pick: in
         (planes[j][:, :, None] - blocks.planes[j][pick].reshape(n_chunks, 1, -1)) ** 2
         for j in range(3)
     )
-    d1, s1 = lowest_id_at_min(dist, ids)
-    d2, s2 = lowest_id_at_min(jnp.where(ids == s1[..., None], jnp.inf, dist), ids)
+    s1, s2, d1, d2 = _first_two(dist, ids, none)
     bound = jnp.max(jnp.where(valid, d2, 0.0), axis=1)  # [G]
     outside = jnp.sum(to_block <= bound[:, None], axis=1) <= n_pick  # only picked blocks are near
     proved = (outside & jnp.isfinite(bound)) | ~jnp.any(valid, axis=1)
-    s2 = jnp.where(jnp.isinf(d2), none, s2.astype(jnp.int32))
-    return s1.astype(jnp.int32), s2, d1, proved
+    return s1, s2, d1, proved
 
 
 def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: int):
@@ -221,19 +219,21 @@ def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: 
         found, fell_back = carry
         chunk = failed[i]
         points = jnp.stack([q[chunk] for q in planes], axis=1)
-        if not retried:
-            exact = two_nearest(points, nodes, active)
-            found = tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
-            return found, fell_back.at[chunk].set(True)
-        one = [q[chunk][None] for q in planes]
-        *near, wide_proved = two_nearest_indexed(one, valid[chunk][None], blocks, wide, none=none)
-        exact = lax.cond(
-            wide_proved[0],
-            lambda: tuple(a[0] for a in near),
-            lambda: two_nearest(points, nodes, active),
-        )
+        if retried:
+            one = [q[chunk][None] for q in planes]
+            *near, wide_proved = two_nearest_indexed(
+                one, valid[chunk][None], blocks, wide, none=none
+            )
+            proved_again = wide_proved[0]
+            exact = lax.cond(
+                proved_again,
+                lambda: tuple(a[0] for a in near),
+                lambda: two_nearest(points, nodes, active),
+            )
+        else:
+            proved_again, exact = jnp.asarray(False), two_nearest(points, nodes, active)
         found = tuple(f.at[chunk].set(e) for f, e in zip(found, exact))
-        return found, fell_back.at[chunk].set(~wide_proved[0])
+        return found, fell_back.at[chunk].set(~proved_again)
 
     n_failed = jnp.sum(~proved, dtype=jnp.int32)
     start = ((s1, s2, d1), jnp.zeros_like(proved))

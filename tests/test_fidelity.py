@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng.batches import shuffle_regions, spatial_order
-from jaxgng.curves import hilbert_codes
+from jaxgng.batches import shuffle_regions
+from jaxgng.curves import hilbert_codes, spatial_order
 from jaxgng.initialise import initialise, pick_candidate, smallest_k_mask
 from jaxgng.learning import SEARCH_CHUNK, learn, update
 from jaxgng.nearest import node_blocks, two_nearest, two_nearest_block, two_nearest_indexed

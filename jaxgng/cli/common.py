@@ -100,12 +100,13 @@ def check_outputs(paths, force: bool):
             raise UserError(f"cannot write into {parent} (check its permissions)")
 
 
-def gng_config(args, max_nodes: int = 2000):
-    """The ``GNGConfig`` of ``--max-nodes``; ``max_nodes`` where it is not given."""
+def gng_config(args, max_nodes: int | None = None):
+    """The ``GNGConfig`` of ``--max-nodes``; else of ``max_nodes``; else the default config."""
     from jaxgng.config import GNGConfig
 
+    chosen = max_nodes if args.max_nodes is None else args.max_nodes
     try:
-        return GNGConfig(max_nodes=max_nodes if args.max_nodes is None else args.max_nodes)
+        return GNGConfig() if chosen is None else GNGConfig(max_nodes=chosen)
     except (ValueError, TypeError) as error:
         raise UserError(f"--max-nodes: {error}") from None
 

@@ -48,7 +48,7 @@ def command_fit(args) -> int:
             f"--init {args.init}: the map has capacity {init.capacity}, a continued map keeps "
             f"it: drop --max-nodes (or pass --max-nodes {init.capacity})"
         )
-    cfg = gng_config(args, 2000 if init is None else init.capacity)
+    cfg = gng_config(args, None if init is None else init.capacity)
     cloud = read_points(source)
     if init is not None:
         from jaxgng.continuation import check_init
