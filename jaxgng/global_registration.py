@@ -185,6 +185,273 @@ def ransac_hypotheses(
     return np.stack(transforms), np.asarray(inliers, np.int64), iterations
 
 
+def dominant_normal(normals, *, angle_deg: float = 10.0, candidates: int = 400, seed: int = 0):
+    """The direction most unit normals f64[n, 3] lie within ``angle_deg`` of (either sign).
+
+    Returns:
+      ``(normal f64[3], fraction)``: the mean of those normals (signs aligned to the first
+      candidate's) and the fraction of ``normals`` they are.
+    """
+    normals = np.asarray(normals, np.float64)
+    if normals.ndim != 2 or normals.shape[1] != 3 or len(normals) == 0:
+        raise ValueError(f"normals must be [n >= 1, 3]; got {normals.shape}")
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(normals), size=min(len(normals), candidates), replace=False)
+    near = np.abs(normals[pick] @ normals.T) >= math.cos(math.radians(angle_deg))
+    best = normals[pick[int(np.argmax(near.sum(axis=1)))]]
+    close = np.abs(normals @ best) >= math.cos(math.radians(angle_deg))
+    aligned = normals[close] * np.sign(normals[close] @ best)[:, None]
+    mean = aligned.sum(axis=0)
+    return mean / np.linalg.norm(mean), float(close.mean())
+
+
+def rotation_about(axis, angles):
+    """f64[b, 3, 3]: rotations by ``angles`` f64[b] (radians) about the unit ``axis`` f64[3]."""
+    x, y, z = np.asarray(axis, np.float64)
+    cross = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    angles = np.asarray(angles, np.float64)[:, None, None]
+    return np.eye(3) + np.sin(angles) * cross + (1.0 - np.cos(angles)) * (cross @ cross)
+
+
+def plane_hypotheses(
+    source_xyz,
+    target_xyz,
+    pairs,
+    *,
+    tilt,
+    normal,
+    distance: float,
+    k: int = 24,
+    seed: int = 0,
+    iterations: int = 20_000,
+    min_angle_deg: float = 5.0,
+    min_shift: float = math.inf,
+    screen: int = 512,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The best ``k`` distinct poses that keep one plane: a 2-point RANSAC about its normal.
+
+    A symmetric part of a scene (a square table on a square rug) makes feature RANSAC find its
+    symmetric images (turned by 90 or 180 degrees about the table's axis) and rarely the true pose,
+    whose inliers are few. Those images and the truth share the supporting plane: they differ by
+    a turn about its normal and a shift along it. Given the plane (``tilt`` rotates source
+    directions so that the source's plane normal becomes ``normal``, e.g. the rotation of a
+    hypothesis that matched the plane), every pose of that family is fixed by two
+    correspondences: the turn by the angle between their in-plane offsets, the shift by one of
+    them. Sampling pairs instead of triples, and only within the family, finds poses whose inlier
+    ratio w is too small for 3-point RANSAC (w^2 against w^3 samples).
+
+    Each sample is kept when the two offsets agree within ``distance`` in height along the
+    normal and in in-plane length, and that length exceeds 3 ``distance`` (a stable angle).
+    Samples are screened by their inliers among ``screen`` fixed correspondences, the best 5 %
+    counted on all, and ranked by that count (ties: the earlier draw); greedy non-maximum
+    suppression keeps poses that differ from every better one by more than ``min_angle_deg`` or
+    ``min_shift`` (where they put the centroid of the matched source points).
+
+    Args:
+      source_xyz: f64[n, 3]; target_xyz: f64[m, 3].
+      pairs: i64[c, 2] correspondences (source index, target index), c >= 2.
+      tilt: f64[3, 3] rotation of the source frame that puts the plane's normal on ``normal``.
+      normal: f64[3] the plane's unit normal in the target frame.
+      distance: the inlier distance.
+      k: the most poses returned.
+      seed: integer seed of the draws; iterations: samples drawn.
+
+    Returns:
+      ``(transforms f64[h, 4, 4], inliers i64[h])``, 0 <= h <= k, best first.
+    """
+    pairs = np.asarray(pairs, np.int64)
+    if pairs.ndim != 2 or pairs.shape[1] != 2 or len(pairs) < 2:
+        raise ValueError(
+            f"plane_hypotheses needs at least 2 correspondences [c, 2]; got {pairs.shape}"
+        )
+    normal = np.asarray(normal, np.float64)
+    normal = normal / np.linalg.norm(normal)
+    tilt = np.asarray(tilt, np.float64)
+    source = np.asarray(source_xyz, np.float64)[pairs[:, 0]] @ tilt.T
+    target = np.asarray(target_xyz, np.float64)[pairs[:, 1]]
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    first = np.cross(normal, helper)
+    first /= np.linalg.norm(first)
+    plane = np.stack([first, np.cross(normal, first)], axis=1)  # f64[3, 2] in-plane axes
+    rng = np.random.default_rng(seed)
+    sample = rng.integers(0, len(pairs), size=(int(iterations), 2))
+    step_p = source[sample[:, 1]] - source[sample[:, 0]]
+    step_q = target[sample[:, 1]] - target[sample[:, 0]]
+    flat_p, flat_q = step_p @ plane, step_q @ plane
+    length_p, length_q = np.linalg.norm(flat_p, axis=1), np.linalg.norm(flat_q, axis=1)
+    ok = (
+        (np.abs(step_p @ normal - step_q @ normal) < distance)
+        & (np.abs(length_p - length_q) < distance)
+        & (np.minimum(length_p, length_q) > 3.0 * distance)
+    )
+    sample, flat_p, flat_q = sample[ok], flat_p[ok], flat_q[ok]
+    if len(sample) == 0:
+        return np.zeros((0, 4, 4)), np.zeros(0, np.int64)
+    angle = np.arctan2(flat_q[:, 1], flat_q[:, 0]) - np.arctan2(flat_p[:, 1], flat_p[:, 0])
+    rotation = rotation_about(normal, angle)
+    translation = target[sample[:, 0]] - np.einsum("bij,bj->bi", rotation, source[sample[:, 0]])
+    squared = distance * distance
+
+    def count(rows, which):
+        out = np.zeros(len(rows), np.int64)
+        for start in range(0, len(rows), 256):
+            part = rows[start : start + 256]
+            moved = (
+                np.einsum("bij,kj->bki", rotation[part], source[which]) + translation[part, None]
+            )
+            out[start : start + 256] = np.sum(
+                np.sum((moved - target[which]) ** 2, axis=2) < squared, 1
+            )
+        return out
+
+    screened = rng.choice(len(pairs), size=min(len(pairs), screen), replace=False)
+    first_count = count(np.arange(len(sample)), screened)
+    keep = np.argsort(-first_count, kind="stable")[: max(64, len(sample) // 20)]
+    keep = np.sort(keep)  # the earlier draw first on ties
+    counts = count(keep, np.arange(len(pairs)))
+    ranked = np.argsort(-counts, kind="stable")
+    order, counts = keep[ranked], counts[ranked]
+    rotations = np.einsum("bij,jk->bik", rotation[order], tilt)
+    apart = DistinctPoses(
+        np.asarray(source_xyz, np.float64)[pairs[:, 0]].mean(axis=0), min_angle_deg, min_shift
+    )
+    chosen: list[int] = []
+    for i in range(len(order)):
+        if len(chosen) == k:
+            break
+        if chosen and np.any(
+            apart.close_many(
+                rotations[i], translation[order[i]], rotations[chosen], translation[order[chosen]]
+            )
+        ):
+            continue
+        chosen.append(i)
+    transforms = np.tile(np.eye(4), (len(chosen), 1, 1))
+    transforms[:, :3, :3] = rotations[chosen]
+    transforms[:, :3, 3] = translation[order[chosen]]
+    return transforms, counts[chosen].astype(np.int64)
+
+
+def ground_height(xyz, normal, bin_size: float = 0.01) -> float:
+    """The most common height of the points f64[n, 3] along ``normal`` (bins of ``bin_size``):
+    the plane that most of them lie on (a floor, for a camera above it)."""
+    height = np.asarray(xyz, np.float64) @ np.asarray(normal, np.float64)
+    counts, edges = np.histogram(height, bins=max(10, int(np.ptp(height) / bin_size) + 1))
+    return float(edges[np.argmax(counts)] + 0.5 * (edges[1] - edges[0]))
+
+
+def rotation_between(a, b) -> np.ndarray:
+    """f64[3, 3]: the smallest rotation taking unit vector ``a`` to unit vector ``b``."""
+    a = np.asarray(a, np.float64) / np.linalg.norm(a)
+    b = np.asarray(b, np.float64) / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    sine, cosine = np.linalg.norm(axis), float(a @ b)
+    if sine < 1e-12:
+        if cosine > 0:
+            return np.eye(3)
+        helper = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        axis = np.cross(a, helper)
+        return rotation_about(axis / np.linalg.norm(axis), [np.pi])[0]
+    return rotation_about(axis / sine, [math.atan2(sine, cosine)])[0]
+
+
+def plane_sweep(
+    source_xyz,
+    target_xyz,
+    *,
+    tilt,
+    normal,
+    lift: float,
+    k: int = 6,
+    cell: float = 0.08,
+    step_deg: float = 5.0,
+    separation_deg: float = 15.0,
+    layer: float = 0.3,
+    band: float = 0.05,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Poses that keep one plane, found by sweeping the turn about its normal (no features).
+
+    The exhaustive twin of ``plane_hypotheses``: after ``tilt`` (which puts the source's plane
+    normal on ``normal``) and ``lift`` (the shift along it that puts the source's plane on the
+    target's), a pose of the family is a turn about ``normal`` and an in-plane shift. For each
+    turn in steps of ``step_deg``, both point sets are drawn as occupancy grids of ``cell``
+    metres, one grid per ``layer`` of height above or below the target's most common height
+    (the plane itself, within ``band``, left out: a floor says nothing about the turn), and the
+    shift is the peak of their cross-correlation (FFT) summed over the layers: the number of
+    cells both occupy. Turns whose peaks lie within ``separation_deg`` of a better one are the
+    same mode. The truth is among the modes even when the symmetric middle of a room outscores
+    it, because every turn is tried; a dense check tells them apart.
+
+    Args:
+      source_xyz: f64[n, 3]; target_xyz: f64[m, 3] (e.g. two maps' nodes).
+      tilt: f64[3, 3]; normal: f64[3] unit, target frame; lift: metres along ``normal``.
+      k: the most modes returned.
+
+    Returns:
+      ``(transforms f64[h, 4, 4], scores f64[h])``, h <= k, best first.
+    """
+    normal = np.asarray(normal, np.float64)
+    normal = normal / np.linalg.norm(normal)
+    tilt = np.asarray(tilt, np.float64)
+    source = np.asarray(source_xyz, np.float64) @ tilt.T
+    target = np.asarray(target_xyz, np.float64)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    first = np.cross(normal, helper)
+    first /= np.linalg.norm(first)
+    plane = np.stack([first, np.cross(normal, first)], axis=1)  # f64[3, 2]
+    height_t = target @ normal
+    ground = ground_height(target, normal)
+    layers = 6
+
+    def layer_of(height):
+        relative = height - ground
+        index = np.floor(relative / layer).astype(np.int64) + layers // 2
+        keep = (np.abs(relative) > band) & (index >= 0) & (index < layers)
+        return index, keep
+
+    layer_t, keep_t = layer_of(height_t)
+    layer_s, keep_s = layer_of(source @ normal + lift)
+    flat_t, flat_s = target @ plane, source @ plane
+    extent = np.ptp(flat_t, axis=0).max() + np.ptp(flat_s, axis=0).max()
+    size = int(min(512, 2 ** np.ceil(np.log2(max(extent / cell + 2, 16)))))
+
+    def grid(flat, index, keep):
+        origin = flat[keep].mean(axis=0) - 0.5 * size * cell if keep.any() else np.zeros(2)
+        cells = np.floor((flat - origin) / cell).astype(np.int64)
+        inside = keep & np.all((cells >= 0) & (cells < size), axis=1)
+        image = np.zeros((layers, size, size))
+        image[index[inside], cells[inside, 0], cells[inside, 1]] = 1.0
+        return np.fft.rfft2(image), origin
+
+    spectrum_t, origin_t = grid(flat_t, layer_t, keep_t)
+    peaks = []
+    for degrees in np.arange(0.0, 360.0, step_deg):
+        angle = np.radians(degrees)
+        turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        turned = flat_s @ turn.T
+        spectrum_s, origin_s = grid(turned, layer_s, keep_s)
+        correlation = np.fft.irfft2((spectrum_t * np.conj(spectrum_s)).sum(axis=0), s=(size, size))
+        best = int(np.argmax(correlation))
+        du, dv = np.unravel_index(best, correlation.shape)
+        du = du - size if du >= size // 2 else du
+        dv = dv - size if dv >= size // 2 else dv
+        shift = origin_t - origin_s + cell * np.array([du, dv], np.float64)
+        peaks.append((float(correlation.flat[best]), degrees, shift))
+    peaks.sort(key=lambda peak: -peak[0])
+    chosen = []
+    for score, degrees, shift in peaks:
+        if len(chosen) == k:
+            break
+        gap = [abs((degrees - other + 180.0) % 360.0 - 180.0) for _, other, _ in chosen]
+        if all(g > separation_deg for g in gap):
+            chosen.append((score, degrees, shift))
+    transforms = np.tile(np.eye(4), (len(chosen), 1, 1))
+    for row, (_, degrees, shift) in enumerate(chosen):
+        transforms[row, :3, :3] = rotation_about(normal, [np.radians(degrees)])[0] @ tilt
+        transforms[row, :3, 3] = plane @ shift + lift * normal
+    return transforms, np.array([score for score, _, _ in chosen])
+
+
 def refit_on_inliers(source, target, rotation, translation, squared, rounds: int = REFIT_ROUNDS):
     """Least-squares refits of a pose on its inliers, each kept only if it loses no inlier.
 

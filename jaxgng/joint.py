@@ -52,6 +52,12 @@ class JointConfig:
         started with (the drift safeguard; a correct slide loses a few points at cloud edges).
       min_step: a step smaller than this (rotation in radians, translation in metres, every
         camera) ends the distance: the poses have converged.
+      colour_spread: a pair's colour residual enters a stage only when, at the poses that stage
+        starts from, the median absolute deviation of its matched points' intensity differences
+        (after the pair's median offset) is at most this: two cameras that see a glossy room
+        from opposite sides disagree in colour by more than any misalignment would explain
+        (exact-truth ICL-NUIM: 0.004-0.014 for neighbouring views, 0.025-0.08 for opposite
+        ones, whose colour pulled the poses 1.5 deg / 5 cm off the truth).
       colour_weight: the weight (1 - lambda of Colored ICP, Park et al. 2017) of the colour
         residual, the intensity difference along the target's tangent plane; 0 turns colour off
         (clouds without rgb never use it).
@@ -66,6 +72,7 @@ class JointConfig:
     loss_scale: float = 1.0
     overlap_loss: float = 0.01
     min_step: float = 1e-3
+    colour_spread: float = 0.02
 
     def __post_init__(self):
         distances = tuple(float(d) for d in self.distances)
@@ -88,6 +95,8 @@ class JointConfig:
             raise ValueError(
                 f"JointConfig.overlap_loss must lie in [0, 1); got {self.overlap_loss}"
             )
+        if not float(self.colour_spread) >= 0.0:
+            raise ValueError(f"JointConfig.colour_spread must be >= 0; got {self.colour_spread}")
         if not float(self.min_step) >= 0.0:
             raise ValueError(f"JointConfig.min_step must be >= 0; got {self.min_step}")
 
@@ -105,6 +114,8 @@ class JointResult:
         finest distance, final poses (None when unplaced or unmatched).
       cost: ``(start, end)`` truncated robust cost of all pairs at the finest distance.
       steps: Gauss-Newton steps taken (accepted) and tried.
+      colour_pairs: the constrained pairs whose colour residual entered the finest stage (see
+        ``JointConfig.colour_spread``); ``cost`` counts colour on these, at both ends.
     """
 
     poses: list
@@ -113,9 +124,12 @@ class JointResult:
     residual: list
     cost: tuple
     steps: dict
+    colour_pairs: list = dataclasses.field(default_factory=list)
 
 
-def joint_refine(clouds, poses, *, reference: int = 0, config: JointConfig | None = None):
+def joint_refine(
+    clouds, poses, *, reference: int = 0, config: JointConfig | None = None, viewpoints=None
+):
     """Refine all placed cameras at once on their dense clouds.
 
     Args:
@@ -123,6 +137,7 @@ def joint_refine(clouds, poses, *, reference: int = 0, config: JointConfig | Non
       poses: per camera f64[4, 4] camera -> reference, or None (left out).
       reference: the camera whose pose stays fixed.
       config: a ``JointConfig`` (default ``JointConfig()``).
+      viewpoints: per camera f[3] the camera centre the normals face (default the origin).
 
     Returns:
       A ``JointResult``. Poses of cameras in no constrained pair are returned unchanged.
@@ -136,15 +151,28 @@ def joint_refine(clouds, poses, *, reference: int = 0, config: JointConfig | Non
     if not 0 <= reference < len(poses) or poses[reference] is None:
         raise ValueError(f"reference {reference} must be a placed camera")
     placed = [c for c, p in enumerate(poses) if p is not None]
-    views = {c: _View.build(np.asarray(clouds[c]), cfg) for c in placed}
+    centres = [None] * len(poses) if viewpoints is None else viewpoints
+    views = {c: _View.build(np.asarray(clouds[c]), cfg, centres[c]) for c in placed}
     pairs = _overlapping_pairs(views, poses, placed, cfg.distances[0], cfg.min_overlap)
     steps = {"accepted": 0, "tried": 0}
     colour = cfg.colour_weight if all(v.intensity is not None for v in views.values()) else 0.0
-    start_cost = _Evaluation.of(views, poses, pairs, cfg.distances[-1], colour).cost
+    start = list(poses)
+    coloured = []
     if pairs:
         for distance in cfg.distances:
-            poses = _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps)
-    final = _Evaluation.of(views, poses, pairs, cfg.distances[-1], colour)
+            # which pairs agree in colour, judged at the poses this stage starts from: a start
+            # slid by centimetres mismatches texture, and the coarser stage has brought it in
+            if colour > 0:
+                coloured = _agreeing_colour(
+                    views, poses, pairs, cfg.distances[-1], cfg.colour_spread
+                )
+            poses = _refine_at(
+                views, poses, pairs, reference, distance, cfg, colour, steps, coloured
+            )
+    start_cost = _Evaluation.of(
+        views, start, pairs, cfg.distances[-1], colour, coloured=coloured
+    ).cost
+    final = _Evaluation.of(views, poses, pairs, cfg.distances[-1], colour, coloured=coloured)
     overlap, residual = _per_camera(views, poses, placed, cfg.distances[-1])
     return JointResult(
         poses=poses,
@@ -153,6 +181,7 @@ def joint_refine(clouds, poses, *, reference: int = 0, config: JointConfig | Non
         residual=residual,
         cost=(float(start_cost), float(final.cost)),
         steps=steps,
+        colour_pairs=coloured,
     )
 
 
@@ -225,7 +254,7 @@ class _View:
     tree: object
 
     @classmethod
-    def build(cls, cloud, cfg):
+    def build(cls, cloud, cfg, viewpoint=None):
         from scipy.spatial import cKDTree
 
         cloud = np.asarray(cloud, np.float64)
@@ -233,7 +262,8 @@ class _View:
         tree = cKDTree(xyz)
         k = min(cfg.normal_neighbours, len(xyz))
         _, neighbours = tree.query(xyz, k=k, workers=-1)
-        normals = _normals(xyz, neighbours)
+        centre = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, np.float64)
+        normals = _normals(xyz - centre, neighbours)
         intensity = gradient = None
         if cloud.shape[1] >= 6 and cfg.colour_weight > 0:
             intensity = cloud[:, 3:6].mean(axis=1)
@@ -298,8 +328,11 @@ class _Evaluation:
     matched: int
 
     @classmethod
-    def of(cls, views, poses, pairs, distance, colour_weight=0.0, scale=None, stride=1):
-        """``stride``: every how-manieth source point takes part (coarse stages need fewer)."""
+    def of(
+        cls, views, poses, pairs, distance, colour_weight=0.0, scale=None, stride=1, coloured=None
+    ):
+        """``stride``: every how-manieth source point takes part (coarse stages need fewer);
+        ``coloured``: the pairs whose colour residual enters (None: every pair)."""
         scale = distance if scale is None else scale
         parts = {key: [] for key in ("x", "q", "n", "d", "colour", "cam_i", "cam_j")}
         unmatched = 0
@@ -319,7 +352,8 @@ class _Evaluation:
                 parts["x"].append(_apply(poses[t], moved[hit]))
                 parts["q"].append(_apply(poses[t], target.points[index]))
                 parts["n"].append(target.normals[index] @ rotation.T)
-                if source.intensity is not None and target.intensity is not None:
+                with_colour = coloured is None or (i, j) in coloured
+                if source.intensity is not None and target.intensity is not None and with_colour:
                     parts["d"].append(target.gradient[index] @ rotation.T)
                     change = source.intensity[sources[hit]] - target.intensity[index]
                     # two cameras rarely share an exposure: the pair's median offset is no
@@ -365,6 +399,25 @@ def _tukey(r, c):
 
 def _tukey_max(c):
     return c * c / 6.0
+
+
+def _agreeing_colour(views, poses, pairs, distance, spread) -> list:
+    """The pairs whose matched points agree in colour (``JointConfig.colour_spread``)."""
+    out = []
+    for i, j in pairs:
+        changes = []
+        for s, t in ((i, j), (j, i)):
+            relative = np.linalg.inv(poses[t]) @ poses[s]
+            moved = _apply(relative, views[s].points[views[s].sources])
+            gap, index = views[t].tree.query(moved, k=1, distance_upper_bound=distance)
+            hit = np.isfinite(gap)
+            change = views[s].intensity[views[s].sources[hit]] - views[t].intensity[index[hit]]
+            if len(change):
+                changes.append(change - np.median(change))
+        change = np.concatenate(changes) if changes else np.zeros(0)
+        if len(change) >= 50 and np.median(np.abs(change)) <= spread:
+            out.append((i, j))
+    return out
 
 
 def _overlapping_pairs(views, poses, placed, distance, min_overlap):
@@ -505,7 +558,7 @@ def _exp(xi, centre):
     return motion
 
 
-def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps):
+def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps, coloured=None):
     scale = cfg.loss_scale * distance
     n_cams = len(poses)
     cams = sorted({c for pair in pairs for c in pair} - {reference})
@@ -514,7 +567,7 @@ def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps):
     index = np.concatenate([np.arange(6 * c, 6 * c + 6) for c in cams])
     # a coarse stage only has to reach the finer one's basin: sources thinned by distance ratio
     stride = max(1, int(round(distance / cfg.distances[-1])))
-    current = _Evaluation.of(views, poses, pairs, distance, colour, scale, stride)
+    current = _Evaluation.of(views, poses, pairs, distance, colour, scale, stride, coloured)
     least_matched = (1.0 - cfg.overlap_loss) * current.matched
     damping = 1e-4
     previous = None  # the last Gauss-Newton step taken as it came
@@ -538,7 +591,9 @@ def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps):
                 trial = list(poses)
                 for k, c in enumerate(cams):
                     trial[c] = _exp(step[6 * k : 6 * k + 6], centre) @ poses[c]
-                candidate = _Evaluation.of(views, trial, pairs, distance, colour, scale, stride)
+                candidate = _Evaluation.of(
+                    views, trial, pairs, distance, colour, scale, stride, coloured
+                )
                 if candidate.cost < current.cost and candidate.matched >= least_matched:
                     poses, current, taken = trial, candidate, step
                     break

@@ -14,8 +14,9 @@ import numpy as np
 from jaxgng.config import GNGConfig
 from jaxgng.greedy import SCORES
 from jaxgng.joint import JointConfig
+from jaxgng.pair_candidates import VerificationConfig
 
-REFINES = ("greedy", "posegraph", "cycles", "joint")
+REFINES = ("verified", "joint", "cycles", "greedy", "posegraph")
 REPRESENTATIONS = ("gng", "voxel")
 METHODS = ("ransac", "open3d_ransac", "fgr")
 POOLS = ("thread", "process")
@@ -73,8 +74,8 @@ class MapOptions:
       pool: ``"thread"`` or ``"process"`` (spawned workers; ``register_fn`` must pickle).
     """
 
-    refine: str = "joint"
-    reference: int | str = 0
+    refine: str = "verified"
+    reference: int | str = "largest"
     config: GNGConfig = GNGConfig()  # noqa: RUF009 (frozen, hashable)
     voxel_size: float = 0.01
     representation: str = "gng"
@@ -85,6 +86,7 @@ class MapOptions:
     min_colour_agreement: float = 0.0
     fine_voxel: float = 0.02
     joint: JointConfig = JointConfig()  # noqa: RUF009 (frozen, hashable)
+    verification: VerificationConfig = VerificationConfig()  # noqa: RUF009 (frozen, hashable)
     pair_hypotheses: int = 1
     cycle_rotation: float = 5.0
     cycle_translation: float = 0.2
@@ -106,6 +108,11 @@ class MapOptions:
                 raise ValueError(f"{name} must be one of {allowed}; got {getattr(self, name)!r}")
         if not isinstance(self.config, GNGConfig):
             raise TypeError(f"config must be a jaxgng.GNGConfig; got {type(self.config).__name__}")
+        if not isinstance(self.verification, VerificationConfig):
+            raise TypeError(
+                "verification must be a jaxgng.pair_candidates.VerificationConfig; got "
+                f"{self.verification!r}"
+            )
         if not isinstance(self.joint, JointConfig):
             raise TypeError(f"joint must be a jaxgng.joint.JointConfig; got {self.joint!r}")
         for name in ("voxel_size", "fine_voxel"):

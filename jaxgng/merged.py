@@ -75,6 +75,7 @@ class MultiViewResult:
     maps: list
     cameras: list = dataclasses.field(default_factory=list)
     cycle_poses: list | None = None
+    placement_poses: list | None = None
 
     def summary(self) -> dict:
         """A JSON-ready dict: poses, connectivity, reference, groups, timings, merges."""
@@ -83,9 +84,9 @@ class MultiViewResult:
             "reference": int(self.reference),
             "connected": [bool(c) for c in self.connected],
             "poses": [None if p is None else np.asarray(p).tolist() for p in self.poses],
-            "greedy_poses": [
-                None if p is None else np.asarray(p).tolist() for p in self.greedy_poses
-            ],
+            "greedy_poses": None
+            if self.greedy_poses is None
+            else [None if p is None else np.asarray(p).tolist() for p in self.greedy_poses],
             "groups": [list(map(int, g)) for g in self.groups],
             "refine": self.refine,
             "seconds": dict(self.seconds),

@@ -50,10 +50,16 @@ from jaxgng.map_options import (  # the option names: re-exported (their old hom
     resolve_options,
 )
 from jaxgng.merged import MultiViewResult, merge_outputs
+from jaxgng.pair_candidates import pair_candidates
+from jaxgng.placement import choose_reference, place_cameras
 from jaxgng.posegraph import optimise_pose_graph, refine_dense
 from jaxgng.state import export_graph, select
+from jaxgng.visibility import MIN_SEEN, CameraView, pair_agreement
 
 Progress = Callable[[dict], None]
+# After the joint refinement a placed camera is dropped when one other camera sees more than
+# this many times the search's ``max_contradiction`` of its points in free space.
+FINAL_SLACK = 1.5
 
 __all__ = [
     "METHODS",
@@ -76,6 +82,7 @@ def build_map(
     options: MapOptions | None = None,
     *,
     maps=None,
+    viewpoints=None,
     register_fn=None,
     refine_fn=None,
     progress: Progress | None = None,
@@ -91,6 +98,9 @@ def build_map(
       options: a ``MapOptions`` (default ``MapOptions()``; presets ``MapOptions.paper()`` etc.).
       maps: skip the fits and use these per-camera maps, one ``(nodes f32[m_c, F], edges
         i32[k_c, 2])`` per cloud in its camera's frame (e.g. loaded with ``jaxgng.io.load_map``).
+      viewpoints: per camera f[3], the camera centre in its cloud's frame (default: the origin,
+        a cloud in its camera's frame). The verified strategy tests free space from there; a
+        cloud not seen from its viewpoint (fused, or moved) is detected and tested without.
       register_fn: replaces the pairwise registration: ``f(source f32[n, F], target f32[m, F],
         seed) -> object`` with ``transform`` (source -> target), ``fitness``, ``inlier_rmse``,
         ``success``. Default: ``jaxgng.registration.register`` with ``options.method``. It is
@@ -115,6 +125,7 @@ def build_map(
     clouds = _check_clouds(clouds)
     n_cams = len(clouds)
     _check_reference(opts.reference, n_cams)
+    viewpoints = _check_viewpoints(viewpoints, n_cams)
     workers = _workers(opts.workers, n_cams)
     if opts.pool == "process" and workers > 1 and register_fn is not None:
         _check_picklable(register_fn)  # before the fits, not after
@@ -135,6 +146,21 @@ def build_map(
         maps = [(cloud, np.zeros((0, 2), np.int32)) for cloud in dense]
     report(progress, stage="fit", done=n_cams, total=n_cams)
     seconds["fit"] = time.perf_counter() - tick
+
+    if opts.refine == "verified":
+        return _build_verified(
+            clouds,
+            dense,
+            maps,
+            viewpoints,
+            seed,
+            opts,
+            register_fn,
+            workers,
+            progress,
+            seconds,
+            start,
+        )
 
     merger = GreedyMerger(
         [nodes for nodes, _ in maps],
@@ -219,6 +245,152 @@ def build_map(
         cameras=cameras,
         cycle_poses=None if cycles is None else cycles.poses,
     )
+
+
+def _build_verified(
+    clouds, dense, maps, viewpoints, seed, opts, register_fn, workers, progress, seconds, start
+):
+    """The ``refine="verified"`` strategy (``jaxgng.pair_candidates``, ``jaxgng.placement``,
+    then the joint dense refinement)."""
+    fine_voxel = opts.fine_voxel or opts.voxel_size
+    tick = time.perf_counter()
+    fine = dense if not opts.fine_voxel else [voxel(c, opts.fine_voxel) for c in dense]
+    cfg = opts.verification
+    views = [
+        CameraView(fine[c], dense[c], viewpoint=viewpoints[c], config=cfg.visibility)
+        for c in range(len(clouds))
+    ]
+    seconds["views"] = time.perf_counter() - tick
+    candidates, rows, seconds["register"] = pair_candidates(
+        [nodes for nodes, _ in maps],
+        views,
+        viewpoints,
+        fine_voxel,
+        seed,
+        cfg,
+        register_fn=register_fn,
+        workers=workers,
+        progress=progress,
+    )
+    tick = time.perf_counter()
+    ref = opts.reference
+    if ref == "largest":
+        ref = choose_reference(len(clouds), candidates, cfg)
+    distance = cfg.distance * fine_voxel
+    placement = place_cameras(views, candidates, ref, cfg, distance)
+    seconds["placement"] = time.perf_counter() - tick
+    report(progress, stage="joint", done=0, total=1)
+    tick = time.perf_counter()
+    joint = joint_refine(fine, placement.poses, reference=ref, config=opts.joint)
+    seconds["joint"] = time.perf_counter() - tick
+    report(progress, stage="joint", done=1, total=1)
+    tick = time.perf_counter()
+    poses, status, reasons = list(joint.poses), list(placement.status), list(placement.reasons)
+    final = _final_contradiction(views, poses, distance)
+    for c, value in enumerate(final):
+        # the refinement moves poses by millimetres, and the search compared every second
+        # point: a placed pose is dropped only well past the search's bound
+        if status[c] == "placed" and value > FINAL_SLACK * cfg.max_contradiction:
+            # the refinement moved it where the others see free space: not trusted
+            poses[c], status[c] = None, "contradicted"
+            reasons[c] = (
+                f"after the joint refinement its pose puts {100 * value:.1f} % of the points the "
+                "other cameras see in their free space"
+            )
+    hypotheses = pair_hypotheses(rows)
+    tolerance = (opts.cycle_rotation, opts.cycle_translation)
+    agreeing = agreeing_cameras(len(poses), hypotheses, poses, tolerance)
+    cameras = []
+    for c, pose in enumerate(poses):
+        scores = placement.scores[c] or {}
+        cameras.append(
+            {
+                "camera": c,
+                "placed": pose is not None,
+                "status": status[c],
+                "reason": reasons[c],
+                "overlap": joint.overlap[c] if pose is not None else None,
+                "residual_m": joint.residual[c] if pose is not None else None,
+                "contradiction": final[c] if pose is not None else scores.get("contradiction"),
+                "runner_up": scores.get("runner_up"),
+                "agreeing": agreeing[c],
+                "cycle_confirmed": bool(pose is not None and (c == ref or len(agreeing[c]) >= 2)),
+                "sees_free_space": views[c].sees_free_space,
+            }
+        )
+    seconds["report"] = time.perf_counter() - tick
+    tick = time.perf_counter()
+    merged_cloud, merged_nodes, merged_edges, node_camera = merge_outputs(
+        dense, maps, poses, opts.voxel_size
+    )
+    seconds["merge"] = time.perf_counter() - tick
+    seconds["total"] = time.perf_counter() - start
+    placed = sorted(c for c, p in enumerate(poses) if p is not None)
+    groups = [placed] + [[c] for c in range(len(poses)) if poses[c] is None]
+    pair_seconds = float(sum(row["seconds"] for row in rows))
+    wall = float(seconds["register"])
+    return MultiViewResult(
+        poses=poses,
+        connected=[p is not None for p in poses],
+        reference=ref,
+        merged_cloud=merged_cloud,
+        merged_nodes=merged_nodes,
+        merged_edges=merged_edges,
+        node_camera=node_camera,
+        seconds=seconds,
+        registration={
+            "pairs": len(rows),
+            "pair_seconds": pair_seconds,
+            "seconds_per_pair": pair_seconds / len(rows) if rows else 0.0,
+            "wall_seconds": wall,
+            "start_seconds": 0.0,
+            "concurrency": pair_seconds / wall if wall > 0 else 1.0,
+            "workers": workers,
+            "pool": "thread",
+            "rounds": [len(rows)],
+        },
+        pairs=rows,
+        merges=[],
+        groups=groups,
+        greedy_poses=None,
+        refine=opts.refine,
+        maps=maps,
+        cameras=cameras,
+        cycle_poses=None,
+        placement_poses=placement.poses,
+    )
+
+
+def _final_contradiction(views, poses, distance) -> list:
+    """Per camera the largest fraction, over the other placed cameras, of the points seen that
+    its pose contradicts (both directions; at least ``MIN_SEEN`` counted), 0.0 for an unplaced
+    camera or one alone."""
+    out = []
+    for c, pose in enumerate(poses):
+        worst = 0.0
+        if pose is not None:
+            for q, other in enumerate(poses):
+                if q != c and other is not None:
+                    a = pair_agreement(views[c], views[q], np.linalg.inv(other) @ pose, distance)
+                    worst = max(worst, a.contradicting / max(a.seen, MIN_SEEN))
+        out.append(worst)
+    return out
+
+
+def _check_viewpoints(viewpoints, n_cams) -> list:
+    if viewpoints is None:
+        return [np.zeros(3) for _ in range(n_cams)]
+    if not isinstance(viewpoints, (list, tuple)) or len(viewpoints) != n_cams:
+        raise ValueError(
+            f"viewpoints must be a list of {n_cams} camera centres [3], one per cloud (or None)"
+        )
+    out = []
+    for c, point in enumerate(viewpoints):
+        point = np.zeros(3) if point is None else np.asarray(point, np.float64)
+        if point.shape != (3,) or not np.all(np.isfinite(point)):
+            raise ValueError(f"viewpoints[{c}] must be a finite xyz point [3]; got {point!r}")
+        out.append(point)
+    return out
 
 
 def cycle_joint_poses(fine, pairs, reference, options, seconds=None):

@@ -239,6 +239,11 @@ def room_mesh(seed: int = 0):
         parts += _box(low, high, rgb, pattern, rng)
     parts.append(_sphere(*_BALL, rng))
     parts.append(_sphere(*_PLANT, rng))
+    return _mesh_of(parts)
+
+
+def _mesh_of(parts):
+    """One Open3D ``TriangleMesh`` of ``(vertices, triangles, colours)`` parts."""
     vertices, triangles, colours, offset = [], [], [], 0
     for part_vertices, part_triangles, part_colours in parts:
         vertices.append(part_vertices)
@@ -252,6 +257,63 @@ def room_mesh(seed: int = 0):
     )
     mesh.vertex_colors = o3d.utility.Vector3dVector(np.concatenate(colours))
     return mesh
+
+
+# A room whose middle is 4-fold symmetric and whose sides are not: the typical rig of cameras in
+# the corners looking at a coffee table on a rug. Turned by 90 or 180 degrees about the table's
+# axis, a view's middle fits another's as well as the truth or better; only its periphery (the
+# sofa, the bookcase, the cabinet, walls of different colours) tells the poses apart.
+SYMMETRIC_ROOM = (6.0, 6.0, 2.6)
+SYMMETRIC_CENTRE = (3.0, 3.0)
+_SQUARE_TABLE = [
+    ((2.4, 2.4, 0.40), (3.6, 3.6, 0.45), (0.35, 0.22, 0.14), "plain"),  # top
+    *[
+        ((x, y, 0.01), (x + 0.08, y + 0.08, 0.40), (0.30, 0.18, 0.10), "plain")
+        for x in (2.45, 3.47)
+        for y in (2.45, 3.47)
+    ],
+    ((2.85, 2.85, 0.45), (3.15, 3.15, 0.55), (0.85, 0.85, 0.85), "plain"),  # a bowl, centred
+]
+_RUG = ((1.8, 1.8, 0.0), (4.2, 4.2, 0.01), (0.88, 0.86, 0.80), "plain")
+_PERIPHERY = [
+    ((1.6, 5.0, 0.0), (4.4, 5.9, 0.45), (0.92, 0.92, 0.90), "checker"),  # white sofa seat
+    ((1.6, 5.7, 0.0), (4.4, 5.95, 0.85), (0.90, 0.90, 0.88), "checker"),  # sofa back
+    ((5.55, 1.0, 0.0), (5.95, 2.8, 1.8), (0.20, 0.35, 0.75), "shelves"),  # blue bookcase
+    ((0.1, 0.1, 0.0), (0.8, 0.6, 1.1), (0.20, 0.55, 0.25), "stripes"),  # green cabinet
+    ((0.1, 4.6, 0.0), (0.5, 5.0, 1.5), (0.65, 0.35, 0.25), "stripes"),  # a lamp column
+    ((2.0, 0.0, 1.0), (3.6, 0.04, 2.1), (0.75, 0.85, 0.95), "window"),  # window, wall y = 0
+]
+
+
+def symmetric_room_mesh(seed: int = 0, *, periphery: bool = True):
+    """The room of ``symmetric_scene`` as an Open3D ``TriangleMesh`` (z up, metres).
+
+    With ``periphery=False`` only a plain floor, the rug and the table are left: the scene is
+    then 4-fold symmetric as a whole, and no check can tell a camera turned by 90 degrees about
+    the table's axis from the truth.
+    """
+    rng = np.random.default_rng(seed)
+    sx, sy, sz = SYMMETRIC_ROOM
+    floor = ((0, 0, 0), (sx, 0, 0), (0, sy, 0), (0.55, 0.40, 0.28))
+    if not periphery:
+        return _mesh_of(
+            [_quad(*floor, "plain", rng)]
+            + [
+                q
+                for low, high, rgb, _ in [_RUG, *_SQUARE_TABLE]
+                for q in _box(low, high, rgb, "plain", rng)
+            ]
+        )
+    parts = [
+        _quad(*floor, "planks", rng),
+        _quad((0, sy, 0), (sx, 0, 0), (0, 0, sz), (0.85, 0.82, 0.70), "wallpaper", rng),
+        _quad((0, 0, 0), (sx, 0, 0), (0, 0, sz), (0.70, 0.80, 0.70), "plain", rng),
+        _quad((0, 0, 0), (0, sy, 0), (0, 0, sz), (0.60, 0.72, 0.85), "wallpaper", rng),
+        _quad((sx, 0, 0), (0, sy, 0), (0, 0, sz), (0.88, 0.70, 0.65), "plain", rng),
+    ]
+    for low, high, rgb, pattern in [_RUG, *_SQUARE_TABLE, *_PERIPHERY]:
+        parts += _box(low, high, rgb, pattern, rng)
+    return _mesh_of(parts)
 
 
 # --------------------------------------------------------------------------------------------
@@ -479,6 +541,50 @@ def demo_scene(
     """
     mesh = room_mesh(seed)
     poses = demo_cameras(n_cameras, seed)
+    return {
+        **_render_views(mesh, poses, intrinsics, noise, seed),
+        "floor_area": FLOOR_AREA,
+        "free_floor_area": free_floor_area(),
+    }
+
+
+def symmetric_cameras(n: int = 4, seed: int = 0, *, distance: float = 2.3) -> list[np.ndarray]:
+    """Camera-to-world poses of ``n`` cameras around the symmetric room's table, 1.6 m high,
+    ``distance`` m from its axis, evenly spread in azimuth (from 45 degrees, jittered by up to 5
+    degrees by ``seed``), each looking at the table."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or not 2 <= n <= 8:
+        raise ValueError(f"n must be an int from 2 to 8; got {n!r}")
+    rng = np.random.default_rng(seed)
+    cx, cy = SYMMETRIC_CENTRE
+    poses = []
+    for k in range(n):
+        azimuth = np.deg2rad(45.0 + 360.0 * k / n + rng.uniform(-5.0, 5.0))
+        position = [cx + distance * np.cos(azimuth), cy + distance * np.sin(azimuth), 1.6]
+        poses.append(look_at(position, [cx, cy, 0.3]))
+    return poses
+
+
+def symmetric_scene(
+    n_cameras: int = 4,
+    seed: int = 0,
+    *,
+    intrinsics: Intrinsics = DEMO_INTRINSICS,
+    noise: SensorNoise | None = SensorNoise(),  # noqa: B008 (frozen)
+    periphery: bool = True,
+) -> dict:
+    """Cameras around a square table on a square rug, in a room whose sides differ.
+
+    Like ``demo_scene`` (the same keys: ``clouds`` in each camera's frame, true ``poses``,
+    ``intrinsics``, ``images``, ``up``), for the room of ``symmetric_room_mesh``: the symmetric
+    middle makes a view turned by 90 or 180 degrees about the table's axis fit another view
+    as well as the truth, or better. ``periphery=False`` leaves the floor, rug and table alone.
+    """
+    mesh = symmetric_room_mesh(seed, periphery=periphery)
+    poses = symmetric_cameras(n_cameras, seed)
+    return _render_views(mesh, poses, intrinsics, noise, seed)
+
+
+def _render_views(mesh, poses, intrinsics, noise, seed) -> dict:
     images, clouds = [], []
     for index, pose in enumerate(poses):
         camera_seed = int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
@@ -492,6 +598,4 @@ def demo_scene(
         "intrinsics": intrinsics,
         "images": images,
         "up": np.array([0.0, 0.0, 1.0]),
-        "floor_area": FLOOR_AREA,
-        "free_floor_area": free_floor_area(),
     }

@@ -108,6 +108,7 @@ def strip_cameras(seed, order):
 
 def build_oracle(clouds, register_fn=oracle_register, **options):
     options.setdefault("refine", "greedy")  # the bookkeeping of Fig. 11, unrefined
+    options.setdefault("reference", 0)  # in camera 0's frame, as Fig. 11 merges
     return build_map(
         clouds,
         maps=[(c, np.zeros((0, 2), np.int32)) for c in clouds],
@@ -320,7 +321,7 @@ def test_build_map_rejects_bad_input(clouds, kwargs, error, match):
 def test_map_options_presets_and_overrides():
     from jaxgng.multiview import MapOptions
 
-    assert MapOptions().refine == "joint"
+    assert MapOptions().refine == "verified" and MapOptions().reference == "largest"
     assert MapOptions.paper().refine == "greedy" and MapOptions.paper().method == "ransac"
     assert MapOptions.posegraph().refine == "posegraph"
     assert MapOptions.fgr_baseline().method == "fgr"

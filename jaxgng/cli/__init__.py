@@ -158,16 +158,18 @@ def build_parser() -> argparse.ArgumentParser:
         "--refine",
         choices=REFINES,
         default=MapOptions().refine,
-        help=f"{MapOptions().refine} (default); joint: poses that camera cycles confirm, then "
-        "all refined at once on the dense clouds; greedy: the paper's merging; posegraph: "
-        "greedy, then a pose graph over every accepted registration (docs/multiview.md)",
+        help=f"{MapOptions().refine} (default): every view's pose checked against every other "
+        "view's free space, ambiguous views left unplaced, then all refined at once on the "
+        "dense clouds; joint: poses that camera cycles confirm, then refined jointly; greedy: "
+        "the paper's merging; cycles, posegraph: see docs/multiview.md",
     )
     cal.add_argument(
         "--reference",
         type=_reference,
-        default=0,
-        help="the view whose frame the poses are in: an index (default 0, the first view), or "
-        "'largest': the first view of the largest connected group",
+        default=MapOptions().reference,
+        help="the view whose frame the poses are in: 'largest' (default: the first view of the "
+        "largest group that can be placed together, the first view itself when it is in it) "
+        "or an index (0: the first view, whatever it overlaps)",
     )
     cal.add_argument("--no-png", action="store_true", help="skip the pictures")
     workers(cal)
@@ -186,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--refine",
         choices=REFINES,
         default=MapOptions().refine,
-        help=f"as in calibrate (default {MapOptions().refine}): joint, greedy or posegraph",
+        help=f"as in calibrate (default {MapOptions().refine}): {', '.join(REFINES)}",
     )
     demo.add_argument("--no-png", action="store_true", help="skip the pictures")
     workers(demo)

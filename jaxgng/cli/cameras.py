@@ -69,6 +69,19 @@ def _calibration_outputs(outdir: Path, png: bool):
     return [outdir / name for name in names]
 
 
+# The per-camera fields of ``MultiViewResult.cameras`` that extrinsics.json keeps.
+CAMERA_REPORT = (
+    "status",
+    "reason",
+    "overlap",
+    "residual_m",
+    "contradiction",
+    "agreeing",
+    "cycle_confirmed",
+    "sees_free_space",
+)
+
+
 def _prepare_outdir(outdir: Path, png: bool, force: bool):
     if outdir.exists() and not outdir.is_dir():
         raise UserError(f"-o {outdir} is a file; give a folder")
@@ -100,11 +113,11 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
                 "view": names[c],
                 "connected": bool(pose is not None),
                 "camera_to_reference": None if pose is None else np.asarray(pose).tolist(),
-                # what the pose can be trusted for: overlap, residual, cycle confirmation
+                # what the pose can be trusted for, and why a view is not placed
                 **{
                     key: result.cameras[c][key]
-                    for key in ("overlap", "residual_m", "agreeing", "cycle_confirmed")
-                    if c < len(result.cameras)
+                    for key in CAMERA_REPORT
+                    if c < len(result.cameras) and key in result.cameras[c]
                 },
             }
             for c, pose in enumerate(result.poses)
@@ -153,6 +166,23 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
             **view,
         )
     return data, walk
+
+
+def _camera_lines(names, result) -> list[str]:
+    """One line per view: placed (with its overlap) or why not."""
+    lines = []
+    for c, (name, pose) in enumerate(zip(names, result.poses)):
+        row = result.cameras[c] if c < len(result.cameras) else {}
+        if pose is None:
+            reason = row.get("reason") or "not connected to the reference"
+            lines.append(f"  {name}: NOT PLACED: {reason}")
+        elif c == result.reference:
+            lines.append(f"  {name}: reference")
+        else:
+            overlap = row.get("overlap")
+            detail = "" if overlap is None else f" (overlap {overlap:.2f})"
+            lines.append(f"  {name}: placed{detail}")
+    return lines
 
 
 def _moved(points, pose):
@@ -210,11 +240,12 @@ def command_calibrate(args) -> int:
         "outputs": [str(p) for p in outputs],
     }
     lines = [
-        f"{len(clouds)} views, {sum(result.connected)} connected, "
-        f"{result.seconds['total']:.1f} s ({args.refine})"
+        f"{len(clouds)} views, {sum(result.connected)} placed, "
+        f"{result.seconds['total']:.1f} s ({args.refine}); poses in the frame of view "
+        f"{args.views[result.reference]}"
+        + ("" if result.connected[0] else f" (the first view, {args.views[0]}, is not placed)")
     ]
-    for view, pose in zip(args.views, result.poses):
-        lines.append(f"  {view}: {'NOT CONNECTED' if pose is None else 'ok'}")
+    lines += _camera_lines(args.views, result)
     lines.append(f"wrote {outdir}/ ({', '.join(p.name for p in outputs)})")
     emit(args, summary, lines)
     if missing:
@@ -248,8 +279,12 @@ def command_demo(args) -> int:
         )
     finally:
         bar.close()
-    errors = pose_errors(result.poses, scene["poses"])
-    greedy_errors = pose_errors(result.greedy_poses, scene["poses"])
+    errors = pose_errors(result.poses, scene["poses"], result.reference)
+    greedy_errors = (
+        None
+        if result.greedy_poses is None
+        else pose_errors(result.greedy_poses, scene["poses"], result.reference)
+    )
     names = [f"camera {c}" for c in range(len(scene["clouds"]))]
     _, walk = _write_calibration(
         outdir,
@@ -260,7 +295,7 @@ def command_demo(args) -> int:
         extra={
             "pose_errors": errors,
             "greedy_pose_errors": greedy_errors,
-            "up": np.linalg.inv(scene["poses"][0])[:3, :3] @ scene["up"],
+            "up": np.linalg.inv(scene["poses"][result.reference])[:3, :3] @ scene["up"],
         },
     )
     seconds = time.perf_counter() - start
@@ -275,8 +310,8 @@ def command_demo(args) -> int:
         "outputs": [str(p) for p in outputs],
     }
     lines = [
-        f"{len(names)} cameras, {sum(result.connected)} connected ({args.refine}); "
-        f"pose error against the truth (camera -> camera 0):"
+        f"{len(names)} cameras, {sum(result.connected)} placed ({args.refine}); "
+        f"pose error against the truth (camera -> camera {result.reference}):"
     ]
     for row in errors:
         if row["connected"]:
@@ -285,7 +320,8 @@ def command_demo(args) -> int:
                 f"{row['translation_m'] * 100:.1f} cm"
             )
         else:
-            lines.append(f"  camera {row['camera']}: NOT CONNECTED")
+            reason = result.cameras[row["camera"]].get("reason") or "not connected"
+            lines.append(f"  camera {row['camera']}: NOT PLACED: {reason}")
     if walk is not None:
         lines.append(
             f"walkable area {walk.area:.2f} m^2 (free floor {scene['free_floor_area']:.2f}"

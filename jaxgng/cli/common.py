@@ -164,14 +164,15 @@ def nodes_of(read, args, bar):
     return jaxgng.export_graph(state)[0]
 
 
-def pose_errors(estimated, truth):
-    """Rotation (deg) and translation (m) error of camera -> camera-0 poses against the truth."""
+def pose_errors(estimated, truth, reference: int = 0):
+    """Rotation (deg) and translation (m) error of camera -> reference poses against the truth
+    (camera-to-world ``truth`` per camera)."""
     rows = []
     for c, pose in enumerate(estimated):
         if pose is None:
             rows.append({"camera": c, "connected": False})
             continue
-        true = np.linalg.inv(truth[0]) @ truth[c]
+        true = np.linalg.inv(truth[reference]) @ truth[c]
         delta = np.linalg.inv(true) @ pose
         u, _, vt = np.linalg.svd(delta[:3, :3])
         rot = u @ vt

@@ -1,0 +1,143 @@
+"""The plane-kept pose searches of jaxgng.global_registration against known poses."""
+
+import numpy as np
+import pytest
+
+from jaxgng.global_registration import (
+    dominant_normal,
+    ground_height,
+    plane_hypotheses,
+    plane_sweep,
+    rotation_about,
+    rotation_between,
+)
+
+
+def turn(degrees, shift):
+    """f64[4, 4]: a turn about z by ``degrees`` and a shift."""
+    pose = np.eye(4)
+    pose[:3, :3] = rotation_about(np.array([0.0, 0.0, 1.0]), [np.radians(degrees)])[0]
+    pose[:3, 3] = shift
+    return pose
+
+
+def moved(xyz, pose):
+    return xyz @ pose[:3, :3].T + pose[:3, 3]
+
+
+def errors(a, b):
+    delta = np.linalg.inv(b) @ a
+    angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
+    return angle, np.linalg.norm(delta[:3, 3])
+
+
+def test_plane_hypotheses_find_a_pose_whose_inliers_are_few():
+    rng = np.random.default_rng(0)
+    source = rng.uniform([-2, -2, 0], [2, 2, 1.5], size=(2000, 3))
+    truth = turn(137.0, [0.4, -0.7, 0.0])
+    target = moved(source, truth)
+    # 4 % of the correspondences are right, the rest point anywhere: 3-point RANSAC would need
+    # 1 / 0.04^3 = 15,600 samples per hit, two points 1 / 0.04^2 = 625
+    right = rng.choice(2000, size=80, replace=False)
+    wrong = np.stack([rng.integers(0, 2000, 1920), rng.integers(0, 2000, 1920)], 1)
+    pairs = np.concatenate([np.stack([right, right], 1), wrong])
+    transforms, inliers = plane_hypotheses(
+        source, target, pairs, tilt=np.eye(3), normal=[0, 0, 1], distance=0.03, k=5, seed=1
+    )
+    angle, shift = errors(transforms[0], truth)
+    assert angle < 1e-6 and shift < 1e-6
+    assert inliers[0] >= 80 and np.all(np.diff(inliers) <= 0)
+    # distinct: every other hypothesis differs from the best by more than 5 degrees
+    for other in transforms[1:]:
+        assert errors(other, transforms[0])[0] > 5.0
+    # the same seed, the same hypotheses
+    again, _ = plane_hypotheses(
+        source, target, pairs, tilt=np.eye(3), normal=[0, 0, 1], distance=0.03, k=5, seed=1
+    )
+    np.testing.assert_array_equal(again, transforms)
+
+
+def test_plane_hypotheses_keep_the_tilt():
+    rng = np.random.default_rng(1)
+    source = rng.uniform([-2, -2, 0], [2, 2, 1.5], size=(500, 3))
+    tilt = rotation_between([0.0, 0.3, 1.0], [0.0, 0.0, 1.0])  # source normal -> z
+    truth = turn(-60.0, [1.0, 0.2, 0.3])
+    truth[:3, :3] = truth[:3, :3] @ tilt
+    target = moved(source, truth)
+    pairs = np.stack([np.arange(500), np.arange(500)], 1)
+    transforms, _ = plane_hypotheses(
+        source, target, pairs, tilt=tilt, normal=[0, 0, 1], distance=0.02, k=1
+    )
+    angle, shift = errors(transforms[0], truth)
+    assert angle < 1e-6 and shift < 1e-6
+
+
+def l_shaped_room(rng, n=6000):
+    """Points of a floor, two walls of different lengths and two boxes: no symmetry."""
+    floor = np.column_stack([rng.uniform(0, 4, n), rng.uniform(0, 3, n), np.zeros(n)])
+    wall_a = np.column_stack(
+        [rng.uniform(0, 4, n // 2), np.full(n // 2, 3.0), rng.uniform(0, 2, n // 2)]
+    )
+    wall_b = np.column_stack(
+        [np.zeros(n // 3), rng.uniform(0, 3, n // 3), rng.uniform(0, 2, n // 3)]
+    )
+    box_a = rng.uniform([2.5, 0.5, 0.0], [3.2, 1.1, 0.8], size=(n // 4, 3))
+    box_b = rng.uniform([0.4, 1.8, 0.0], [0.9, 2.6, 1.4], size=(n // 4, 3))
+    return np.concatenate([floor, wall_a, wall_b, box_a, box_b])
+
+
+def test_plane_sweep_finds_the_turn_without_any_correspondence():
+    rng = np.random.default_rng(2)
+    room = l_shaped_room(rng)
+    truth = turn(131.0, [1.3, -0.8, 0.0])
+    target = moved(room, truth)
+    source = room[rng.permutation(len(room))[: len(room) // 2]]  # another sampling of it
+    transforms, scores = plane_sweep(
+        source, target, tilt=np.eye(3), normal=[0, 0, 1], lift=0.0, k=4, cell=0.05, step_deg=2.0
+    )
+    angle, shift = errors(transforms[0], truth)
+    assert angle <= 1.0 + 1e-9 and shift < 0.12  # half a step, a cell or two
+    assert np.all(np.diff(scores) <= 0)
+    for degrees in np.degrees(
+        [
+            np.arctan2(t[1, 0], t[0, 0]) - np.arctan2(transforms[0][1, 0], transforms[0][0, 0])
+            for t in transforms[1:]
+        ]
+    ):
+        assert abs((degrees + 180) % 360 - 180) > 15.0  # the modes are distinct turns
+
+
+def test_plane_helpers():
+    rng = np.random.default_rng(3)
+    up = np.array([0.1, -0.2, 1.0]) / np.linalg.norm([0.1, -0.2, 1.0])
+    normals = np.concatenate([np.tile(up, (300, 1)), -np.tile(up, (100, 1))])
+    normals += 0.02 * rng.normal(size=normals.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    normals = np.concatenate([normals, rng.normal(size=(150, 3))])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    found, fraction = dominant_normal(normals)
+    assert abs(found @ up) > 0.999 and 0.7 < fraction < 0.75
+    rotation = rotation_between(up, [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(rotation @ up, [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(rotation @ rotation.T, np.eye(3), atol=1e-12)
+    opposite = rotation_between([0, 0, 1.0], [0, 0, -1.0])
+    np.testing.assert_allclose(opposite @ [0, 0, 1.0], [0, 0, -1], atol=1e-12)
+    floor = np.column_stack([rng.uniform(size=(500, 2)), np.full(500, 0.7)])
+    clutter = rng.uniform([0, 0, 0.8], [1, 1, 2.0], size=(200, 3))
+    assert ground_height(np.concatenate([floor, clutter]), [0, 0, 1]) == pytest.approx(
+        0.7, abs=0.01
+    )
+
+
+def test_bad_plane_search_input():
+    with pytest.raises(ValueError, match="at least 2 correspondences"):
+        plane_hypotheses(
+            np.zeros((3, 3)),
+            np.zeros((3, 3)),
+            [[0, 0]],
+            tilt=np.eye(3),
+            normal=[0, 0, 1],
+            distance=0.1,
+        )
+    with pytest.raises(ValueError, match="normals must be"):
+        dominant_normal(np.zeros((0, 3)))
