@@ -213,125 +213,6 @@ def rotation_about(axis, angles):
     return np.eye(3) + np.sin(angles) * cross + (1.0 - np.cos(angles)) * (cross @ cross)
 
 
-def plane_hypotheses(
-    source_xyz,
-    target_xyz,
-    pairs,
-    *,
-    tilt,
-    normal,
-    distance: float,
-    k: int = 24,
-    seed: int = 0,
-    iterations: int = 20_000,
-    min_angle_deg: float = 5.0,
-    min_shift: float = math.inf,
-    screen: int = 512,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The best ``k`` distinct poses that keep one plane: a 2-point RANSAC about its normal.
-
-    A symmetric part of a scene (a square table on a square rug) makes feature RANSAC find its
-    symmetric images (turned by 90 or 180 degrees about the table's axis) and rarely the true pose,
-    whose inliers are few. Those images and the truth share the supporting plane: they differ by
-    a turn about its normal and a shift along it. Given the plane (``tilt`` rotates source
-    directions so that the source's plane normal becomes ``normal``, e.g. the rotation of a
-    hypothesis that matched the plane), every pose of that family is fixed by two
-    correspondences: the turn by the angle between their in-plane offsets, the shift by one of
-    them. Sampling pairs instead of triples, and only within the family, finds poses whose inlier
-    ratio w is too small for 3-point RANSAC (w^2 against w^3 samples).
-
-    Each sample is kept when the two offsets agree within ``distance`` in height along the
-    normal and in in-plane length, and that length exceeds 3 ``distance`` (a stable angle).
-    Samples are screened by their inliers among ``screen`` fixed correspondences, the best 5 %
-    counted on all, and ranked by that count (ties: the earlier draw); greedy non-maximum
-    suppression keeps poses that differ from every better one by more than ``min_angle_deg`` or
-    ``min_shift`` (where they put the centroid of the matched source points).
-
-    Args:
-      source_xyz: f64[n, 3]; target_xyz: f64[m, 3].
-      pairs: i64[c, 2] correspondences (source index, target index), c >= 2.
-      tilt: f64[3, 3] rotation of the source frame that puts the plane's normal on ``normal``.
-      normal: f64[3] the plane's unit normal in the target frame.
-      distance: the inlier distance.
-      k: the most poses returned.
-      seed: integer seed of the draws; iterations: samples drawn.
-
-    Returns:
-      ``(transforms f64[h, 4, 4], inliers i64[h])``, 0 <= h <= k, best first.
-    """
-    pairs = np.asarray(pairs, np.int64)
-    if pairs.ndim != 2 or pairs.shape[1] != 2 or len(pairs) < 2:
-        raise ValueError(
-            f"plane_hypotheses needs at least 2 correspondences [c, 2]; got {pairs.shape}"
-        )
-    normal = np.asarray(normal, np.float64)
-    normal = normal / np.linalg.norm(normal)
-    tilt = np.asarray(tilt, np.float64)
-    source = np.asarray(source_xyz, np.float64)[pairs[:, 0]] @ tilt.T
-    target = np.asarray(target_xyz, np.float64)[pairs[:, 1]]
-    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    first = np.cross(normal, helper)
-    first /= np.linalg.norm(first)
-    plane = np.stack([first, np.cross(normal, first)], axis=1)  # f64[3, 2] in-plane axes
-    rng = np.random.default_rng(seed)
-    sample = rng.integers(0, len(pairs), size=(int(iterations), 2))
-    step_p = source[sample[:, 1]] - source[sample[:, 0]]
-    step_q = target[sample[:, 1]] - target[sample[:, 0]]
-    flat_p, flat_q = step_p @ plane, step_q @ plane
-    length_p, length_q = np.linalg.norm(flat_p, axis=1), np.linalg.norm(flat_q, axis=1)
-    ok = (
-        (np.abs(step_p @ normal - step_q @ normal) < distance)
-        & (np.abs(length_p - length_q) < distance)
-        & (np.minimum(length_p, length_q) > 3.0 * distance)
-    )
-    sample, flat_p, flat_q = sample[ok], flat_p[ok], flat_q[ok]
-    if len(sample) == 0:
-        return np.zeros((0, 4, 4)), np.zeros(0, np.int64)
-    angle = np.arctan2(flat_q[:, 1], flat_q[:, 0]) - np.arctan2(flat_p[:, 1], flat_p[:, 0])
-    rotation = rotation_about(normal, angle)
-    translation = target[sample[:, 0]] - np.einsum("bij,bj->bi", rotation, source[sample[:, 0]])
-    squared = distance * distance
-
-    def count(rows, which):
-        out = np.zeros(len(rows), np.int64)
-        for start in range(0, len(rows), 256):
-            part = rows[start : start + 256]
-            moved = (
-                np.einsum("bij,kj->bki", rotation[part], source[which]) + translation[part, None]
-            )
-            out[start : start + 256] = np.sum(
-                np.sum((moved - target[which]) ** 2, axis=2) < squared, 1
-            )
-        return out
-
-    screened = rng.choice(len(pairs), size=min(len(pairs), screen), replace=False)
-    first_count = count(np.arange(len(sample)), screened)
-    keep = np.argsort(-first_count, kind="stable")[: max(64, len(sample) // 20)]
-    keep = np.sort(keep)  # the earlier draw first on ties
-    counts = count(keep, np.arange(len(pairs)))
-    ranked = np.argsort(-counts, kind="stable")
-    order, counts = keep[ranked], counts[ranked]
-    rotations = np.einsum("bij,jk->bik", rotation[order], tilt)
-    apart = DistinctPoses(
-        np.asarray(source_xyz, np.float64)[pairs[:, 0]].mean(axis=0), min_angle_deg, min_shift
-    )
-    chosen: list[int] = []
-    for i in range(len(order)):
-        if len(chosen) == k:
-            break
-        if chosen and np.any(
-            apart.close_many(
-                rotations[i], translation[order[i]], rotations[chosen], translation[order[chosen]]
-            )
-        ):
-            continue
-        chosen.append(i)
-    transforms = np.tile(np.eye(4), (len(chosen), 1, 1))
-    transforms[:, :3, :3] = rotations[chosen]
-    transforms[:, :3, 3] = translation[order[chosen]]
-    return transforms, counts[chosen].astype(np.int64)
-
-
 def ground_height(xyz, normal, bin_size: float = 0.01) -> float:
     """The most common height of the points f64[n, 3] along ``normal`` (bins of ``bin_size``):
     the plane that most of them lie on (a floor, for a camera above it)."""
@@ -371,16 +252,21 @@ def plane_sweep(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Poses that keep one plane, found by sweeping the turn about its normal (no features).
 
-    The exhaustive twin of ``plane_hypotheses``: after ``tilt`` (which puts the source's plane
-    normal on ``normal``) and ``lift`` (the shift along it that puts the source's plane on the
-    target's), a pose of the family is a turn about ``normal`` and an in-plane shift. For each
+    A symmetric part of a scene (a square table on a square rug) makes feature RANSAC find its
+    symmetric images (turned by 90 or 180 degrees about the table's axis) and rarely the true
+    pose, whose inliers are few. Those images and the truth share the supporting plane: they
+    differ by a turn about its normal and a shift in it. After ``tilt`` (which puts the source's
+    plane normal on ``normal``) and ``lift`` (the shift along it that puts the source's plane on
+    the target's), a pose of the family is a turn about ``normal`` and an in-plane shift. For each
     turn in steps of ``step_deg``, both point sets are drawn as occupancy grids of ``cell``
     metres, one grid per ``layer`` of height above or below the target's most common height
     (the plane itself, within ``band``, left out: a floor says nothing about the turn), and the
     shift is the peak of their cross-correlation (FFT) summed over the layers: the number of
     cells both occupy. Turns whose peaks lie within ``separation_deg`` of a better one are the
     same mode. The truth is among the modes even when the symmetric middle of a room outscores
-    it, because every turn is tried; a dense check tells them apart.
+    it, because every turn is tried; a dense check tells them apart. Each mode's turn is then
+    interpolated between the steps (a parabola through its score and its neighbours') and its
+    shift between the cells, at that turn: the steps alone would leave poses 2 deg / 10 cm off.
 
     Args:
       source_xyz: f64[n, 3]; target_xyz: f64[m, 3] (e.g. two maps' nodes).
@@ -411,6 +297,17 @@ def plane_sweep(
 
     layer_t, keep_t = layer_of(height_t)
     layer_s, keep_s = layer_of(source @ normal + lift)
+    # a layer only one side fills adds nothing to the correlation: drawn once, as zeros
+    shared = np.intersect1d(layer_t[keep_t], layer_s[keep_s])
+    slot = np.full(layers, -1)
+    slot[shared] = np.arange(len(shared))
+    layers = max(1, len(shared))
+    keep_t &= slot[np.clip(layer_t, 0, len(slot) - 1)] >= 0
+    keep_s &= slot[np.clip(layer_s, 0, len(slot) - 1)] >= 0
+    layer_t, layer_s = (
+        slot[np.clip(layer_t, 0, len(slot) - 1)],
+        slot[np.clip(layer_s, 0, len(slot) - 1)],
+    )
     flat_t, flat_s = target @ plane, source @ plane
     extent = np.ptp(flat_t, axis=0).max() + np.ptp(flat_s, axis=0).max()
     size = int(min(512, 2 ** np.ceil(np.log2(max(extent / cell + 2, 16)))))
@@ -424,32 +321,53 @@ def plane_sweep(
         return np.fft.rfft2(image), origin
 
     spectrum_t, origin_t = grid(flat_t, layer_t, keep_t)
-    peaks = []
-    for degrees in np.arange(0.0, 360.0, step_deg):
+
+    def peak(degrees):
+        """(score, shift f64[2]) of the best in-plane shift at a turn, the shift to a fraction
+        of a cell (a parabola through the peak and its neighbours, per axis)."""
         angle = np.radians(degrees)
         turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
-        turned = flat_s @ turn.T
-        spectrum_s, origin_s = grid(turned, layer_s, keep_s)
+        spectrum_s, origin_s = grid(flat_s @ turn.T, layer_s, keep_s)
         correlation = np.fft.irfft2((spectrum_t * np.conj(spectrum_s)).sum(axis=0), s=(size, size))
-        best = int(np.argmax(correlation))
-        du, dv = np.unravel_index(best, correlation.shape)
+        du, dv = np.unravel_index(int(np.argmax(correlation)), correlation.shape)
+        best = correlation[du, dv]
+        offset = [
+            _vertex(correlation[(du - 1) % size, dv], best, correlation[(du + 1) % size, dv]),
+            _vertex(correlation[du, (dv - 1) % size], best, correlation[du, (dv + 1) % size]),
+        ]
         du = du - size if du >= size // 2 else du
         dv = dv - size if dv >= size // 2 else dv
-        shift = origin_t - origin_s + cell * np.array([du, dv], np.float64)
-        peaks.append((float(correlation.flat[best]), degrees, shift))
-    peaks.sort(key=lambda peak: -peak[0])
+        cells = np.array([du, dv], np.float64) + offset
+        return float(best), origin_t - origin_s + cell * cells
+
+    turns = np.arange(0.0, 360.0, step_deg)
+    scores = np.array([peak(degrees)[0] for degrees in turns])
     chosen = []
-    for score, degrees, shift in peaks:
+    for index in np.argsort(-scores, kind="stable"):
         if len(chosen) == k:
             break
-        gap = [abs((degrees - other + 180.0) % 360.0 - 180.0) for _, other, _ in chosen]
+        gap = [abs((turns[index] - turns[other] + 180.0) % 360.0 - 180.0) for _, other in chosen]
         if all(g > separation_deg for g in gap):
-            chosen.append((score, degrees, shift))
+            chosen.append((float(scores[index]), int(index)))
     transforms = np.tile(np.eye(4), (len(chosen), 1, 1))
-    for row, (_, degrees, shift) in enumerate(chosen):
+    for row, (_, index) in enumerate(chosen):
+        # the turn to a fraction of a step (a parabola through the scores beside it), then the
+        # shift at that turn: the sweep's own steps would leave poses 2 deg / 10 cm off
+        around = scores[(index - 1) % len(turns)], scores[index], scores[(index + 1) % len(turns)]
+        degrees = turns[index] + step_deg * _vertex(*around)
+        _, shift = peak(degrees)
         transforms[row, :3, :3] = rotation_about(normal, [np.radians(degrees)])[0] @ tilt
         transforms[row, :3, 3] = plane @ shift + lift * normal
-    return transforms, np.array([score for score, _, _ in chosen])
+    return transforms, np.array([score for score, _ in chosen])
+
+
+def _vertex(left, middle, right) -> float:
+    """Where a parabola through (-1, left), (0, middle), (1, right) peaks, within [-0.5, 0.5]
+    (0 when it does not curve down)."""
+    curve = left - 2.0 * middle + right
+    if curve >= 0.0:
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / curve, -0.5, 0.5))
 
 
 def refit_on_inliers(source, target, rotation, translation, squared, rounds: int = REFIT_ROUNDS):

@@ -29,7 +29,7 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
-from jaxgng._clouds import report, voxel
+from jaxgng._clouds import report, spacing, voxel
 from jaxgng.config import GNGConfig
 from jaxgng.cycles import Hypothesis, agreeing_cameras, choose_poses, poses_agree
 from jaxgng.fitting import fit_batch, pad_clouds, prepare_points
@@ -99,8 +99,9 @@ def build_map(
       maps: skip the fits and use these per-camera maps, one ``(nodes f32[m_c, F], edges
         i32[k_c, 2])`` per cloud in its camera's frame (e.g. loaded with ``jaxgng.io.load_map``).
       viewpoints: per camera f[3], the camera centre in its cloud's frame (default: the origin,
-        a cloud in its camera's frame). The verified strategy tests free space from there; a
-        cloud not seen from its viewpoint (fused, or moved) is detected and tested without.
+        a cloud in its camera's frame), or None for a cloud that is no single camera's view (a
+        fused fragment, a map). The verified strategy tests free space from there; a cloud not
+        seen from its viewpoint is detected and tested without.
       register_fn: replaces the pairwise registration: ``f(source f32[n, F], target f32[m, F],
         seed) -> object`` with ``transform`` (source -> target), ``fitness``, ``inlier_rmse``,
         ``success``. Default: ``jaxgng.registration.register`` with ``options.method``. It is
@@ -252,14 +253,22 @@ def _build_verified(
 ):
     """The ``refine="verified"`` strategy (``jaxgng.pair_candidates``, ``jaxgng.placement``,
     then the joint dense refinement)."""
-    fine_voxel = opts.fine_voxel or opts.voxel_size
     tick = time.perf_counter()
     fine = dense if not opts.fine_voxel else [voxel(c, opts.fine_voxel) for c in dense]
+    # the distances of the dense checks scale with the clouds' resolution: the voxel size, or
+    # the clouds' own spacing when they were not averaged
+    fine_voxel = opts.fine_voxel or opts.voxel_size or max(spacing(c[:, :3]) for c in fine)
     cfg = opts.verification
     views = [
-        CameraView(fine[c], dense[c], viewpoint=viewpoints[c], config=cfg.visibility)
+        CameraView(
+            fine[c],
+            dense[c],
+            viewpoint=False if viewpoints[c] is None else viewpoints[c],
+            config=cfg.visibility,
+        )
         for c in range(len(clouds))
     ]
+    viewpoints = [np.zeros(3) if v is None else v for v in viewpoints]  # normals face it
     seconds["views"] = time.perf_counter() - tick
     candidates, rows, seconds["register"] = pair_candidates(
         [nodes for nodes, _ in maps],
@@ -378,17 +387,24 @@ def _final_contradiction(views, poses, distance) -> list:
 
 
 def _check_viewpoints(viewpoints, n_cams) -> list:
+    """Per camera f64[3] its camera centre, or None: the cloud is no single camera's view."""
     if viewpoints is None:
         return [np.zeros(3) for _ in range(n_cams)]
     if not isinstance(viewpoints, (list, tuple)) or len(viewpoints) != n_cams:
         raise ValueError(
-            f"viewpoints must be a list of {n_cams} camera centres [3], one per cloud (or None)"
+            f"viewpoints must be a list of {n_cams} camera centres [3] (or None for a cloud "
+            "that is no single camera's view), one per cloud"
         )
     out = []
     for c, point in enumerate(viewpoints):
-        point = np.zeros(3) if point is None else np.asarray(point, np.float64)
+        if point is None:
+            out.append(None)
+            continue
+        point = np.asarray(point, np.float64)
         if point.shape != (3,) or not np.all(np.isfinite(point)):
-            raise ValueError(f"viewpoints[{c}] must be a finite xyz point [3]; got {point!r}")
+            raise ValueError(
+                f"viewpoints[{c}] must be a finite xyz point [3] or None; got {point!r}"
+            )
         out.append(point)
     return out
 

@@ -1,18 +1,22 @@
 """Verified pose candidates for every pair of cameras (the first stage of ``refine="verified"``).
 
-Per pair of cameras the feature RANSAC on the maps gives its best distinct poses, and a
-plane-kept 2-point RANSAC (``global_registration.plane_hypotheses``) the poses that turn about the
-plane the best one matched: in a room whose middle is symmetric, the true pose is often among
-those and rarely among the feature RANSAC's own (on the exact-truth ICL-NUIM sets, 10 of 20
-ordered pairs had it within 10 deg / 30 cm among the best 40 feature-RANSAC poses; 17 of 20 among
-the 24 plane-kept poses). Every pose is checked densely (``jaxgng.visibility``: overlap, and
-points that land in the other camera's free space); the best few that nothing contradicts are
-refined by point-to-plane ICP on the dense clouds and checked again. What comes out is a short
-list of *candidates* per pair, each with its overlap, colour agreement and contradiction; the
-placement (``jaxgng.placement``) chooses among them with every camera at once.
+Per pair of cameras the feature RANSAC on the maps gives its best distinct poses (both
+directions), and a plane sweep (``global_registration.plane_sweep``) the best turns about the
+plane the best RANSAC pose matched, and about each camera's own main plane: in a room whose
+middle is symmetric the true pose is often among the sweep's and rarely among the feature
+RANSAC's (ICL-NUIM, one 5-camera set: 10 of 20 ordered pairs had it within 10 deg / 30 cm among
+the best 40 feature-RANSAC poses). Measured on 7 sets (62 pairs, noisy ICL-NUIM depth and
+7-Scenes): a candidate within 5 deg / 15 cm of the truth for 36 pairs without the sweep, 48 with
+it; a plane-kept 2-point RANSAC on the features added none. Every pose is checked densely
+(``jaxgng.visibility``: overlap, and points that land in the other camera's free space); the
+best few that nothing contradicts are refined by point-to-plane ICP on the dense clouds and
+checked again. What comes out is a short list of *candidates* per pair, each with its overlap,
+colour agreement and contradiction; the placement (``jaxgng.placement``) chooses among them
+with every camera at once.
 
-A ``register_fn`` given to ``build_map`` replaces the RANSAC stages: its transform (both
-directions) and the hypotheses of its ``hypotheses`` method, if it has one, are the poses checked.
+A ``register_fn`` given to ``build_map`` replaces the RANSAC stages and the ICP: its transforms
+(both directions) that pass its own verdict (``success``), and the hypotheses of its
+``hypotheses`` method if it has one, are the poses checked, as they are.
 """
 
 from __future__ import annotations
@@ -38,8 +42,6 @@ class VerificationConfig:
 
     Attributes:
       ransac_modes: distinct feature-RANSAC poses kept per direction of a pair.
-      plane_modes: distinct plane-kept poses per pair (0 turns the plane search off).
-      plane_iterations: 2-point samples of the plane search.
       sweep_modes: the best turns of the plane sweep (``global_registration.plane_sweep``) kept
         per pair (0 turns it off).
       refined: candidates per pair refined by ICP and kept (the best the loose check ranks).
@@ -59,27 +61,24 @@ class VerificationConfig:
     """
 
     ransac_modes: int = 8
-    plane_modes: int = 24
     sweep_modes: int = 6
-    plane_iterations: int = 20_000
     refined: int = 3
     loose_contradiction: float = 0.1
     loose_clear: float = 0.03
-    max_contradiction: float = 0.02
+    max_contradiction: float = 0.03
     min_overlap: float = 0.05
     ambiguity: float = 0.8
     distance: float = 1.5
     visibility: VisibilityConfig = VisibilityConfig()  # noqa: RUF009 (frozen, hashable)
 
     def __post_init__(self):
-        for name in ("ransac_modes", "refined", "plane_iterations"):
+        for name in ("ransac_modes", "refined"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"VerificationConfig.{name} must be an int >= 1; got {value!r}")
-        for name in ("plane_modes", "sweep_modes"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ValueError(f"VerificationConfig.{name} must be an int >= 0; got {value!r}")
+        value = self.sweep_modes
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            raise ValueError(f"VerificationConfig.sweep_modes must be an int >= 0; got {value!r}")
         for name in (
             "loose_contradiction",
             "loose_clear",
@@ -105,7 +104,7 @@ class PairCandidate:
       transform: f64[4, 4] source -> target (refined).
       overlap, colour, contradiction: of the dense check in both directions
         (``jaxgng.visibility.Agreement``).
-      origin: ``"ransac"``, ``"plane"`` or ``"register_fn"``.
+      origin: ``"ransac"``, ``"sweep"`` or ``"register_fn"``.
     """
 
     source: int
@@ -250,10 +249,13 @@ def _candidates_of(a, b, s, t, fine_voxel, seed, config, register_fn):
     checked.sort(key=lambda item: item[:2])
     distance = config.distance * fine_voxel
     out: list[PairCandidate] = []
-    for _, _, pose, origin in checked:
+    for _, _, pose, origin in checked[: 2 * config.refined]:  # ICPs that join another: 2x
         if len(out) == config.refined:
             break
-        refined = align(a.view, b.view, pose, [s * fine_voxel for s in ICP_SCALES])
+        if origin == "register_fn":
+            refined = pose  # a registration function refines its own poses
+        else:
+            refined = align(a.view, b.view, pose, [s * fine_voxel for s in ICP_SCALES])
         if any(_same_pose(refined, other.transform) for other in out):
             continue
         agreement = pair_agreement(a.view, b.view, refined, distance)
@@ -284,7 +286,6 @@ def _poses_to_check(a, b, s, t, seed, config, register_fn):
         RANSAC_DISTANCE,
         dominant_normal,
         ground_height,
-        plane_hypotheses,
         plane_sweep,
         ransac_hypotheses,
         rotation_between,
@@ -310,39 +311,22 @@ def _poses_to_check(a, b, s, t, seed, config, register_fn):
         if forward is None:
             forward = transforms[0]
         poses.extend((np.linalg.inv(T) if flip else T, "ransac") for T in transforms)
-    if config.plane_modes:
+    if config.sweep_modes:
         # the plane the best pose matched: the shared support of a symmetric middle
         moved = a.xyz @ forward[:3, :3].T + forward[:3, 3]
         gap, index = cKDTree(b.xyz).query(moved, distance_upper_bound=distance)
         matched = np.unique(index[np.isfinite(gap)])
         if len(matched) >= 10:
             normal, _ = dominant_normal(b.node_normals[matched], seed=pair_seed(seed, [s], [t]))
-            # three nearest features each: a symmetric part's true match is often not the first
-            _, near = cKDTree(b.features).query(a.features, k=3)
-            pairs = np.stack([np.repeat(np.arange(len(a.xyz)), 3), near.ravel()], axis=1)
-            transforms, _ = plane_hypotheses(
+            transforms, _ = plane_sweep(
                 a.xyz,
                 b.xyz,
-                pairs,
                 tilt=forward[:3, :3],
                 normal=normal,
-                distance=distance,
-                k=config.plane_modes,
-                seed=pair_seed(seed, [s], [t]),
-                iterations=config.plane_iterations,
-                min_shift=5.0 * spacing,
+                lift=float(normal @ forward[:3, 3]),
+                k=config.sweep_modes,
             )
-            poses.extend((T, "plane") for T in transforms)
-            if config.sweep_modes:
-                transforms, _ = plane_sweep(
-                    a.xyz,
-                    b.xyz,
-                    tilt=forward[:3, :3],
-                    normal=normal,
-                    lift=float(normal @ forward[:3, 3]),
-                    k=config.sweep_modes,
-                )
-                poses.extend((T, "sweep") for T in transforms)
+            poses.extend((T, "sweep") for T in transforms)
     if config.sweep_modes:
         # each camera's own main plane on the other's: needs no registration to have worked
         tilt = rotation_between(a.normal, b.normal)
@@ -370,7 +354,9 @@ def _register_fn_poses(a, b, s, t, seed, register_fn, config):
             )
         for result in results:
             T = np.asarray(result.transform, np.float64)
-            if np.all(np.isfinite(T)):
+            # a registration that failed its own verdict is no candidate (an identity "pose"
+            # between clouds that share nothing can overlap by chance)
+            if getattr(result, "success", True) and np.all(np.isfinite(T)):
                 poses.append((np.linalg.inv(T) if flip else T, "register_fn"))
     return poses
 

@@ -4,8 +4,12 @@ Each pair of cameras comes with a few checked candidate poses (``jaxgng.pair_can
 *configuration* gives some cameras a pose in the reference camera's frame; it is *valid* when
 each of its cameras, against all the others placed, contradicts at most ``max_contradiction`` of
 the points they see (``jaxgng.visibility``: points in free space, or on surfaces seen from their
-back) and overlaps one of them by at least ``min_overlap``. Its score is the number of matched
-points over all its pairs of cameras.
+back) and overlaps one of them by at least ``min_overlap``. Its score, over all its pairs of
+cameras, is the number of matched points that also agree in colour (all matched points for
+clouds without colour) less ``REFUTE`` times the contradicting ones: along a flat overlap (a
+floor, a table top) geometry hardly tells a pose slid by 20 cm from the truth, its texture
+does, and a flip's colours disagree; a rival just under the contradiction bound loses to a pose
+that contradicts nothing.
 
 A beam search builds configurations from the reference: each step adds one camera at a pose
 composed from a pair candidate with a camera already placed, checked against every camera
@@ -32,10 +36,14 @@ from jaxgng.visibility import MIN_SEEN, Agreement
 
 # Two candidate poses of one camera within these bounds are the same placement ...
 SAME_POSE = (3.0, 0.10)  # degrees, metres
-# ... and within these the same mode: the joint refinement takes both to one optimum, so they
-# do not make a camera ambiguous (a pair ICP on a mostly flat overlap can stop 10-20 cm apart).
+# ... and within these the same mode (degrees, and metres between where the two put the camera's
+# own points, its view's centroid): not a rival placement but the same one less converged (a
+# pair ICP on a mostly flat overlap can stop 10-20 cm or 10 degrees apart; 10 degrees about a
+# table 2 m away moves the camera centre 35 cm, its view 5 cm). Symmetric flips are 60-180
+# degrees apart.
 SAME_MODE = (15.0, 0.30)
 BEAM = 12  # configurations of each size kept by the search
+REFUTE = 5.0  # matched points one contradicting point cancels in a configuration's score
 STRIDE = 2  # the search compares every second point of each view (the final check: all)
 
 
@@ -101,6 +109,7 @@ class _Search:
         self.distance = distance
         self.reference = reference
         self.poses: list[list[np.ndarray]] = [[] for _ in views]  # camera -> distinct poses
+        self.centroids = [view.points.mean(axis=0) for view in views]
         self.pair_cache: dict = {}
         self.pose_id(reference, np.eye(4))
 
@@ -110,6 +119,16 @@ class _Search:
                 return index
         self.poses[c].append(pose)
         return len(self.poses[c]) - 1
+
+    def same_mode(self, c, i, j) -> bool:
+        """Whether poses ``i`` and ``j`` of camera ``c`` are the same placement, less or more
+        converged (``SAME_MODE``): rotations within its degrees, and the camera's view centroid
+        put within its metres."""
+        a, b = self.poses[c][i], self.poses[c][j]
+        angle, _ = _difference(a, b)
+        centre = self.centroids[c]
+        gap = np.linalg.norm((a[:3, :3] - b[:3, :3]) @ centre + a[:3, 3] - b[:3, 3])
+        return angle <= SAME_MODE[0] and gap <= SAME_MODE[1]
 
     def pair(self, c, i, q, j) -> Agreement:
         """``c`` at pose ``i`` against ``q`` at pose ``j``, both directions."""
@@ -194,7 +213,7 @@ def place_cameras(views, candidates, reference: int, config, distance: float) ->
                     child = dict(state)
                     child[c] = i
                     key = tuple(sorted(child.items()))
-                    children.setdefault(key, (score + total.matched, child))
+                    children.setdefault(key, (score + _support(total), child))
             if not grown:
                 ended.append((score, state))
         ranked = sorted(children.values(), key=lambda item: (-item[0], sorted(item[1].items())))
@@ -243,13 +262,11 @@ def _ambiguous(search, chosen, ended) -> dict:
         moved = {
             c
             for c in set(chosen) | set(other)
-            if c not in chosen
-            or c not in other
-            or not _same(search.poses[c][chosen[c]], search.poses[c][other[c]], SAME_MODE)
+            if c not in chosen or c not in other or not search.same_mode(c, chosen[c], other[c])
         }
         if not moved:
             continue
-        ratio = _score_on(search, other, moved) / max(_score_on(search, chosen, moved), 1)
+        ratio = max(_score_on(search, other, moved), 0.0) / max(_score_on(search, chosen, moved), 1)
         if ratio < search.config.ambiguity:
             continue
         for c in sorted(moved):
@@ -271,14 +288,22 @@ def _ambiguous(search, chosen, ended) -> dict:
     return out
 
 
-def _score_on(search, state, cameras) -> int:
-    """Matched points of the pairs of ``state`` that involve one of ``cameras``."""
+def _support(agreement) -> float:
+    """What a comparison says for a pose: its colour-matched points, less ``REFUTE`` for each
+    point it contradicts (a point in free space is evidence against, as strong as several
+    matches are for: a rival pose just under the contradiction bound loses to one that
+    contradicts nothing)."""
+    return agreement.colour_matched - REFUTE * agreement.contradicting
+
+
+def _score_on(search, state, cameras) -> float:
+    """The support of the pairs of ``state`` that involve one of ``cameras``."""
     total = 0
     members = sorted(state)
     for a, c in enumerate(members):
         for q in members[a + 1 :]:
             if c in cameras or q in cameras:
-                total += search.pair(c, state[c], q, state[q]).matched
+                total += _support(search.pair(c, state[c], q, state[q]))
     return total
 
 

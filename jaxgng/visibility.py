@@ -36,7 +36,7 @@ MAX_HIDDEN = 0.10
 # surface seen from its two sides, which an opaque surface does not allow.
 NORMAL_AGREE = 0.5
 # A contradiction ratio counts at least this many seen points (``Agreement.contradicts``).
-MIN_SEEN = 200
+MIN_SEEN = 500
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,7 @@ class VisibilityConfig:
 
     Attributes:
       max_points: source points per view (an even subsample of its fine cloud).
+      icp_points: source points of ``align`` (normal-space sampled).
       normal_neighbours: points in each normal's covariance.
       bin_size: the range image's bin, in ``tan`` of the angle from its axis (0.006: about 3
         pixels of a 525-pixel focal length).
@@ -60,15 +61,16 @@ class VisibilityConfig:
     """
 
     max_points: int = 3000
+    icp_points: int = 1500
     normal_neighbours: int = 16
     bin_size: float = 0.006
     margin: float = 0.05
     margin_fraction: float = 0.03
     colour_tolerance: float = 0.1
-    edge_bins: int = 2
+    edge_bins: int = 4
 
     def __post_init__(self):
-        for name in ("max_points", "normal_neighbours"):
+        for name in ("max_points", "icp_points", "normal_neighbours"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 3:
                 raise ValueError(f"VisibilityConfig.{name} must be an int >= 3; got {value!r}")
@@ -135,7 +137,9 @@ class CameraView:
     Args:
       fine: f[D, 3 | 6] the camera's cloud (about 2 cm voxels) in its own frame.
       dense: f[N, 3 | 6] a denser cloud of the same view for the range image (default ``fine``).
-      viewpoint: f[3] the camera centre in the cloud's frame (default the origin).
+      viewpoint: f[3] the camera centre in the cloud's frame (default the origin, a cloud in its
+        camera's frame), or ``False``: the cloud is not one camera's view (fused, a map): no
+        range image, ``sees_free_space`` False.
       config: a ``VisibilityConfig``.
     """
 
@@ -151,15 +155,23 @@ class CameraView:
                 f"a camera view needs [D >= {cfg.normal_neighbours}, 3 | 6] points; "
                 f"got {cloud.shape}"
             )
-        self.viewpoint = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, np.float64)
+        no_view = viewpoint is False
+        self.viewpoint = (
+            np.zeros(3) if viewpoint is None or no_view else np.asarray(viewpoint, np.float64)
+        )
         self.points = cloud[:, :3]
         self.colours = cloud[:, 3:6] if cloud.shape[1] == 6 else None
         self.tree = cKDTree(self.points)
         _, neighbours = self.tree.query(self.points, k=cfg.normal_neighbours)
         self.normals = _normals(self.points - self.viewpoint, neighbours)
         self.sources = np.arange(0, len(cloud), max(1, -(-len(cloud) // cfg.max_points)))
+        # the ICP's sources: as many of each normal direction as there are (normal-space
+        # sampling), so that a floor does not outvote the few faces that fix a slide along it
+        self.icp_sources = normal_space_sample(self.normals, cfg.icp_points)
         dense_xyz = self.points if dense is None else np.asarray(dense, np.float64)[:, :3]
         self._build_range_image(dense_xyz - self.viewpoint)
+        if no_view:
+            self.sees_free_space = False
 
     # -- the range image --------------------------------------------------------------------
 
@@ -291,15 +303,18 @@ def align(source: CameraView, target: CameraView, init, distances, iterations: i
       f64[4, 4] source -> target; ``init`` when too few points ever match.
     """
     transform = np.asarray(init, np.float64).copy()
-    points = source.points[source.sources]
-    normals = source.normals[source.sources]
+    points = source.points[source.icp_sources]
+    normals = source.normals[source.icp_sources]
     signed = _signed(source, target)
+    finest = min(distances)
     for distance in distances:
+        # a coarse stage only has to reach the next one's basin: every second point
+        every = 2 if distance > 2.0 * finest else 1
         for _ in range(iterations):
-            moved = points @ transform[:3, :3].T + transform[:3, 3]
+            moved = points[::every] @ transform[:3, :3].T + transform[:3, 3]
             gap, nearest = target.tree.query(moved, distance_upper_bound=distance)
             hit = np.flatnonzero(np.isfinite(gap))
-            turned = normals[hit] @ transform[:3, :3].T
+            turned = normals[::every][hit] @ transform[:3, :3].T
             cosine = np.einsum("ij,ij->i", turned, target.normals[nearest[hit]])
             keep = hit[(cosine if signed else np.abs(cosine)) >= NORMAL_AGREE]
             if len(keep) < 6:
@@ -332,6 +347,40 @@ def _exp(step, centre):
     motion[:3, :3] = rotation
     motion[:3, 3] = centre - rotation @ centre + shift
     return motion
+
+
+def normal_space_sample(normals, count: int, bins: int = 4) -> np.ndarray:
+    """i64[<= count]: indices of points spread evenly over their normal directions.
+
+    Normal-space sampling (Rusinkiewicz and Levoy 2001): the unit normals f64[n, 3] are bucketed
+    by their components (``bins`` per axis, either sign the same bucket), and each bucket gives
+    an even share of ``count``, evenly spaced within it; a bucket with fewer points gives them
+    all and the rest go to the others. Deterministic.
+    """
+    normals = np.asarray(normals, np.float64)
+    signed = normals * np.where(normals[:, 2:3] < 0, -1.0, 1.0)  # a normal and its opposite
+    cells = np.clip(np.floor((signed + 1.0) * 0.5 * bins).astype(np.int64), 0, bins - 1)
+    key = (cells[:, 0] * bins + cells[:, 1]) * bins + cells[:, 2]
+    order = np.argsort(key, kind="stable")
+    buckets = np.split(order, np.flatnonzero(np.diff(key[order])) + 1)
+    sizes = np.array([len(bucket) for bucket in buckets])
+    share = np.zeros(len(buckets), np.int64)
+    left = min(int(count), len(normals))
+    while left > 0:  # water-filling: equal shares, capped by what each bucket holds
+        open_ = np.flatnonzero(share < sizes)
+        each = max(1, left // len(open_))
+        for b in open_:
+            take = min(each, sizes[b] - share[b], left)
+            share[b] += take
+            left -= take
+            if left == 0:
+                break
+    picked = [
+        bucket[np.linspace(0, len(bucket) - 1, n).round().astype(np.int64)]
+        for bucket, n in zip(buckets, share)
+        if n
+    ]
+    return np.sort(np.concatenate(picked)) if picked else np.zeros(0, np.int64)
 
 
 def _signed(a: CameraView, b: CameraView) -> bool:

@@ -64,7 +64,7 @@ def test_every_camera_is_placed_at_the_truth_or_not_at_all(room):
         assert row["contradiction"] <= VerificationConfig().max_contradiction * 1.5
     assert placed == 4
     assert result.refine == "verified" and result.greedy_poses is None
-    assert {row["origin"] for row in result.pairs} <= {"ransac", "plane", "sweep", None}
+    assert {row["origin"] for row in result.pairs} <= {"ransac", "sweep", None}
 
 
 def test_the_paper_greedy_merging_places_a_flip_there(room):
@@ -109,3 +109,35 @@ def test_a_view_of_a_room_symmetric_all_through_is_ambiguous_not_placed():
     assert result.poses[1] is None, (row, pose_error(result.placement_poses[1], poses[1]))
     assert row["status"] == "ambiguous" and row["reason"].startswith("ambiguous: two poses")
     assert result.connected == [True, False]
+
+
+def test_a_register_fn_gives_the_candidates_and_the_lonely_camera_is_reported():
+    from test_multiview import oracle_register, strip_cameras
+
+    order = [4, 2, 0, 3, 1]
+    clouds, truths = strip_cameras(0, order)
+    calls = []
+
+    def counting(source, target, seed):
+        calls.append(seed)
+        return oracle_register(source, target, seed)
+
+    result = build_map(
+        clouds,
+        maps=[(c, np.zeros((0, 2), np.int32)) for c in clouds],
+        voxel_size=0.0,
+        fine_voxel=0.0,
+        register_fn=counting,
+        workers=1,
+        viewpoints=[None] * len(clouds),  # random points: no camera's view
+    )
+    lonely = order.index(4)
+    ref = result.reference
+    assert ref != lonely and len(calls) == 2 * 10  # both directions of every pair
+    for c, pose in enumerate(result.poses):
+        if c == lonely:
+            assert pose is None and result.cameras[c]["status"] == "unconnected"
+            continue
+        angle, shift = pose_error(pose, np.linalg.inv(truths[ref]) @ truths[c])
+        assert angle < 0.05 and shift < 0.005, (c, angle, shift)
+    assert not any(row["sees_free_space"] for row in result.cameras)  # random points, no view

@@ -6,7 +6,6 @@ import pytest
 from jaxgng.global_registration import (
     dominant_normal,
     ground_height,
-    plane_hypotheses,
     plane_sweep,
     rotation_about,
     rotation_between,
@@ -31,47 +30,6 @@ def errors(a, b):
     return angle, np.linalg.norm(delta[:3, 3])
 
 
-def test_plane_hypotheses_find_a_pose_whose_inliers_are_few():
-    rng = np.random.default_rng(0)
-    source = rng.uniform([-2, -2, 0], [2, 2, 1.5], size=(2000, 3))
-    truth = turn(137.0, [0.4, -0.7, 0.0])
-    target = moved(source, truth)
-    # 4 % of the correspondences are right, the rest point anywhere: 3-point RANSAC would need
-    # 1 / 0.04^3 = 15,600 samples per hit, two points 1 / 0.04^2 = 625
-    right = rng.choice(2000, size=80, replace=False)
-    wrong = np.stack([rng.integers(0, 2000, 1920), rng.integers(0, 2000, 1920)], 1)
-    pairs = np.concatenate([np.stack([right, right], 1), wrong])
-    transforms, inliers = plane_hypotheses(
-        source, target, pairs, tilt=np.eye(3), normal=[0, 0, 1], distance=0.03, k=5, seed=1
-    )
-    angle, shift = errors(transforms[0], truth)
-    assert angle < 1e-6 and shift < 1e-6
-    assert inliers[0] >= 80 and np.all(np.diff(inliers) <= 0)
-    # distinct: every other hypothesis differs from the best by more than 5 degrees
-    for other in transforms[1:]:
-        assert errors(other, transforms[0])[0] > 5.0
-    # the same seed, the same hypotheses
-    again, _ = plane_hypotheses(
-        source, target, pairs, tilt=np.eye(3), normal=[0, 0, 1], distance=0.03, k=5, seed=1
-    )
-    np.testing.assert_array_equal(again, transforms)
-
-
-def test_plane_hypotheses_keep_the_tilt():
-    rng = np.random.default_rng(1)
-    source = rng.uniform([-2, -2, 0], [2, 2, 1.5], size=(500, 3))
-    tilt = rotation_between([0.0, 0.3, 1.0], [0.0, 0.0, 1.0])  # source normal -> z
-    truth = turn(-60.0, [1.0, 0.2, 0.3])
-    truth[:3, :3] = truth[:3, :3] @ tilt
-    target = moved(source, truth)
-    pairs = np.stack([np.arange(500), np.arange(500)], 1)
-    transforms, _ = plane_hypotheses(
-        source, target, pairs, tilt=tilt, normal=[0, 0, 1], distance=0.02, k=1
-    )
-    angle, shift = errors(transforms[0], truth)
-    assert angle < 1e-6 and shift < 1e-6
-
-
 def l_shaped_room(rng, n=6000):
     """Points of a floor, two walls of different lengths and two boxes: no symmetry."""
     floor = np.column_stack([rng.uniform(0, 4, n), rng.uniform(0, 3, n), np.zeros(n)])
@@ -93,10 +51,11 @@ def test_plane_sweep_finds_the_turn_without_any_correspondence():
     target = moved(room, truth)
     source = room[rng.permutation(len(room))[: len(room) // 2]]  # another sampling of it
     transforms, scores = plane_sweep(
-        source, target, tilt=np.eye(3), normal=[0, 0, 1], lift=0.0, k=4, cell=0.05, step_deg=2.0
+        source, target, tilt=np.eye(3), normal=[0, 0, 1], lift=0.0, k=4, cell=0.08, step_deg=5.0
     )
     angle, shift = errors(transforms[0], truth)
-    assert angle <= 1.0 + 1e-9 and shift < 0.12  # half a step, a cell or two
+    # the steps are 5 deg and 8 cm; the peak interpolated between them is a tenth of that off
+    assert angle < 1.0 and shift < 0.04, (angle, shift)
     assert np.all(np.diff(scores) <= 0)
     for degrees in np.degrees(
         [
@@ -130,14 +89,5 @@ def test_plane_helpers():
 
 
 def test_bad_plane_search_input():
-    with pytest.raises(ValueError, match="at least 2 correspondences"):
-        plane_hypotheses(
-            np.zeros((3, 3)),
-            np.zeros((3, 3)),
-            [[0, 0]],
-            tilt=np.eye(3),
-            normal=[0, 0, 1],
-            distance=0.1,
-        )
     with pytest.raises(ValueError, match="normals must be"):
         dominant_normal(np.zeros((0, 3)))

@@ -113,9 +113,9 @@ def test_agreement_adds_and_its_ratios():
     assert Agreement().colour == 1.0
     # few points seen are no evidence: counted over at least MIN_SEEN
     few = Agreement(points=10, matched=0, seen=10, contradicting=5)
-    assert MIN_SEEN == 200 and few.contradiction == 0.5
-    assert few.contradicts(0.02)  # 5 > 0.02 * 200
-    assert not few.contradicts(0.03)  # 5 <= 0.03 * 200
+    assert MIN_SEEN == 500 and few.contradiction == 0.5
+    assert few.contradicts(0.009)  # 5 > 0.009 * 500
+    assert not few.contradicts(0.01)  # 5 <= 0.01 * 500
     assert Agreement(seen=1000, contradicting=25).contradicts(0.02)
 
 
