@@ -9,7 +9,14 @@ from jaxgng.assignment import assign
 from jaxgng.cache import enable_default as _enable_cache
 from jaxgng.config import GNGConfig
 from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
-from jaxgng.io import Intrinsics, load_map, read_cloud, read_rgbd_frame, save_map
+from jaxgng.io import (
+    Intrinsics,
+    load_map,
+    read_cloud,
+    read_rgbd_frame,
+    save_map,
+    write_exports,
+)
 from jaxgng.learning import Accumulators, grow, growth_count, learn, update
 from jaxgng.multiview import MapOptions, MultiViewResult, build_map
 from jaxgng.nearest import nearest_distances, quantization_error
@@ -31,7 +38,7 @@ from jaxgng.scale import (
 )
 from jaxgng.segments import clusters, segment_colors
 from jaxgng.state import GNGState, export_graph, select
-from jaxgng.walkable import WalkableArea, walkable_area
+from jaxgng.walkable import WalkableArea, floor_frame, walkable_area
 
 __version__ = "0.1.0"
 
@@ -54,6 +61,8 @@ __all__ = [
     "fit_batch_distributed",
     "initialize_distributed",
     "walkable_area",
+    "floor_frame",
+    "write_exports",
     "RegistrationConfig",
     "RegistrationResult",
     "estimate_normals_and_features",

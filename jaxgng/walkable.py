@@ -4,6 +4,8 @@ A node is walkable when its surface normal is along "up" (gravity reversed), it 
 lowest height band that holds a real horizontal surface, and it belongs to a connected component
 of such nodes (through the map's own edges) that is large enough. Table tops, seats and shelves
 are horizontal too but sit above the floor band; isolated specks of floor are dropped by size.
+``floor_frame`` turns the floor found into a gravity-aligned world frame (z up, origin on the
+floor under a camera).
 """
 
 from __future__ import annotations
@@ -104,6 +106,50 @@ def walkable_area(
         floor_height=float(floor) if floor is not None else float("nan"),
         components=n_components,
     )
+
+
+def floor_frame(up, floor_height: float, *, camera=None) -> np.ndarray:
+    """A gravity-aligned world frame on the floor: f64[4, 4] map frame -> world.
+
+    The world's z is ``up``; its origin is the point of the floor plane (``x . up =
+    floor_height``) under the camera's centre; its x is the camera's view direction (its z
+    axis) laid on the floor, or the camera's right (x axis) when it looks straight up or down;
+    y = z x x (left of the view, as ROS's REP 103 has it). Heights in the world frame are
+    heights above the floor.
+
+    Args:
+      up: f[3] the up direction in the map's frame (``WalkableArea.up``).
+      floor_height: the floor's height along ``up`` (``WalkableArea.floor_height``), metres.
+      camera: f64[4, 4] camera -> map frame of the camera under which the origin lies (default:
+        the identity, the reference camera of a ``MultiViewResult``).
+
+    Returns:
+      f64[4, 4] ``W`` with ``X_world = W @ X_map``.
+    """
+    up = _unit(up, "up")
+    try:
+        height = float(floor_height)
+    except (TypeError, ValueError):
+        height = float("nan")
+    if isinstance(floor_height, bool) or not np.isfinite(height):
+        raise ValueError(
+            f"floor_height must be a finite number of metres; got {floor_height} (no floor "
+            "found: the walkable area holds no node)"
+        )
+    camera = np.eye(4) if camera is None else np.asarray(camera, np.float64)
+    if camera.shape != (4, 4) or not np.all(np.isfinite(camera)):
+        raise ValueError(f"camera must be a finite f64[4, 4] pose; got shape {camera.shape}")
+    centre = camera[:3, 3]
+    origin = centre - (centre @ up - height) * up
+    forward = camera[:3, 2] - (camera[:3, 2] @ up) * up
+    if np.linalg.norm(forward) < 1e-6:  # looking straight down (or up): use its right
+        forward = camera[:3, 0] - (camera[:3, 0] @ up) * up
+    x = forward / np.linalg.norm(forward)
+    axes = np.stack([x, np.cross(up, x), up])  # rows: the world's axes in the map frame
+    world = np.eye(4)
+    world[:3, :3] = axes
+    world[:3, 3] = -axes @ origin
+    return world
 
 
 def estimate_up(xyz, *, threshold: float = 0.03, seed: int = 0) -> np.ndarray:

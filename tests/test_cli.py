@@ -24,6 +24,25 @@ def rotation_error_deg(pose, truth):
     return np.degrees(np.arccos(np.clip((np.trace(u @ vt) - 1) / 2, -1, 1)))
 
 
+DEMO_FILES = {
+    "extrinsics.json",
+    "merged_cloud.ply",
+    "merged_cloud.png",
+    "merged_map.npz",
+    "merged_map.ply",
+    "merged_map.png",
+    "walkable.png",
+    "calibration.png",
+    "tf_static.yaml",
+    "tf_static.launch.py",
+    "cameras.urdf",
+    "extrinsics_opencv.yml",
+    "camchain.yaml",
+    "trajectory.json",
+    "trajectory.log",
+}
+
+
 @pytest.fixture(scope="module")
 def scene():
     from jaxgng.synthetic import demo_scene
@@ -42,15 +61,7 @@ def test_demo_writes_everything_and_refuses_to_overwrite(tmp_path, capsys, scene
     for row in summary["pose_errors"]:
         assert row["rotation_deg"] < 2.0 and row["translation_m"] < 0.03, row
     names = {p.name for p in out.iterdir()}
-    assert names == {
-        "extrinsics.json",
-        "merged_cloud.ply",
-        "merged_cloud.png",
-        "merged_map.npz",
-        "merged_map.ply",
-        "merged_map.png",
-        "walkable.png",
-    }
+    assert names == DEMO_FILES
     extrinsics = json.loads((out / "extrinsics.json").read_text())
     truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"]]
     for camera, want in zip(extrinsics["cameras"], truth):
@@ -154,6 +165,17 @@ def test_fit_then_register_the_saved_map(tmp_path, capsys):
         (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--reference", "2"], 1, "only 2 views"),
         (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--reference", "big"], 2, "'largest'"),
         (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--workers", "0"], 2, "positive"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--export", "ros"], 2, "ros: give a"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--units", "km"], 2, "invalid choice"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--frame-prefix", "a b"], 2, "frame"),
+        (["calibrate", "{cloud}", "{cloud}", "-o", "out", "--reference-frame", "/a"], 2, "frame"),
+        (
+            ["calibrate", "{cloud}", "{cloud}", "-o", "out", "--reference-frame", "c_1"],
+            1,
+            "is the frame of camera 1",
+        ),
+        (["demo", "-o", "out", "--world", "sky"], 2, "invalid choice"),
+        (["demo", "-o", "out", "--export", "urdf,kalibr,x"], 2, "unknown export format(s) x"),
     ],
 )
 def test_user_mistakes_get_a_message_and_an_exit_code(tmp_path, capsys, argv, code, message):
@@ -318,3 +340,192 @@ def jax_leaves(state):
     import jax
 
     return [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(state)]
+
+
+# --- exports, the world frame, units: build_map replaced by the scene's true poses ------------
+
+
+def truth_result(clouds, poses, spacing=0.08):
+    """What build_map would return for these poses: maps of voxel nodes with near-node edges."""
+    from scipy.spatial import cKDTree
+
+    from jaxgng._clouds import voxel
+    from jaxgng.merged import MultiViewResult, merge_outputs
+
+    maps = []
+    for cloud in clouds:
+        nodes = voxel(np.asarray(cloud, np.float32), spacing)
+        pairs = cKDTree(nodes[:, :3]).query_pairs(1.6 * spacing, output_type="ndarray")
+        maps.append((nodes, pairs.astype(np.int32).reshape(-1, 2)))
+    merged, nodes, edges, owner = merge_outputs(clouds, maps, poses, spacing)
+    return MultiViewResult(
+        poses=poses,
+        connected=[p is not None for p in poses],
+        reference=0,
+        merged_cloud=merged,
+        merged_nodes=nodes,
+        merged_edges=edges,
+        node_camera=owner,
+        seconds={"total": 0.0},
+        registration={},
+        pairs=[],
+        merges=[],
+        groups=[[c for c, p in enumerate(poses) if p is not None]],
+        greedy_poses=None,
+        refine="verified",
+        maps=maps,
+        cameras=[
+            {"status": "reference" if c == 0 else "placed", "reason": ""} for c in range(len(poses))
+        ],
+    )
+
+
+def test_demo_writes_the_exports_and_the_picture_in_a_floor_frame(
+    tmp_path, capsys, monkeypatch, scene
+):
+    import yaml
+
+    import jaxgng.multiview
+    import jaxgng.synthetic
+
+    truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"]]
+    monkeypatch.setattr(jaxgng.synthetic, "demo_scene", lambda **kwargs: scene)
+    monkeypatch.setattr(
+        jaxgng.multiview, "build_map", lambda clouds, **kwargs: truth_result(clouds, truth)
+    )
+    out = tmp_path / "demo"
+    code, stdout, stderr = run(
+        capsys, "demo", "-o", out, "--world", "floor", "--frame-prefix", "rig1/", "--json"
+    )
+    assert code == 0, stderr
+    assert {p.name for p in out.iterdir()} == DEMO_FILES
+    assert set(json.loads(stdout)["outputs"]) == {str(out / name) for name in DEMO_FILES}
+    transforms = yaml.safe_load((out / "tf_static.yaml").read_text())["transforms"]
+    assert [row["header"]["frame_id"] for row in transforms] == ["world"] * 4
+    assert [row["child_frame_id"] for row in transforms] == [f"rig1/camera_{c}" for c in range(4)]
+    extrinsics = json.loads((out / "extrinsics.json").read_text())
+    assert extrinsics["exports"]["parent_frame"] == "world"
+    assert [camera["frame"] for camera in extrinsics["cameras"]] == [
+        f"rig1/camera_{c}" for c in range(4)
+    ]
+    # the world frame: the true floor (z = 0) at z = 0 within 1 cm, z up within 1 degree
+    world = np.array(extrinsics["world"]["reference_to_world"]) @ np.linalg.inv(scene["poses"][0])
+    floor = np.array([[x, y, 0.0, 1.0] for x in (0.5, 2.5, 4.5) for y in (0.3, 3.7)])
+    assert np.abs((world @ floor.T)[2]).max() < 0.01
+    assert np.degrees(np.arccos(np.clip(world[2, 2], -1, 1))) < 1.0
+    # the camera's pose in the world, as the ROS file has it, is that world frame's
+    from scipy.spatial.transform import Rotation
+
+    t, q = transforms[1]["transform"]["translation"], transforms[1]["transform"]["rotation"]
+    got = np.eye(4)
+    got[:3, :3] = Rotation.from_quat([q["x"], q["y"], q["z"], q["w"]]).as_matrix()
+    got[:3, 3] = t["x"], t["y"], t["z"]
+    np.testing.assert_allclose(got, world @ scene["poses"][1], atol=1e-6)
+    # the intrinsics of the virtual cameras went into the OpenCV file
+    assert "image_width: 320" in (out / "extrinsics_opencv.yml").read_text()
+
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    code, _, err = run(capsys, "demo", "-o", out, "--export", "urdf")
+    assert code == 1 and "exists; pass --force" in err
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+
+
+def test_calibrate_refuses_a_cloud_in_millimetres_before_any_fit(tmp_path, capsys, monkeypatch):
+    import jaxgng.multiview
+    from jaxgng.io import write_cloud
+    from jaxgng.synthetic import room_cloud
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted before refusing")
+
+    monkeypatch.setattr(jaxgng.multiview, "build_map", no_fit)
+    room = room_cloud(4000, seed=2)
+    millimetres = room.copy()
+    millimetres[:, :3] *= 1000
+    views = [write_cloud(tmp_path / f"mm{c}.ply", millimetres) for c in range(2)]
+    out = tmp_path / "out"
+    code, _, stderr = run(capsys, "calibrate", *views, "-o", out)
+    assert code == 1 and "looks like millimetres" in stderr and "--units mm" in stderr, stderr
+    assert not out.exists()
+
+    seen = []
+
+    def fake_build_map(clouds, **kwargs):
+        seen.extend(clouds)
+        return truth_result(clouds, [np.eye(4), np.eye(4)])
+
+    monkeypatch.setattr(jaxgng.multiview, "build_map", fake_build_map)
+    code, _, stderr = run(
+        capsys, "calibrate", *views, "-o", out, "--units", "mm", "--no-png", "--export", "ros2"
+    )
+    assert code == 0, stderr
+    np.testing.assert_allclose(seen[0][:, :3], room[:, :3], rtol=1e-5, atol=1e-6)  # metres
+    assert (out / "tf_static.yaml").is_file() and not (out / "cameras.urdf").exists()
+    # --units m takes them as they are; converting metres again is refused
+    monkeypatch.setattr(jaxgng.multiview, "build_map", no_fit)
+    metres = [write_cloud(tmp_path / f"m{c}.ply", room) for c in range(2)]
+    code, _, stderr = run(capsys, "calibrate", *metres, "-o", tmp_path / "o2", "--units", "mm")
+    assert code == 1 and "in metres already" in stderr, stderr
+
+
+def test_calibrate_refuses_depth_images_read_with_the_wrong_depth_scale(
+    tmp_path, capsys, monkeypatch, scene
+):
+    import jaxgng.multiview
+    from jaxgng._open3d import open3d
+
+    o3d = open3d()
+    folders = []
+    for c, (color, depth) in enumerate(scene["images"][:2]):
+        folder = tmp_path / f"cam{c}"
+        folder.mkdir()
+        rgb = np.ascontiguousarray((color * 255).round().astype(np.uint8))
+        assert o3d.io.write_image(str(folder / "color.png"), o3d.geometry.Image(rgb))
+        assert o3d.io.write_image(str(folder / "depth.png"), o3d.geometry.Image(depth))
+        folders.append(folder)
+
+    def no_fit(*args, **kwargs):
+        raise AssertionError("fitted before refusing")
+
+    monkeypatch.setattr(jaxgng.multiview, "build_map", no_fit)
+    camera = "262.5,262.5,159.5,119.5"
+    out = tmp_path / "out"
+    argv = ["calibrate", *folders, "-o", out, "--rgbd", "--intrinsics", camera]
+    code, _, stderr = run(capsys, *argv, "--depth-scale", "1")
+    assert code == 1 and "--depth-scale 1000" in stderr, stderr
+    assert not out.exists()
+
+    truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"][:2]]
+    monkeypatch.setattr(
+        jaxgng.multiview, "build_map", lambda clouds, **kwargs: truth_result(clouds, truth)
+    )
+    code, _, stderr = run(capsys, *argv, "--no-png", "--export", "opencv,open3d")
+    assert code == 0, stderr
+    text = (out / "extrinsics_opencv.yml").read_text()
+    assert 'name: "cam1"' in text and "image_width: 320" in text and "image_height: 240" in text
+    trajectory = o3d.io.read_pinhole_camera_trajectory(str(out / "trajectory.json"))
+    assert trajectory.parameters[1].intrinsic.width == 320
+    np.testing.assert_allclose(
+        np.linalg.inv(trajectory.parameters[1].extrinsic), truth[1], atol=1e-6
+    )
+
+
+def test_world_floor_without_a_floor_writes_no_exports_and_says_why(tmp_path, capsys, monkeypatch):
+    import jaxgng.multiview
+    from jaxgng.io import write_cloud
+    from jaxgng.synthetic import room_cloud
+
+    room = room_cloud(4000, seed=2)
+    views = [write_cloud(tmp_path / f"v{c}.ply", room) for c in range(2)]
+
+    def no_floor(clouds, **kwargs):
+        # a map of 2 nodes: too small for a walkable area
+        return truth_result([cloud[:1] for cloud in clouds], [np.eye(4), np.eye(4)])
+
+    monkeypatch.setattr(jaxgng.multiview, "build_map", no_floor)
+    out = tmp_path / "out"
+    code, _, stderr = run(capsys, "calibrate", *views, "-o", out, "--world", "floor", "--no-png")
+    assert code == 1 and "--world floor: no floor was found" in stderr, stderr
+    assert "--gravity" in stderr and (out / "extrinsics.json").is_file()
+    assert not (out / "tf_static.yaml").exists()
+    assert json.loads((out / "extrinsics.json").read_text())["exports"]["formats"] == []

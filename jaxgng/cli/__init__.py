@@ -71,6 +71,34 @@ def _reference(text):
     return value
 
 
+def _formats(text):
+    from jaxgng.io.exports import FORMATS
+
+    if text == "all":
+        return FORMATS
+    if text == "none":
+        return ()
+    chosen = [part.strip() for part in text.split(",") if part.strip()]
+    unknown = [part for part in chosen if part not in FORMATS]
+    if unknown or not chosen:
+        raise argparse.ArgumentTypeError(
+            f"unknown export format(s) {', '.join(unknown) or repr(text)}: give a comma-separated "
+            f"list of {', '.join(FORMATS)}, or all, or none"
+        )
+    return tuple(f for f in FORMATS if f in chosen)
+
+
+def _frame(text, prefix=False):
+    from jaxgng.io.exports import check_frame
+
+    if prefix and text == "":
+        return text
+    try:
+        return check_frame(text, "a frame name")
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``jaxgng`` argument parser (sub-commands fit, register, calibrate, demo)."""
     parser = argparse.ArgumentParser(
@@ -86,6 +114,37 @@ def build_parser() -> argparse.ArgumentParser:
             type=_positive_int,
             default=None,
             help="pairwise registrations run at once (default: one per CPU core; 1: in turn)",
+        )
+
+    def exports(p):
+        p.add_argument(
+            "--export",
+            type=_formats,
+            default=_formats("all"),
+            metavar="FORMATS",
+            help="the calibration also as ros2 (tf_static.yaml + tf_static.launch.py), urdf "
+            "(cameras.urdf), opencv (extrinsics_opencv.yml), kalibr (camchain.yaml), open3d "
+            "(trajectory.json + .log): a comma-separated list, all (default) or none",
+        )
+        p.add_argument(
+            "--world",
+            choices=("reference", "floor"),
+            default="reference",
+            help="the exports' parent frame: reference (default: the reference camera's frame) "
+            "or floor (a 'world' frame, z up, origin on the floor under the reference camera)",
+        )
+        p.add_argument(
+            "--frame-prefix",
+            type=lambda text: _frame(text, prefix=True),
+            default="",
+            help="put in front of every camera frame name (frames are named after the views)",
+        )
+        p.add_argument(
+            "--reference-frame",
+            type=_frame,
+            default=None,
+            help="the exports' parent frame name (default: the reference camera's frame, or "
+            "world with --world floor)",
         )
 
     def common(p, outputs=True):
@@ -155,6 +214,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     cal.add_argument("--gravity", help="a text file with the gravity direction (reference frame)")
     cal.add_argument(
+        "--units",
+        choices=("auto", "m", "cm", "mm"),
+        default="auto",
+        help="the views' length unit: auto (default) refuses a view whose size says it is not "
+        "metres; cm or mm convert; m takes them as they are",
+    )
+    cal.add_argument(
         "--refine",
         choices=REFINES,
         default=MapOptions().refine,
@@ -172,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
         "or an index (0: the first view, whatever it overlaps)",
     )
     cal.add_argument("--no-png", action="store_true", help="skip the pictures")
+    exports(cal)
     workers(cal)
     common(cal)
     cal.set_defaults(handler=command_calibrate)
@@ -191,6 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"as in calibrate (default {MapOptions().refine}): {', '.join(REFINES)}",
     )
     demo.add_argument("--no-png", action="store_true", help="skip the pictures")
+    exports(demo)
     workers(demo)
     common(demo)
     demo.set_defaults(handler=command_demo)

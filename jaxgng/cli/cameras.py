@@ -23,7 +23,10 @@ from jaxgng.cli.common import (
 
 
 def _read_rgbd_views(args):
-    from jaxgng.io import Intrinsics, read_rgbd_frame
+    """The views' clouds, and per view its ``Intrinsics`` with the depth image's size."""
+    import dataclasses
+
+    from jaxgng.io import Intrinsics, read_depth, read_rgbd_frame
 
     if args.intrinsics is None:
         raise UserError("--rgbd needs --intrinsics FILE (a 3x3 camera matrix) or FX,FY,CX,CY")
@@ -35,7 +38,7 @@ def _read_rgbd_views(args):
             intrinsics = Intrinsics.from_file(existing_file(args.intrinsics, "intrinsics file"))
     except (ValueError, TypeError, OSError) as error:
         raise UserError(f"--intrinsics {args.intrinsics}: {error}") from None
-    clouds = []
+    clouds, cameras = [], []
     for view in args.views:
         folder = Path(view)
         if not folder.is_dir():
@@ -56,17 +59,63 @@ def _read_rgbd_views(args):
                 depth_scale=args.depth_scale,
                 depth_max=args.depth_cut,
             )
+            camera = intrinsics
+            if camera.width is None or camera.height is None:  # the exports want the size
+                height, width = read_depth(depth[0]).shape
+                camera = dataclasses.replace(intrinsics, width=width, height=height)
         except (ValueError, TypeError, OSError) as error:
             raise UserError(f"cannot read RGB-D view {folder}: {error}") from None
         clouds.append(cloud)
-    return clouds
+        cameras.append(camera)
+    return clouds, cameras
 
 
-def _calibration_outputs(outdir: Path, png: bool):
+def _check_units(clouds, views, args):
+    """The clouds in metres: ``--units auto`` refuses one whose size says it is not; cm or mm
+    convert (and refuse a result too small to be a scene); m takes them as they are."""
+    from jaxgng.units import METRES_FROM, UNITS, cloud_extent, guess_units, to_metres
+
+    words = {"cm": "centimetres", "mm": "millimetres"}
+    out = []
+    for view, cloud in zip(views, clouds):
+        extent = cloud_extent(cloud)
+        if args.units == "auto":
+            unit = guess_units(cloud)
+            if unit != "m":
+                if args.rgbd:
+                    raise UserError(
+                        f"view {view}: its depths at --depth-scale {args.depth_scale:g} make it "
+                        f"{extent:.0f} m across: the depth images are not in the units "
+                        f"--depth-scale says; if they hold {words[unit]}, pass --depth-scale "
+                        f"{args.depth_scale / UNITS[unit]:g} (raw depth units per metre; "
+                        "1000 for millimetres), or --units m if the scene really is that large"
+                    )
+                raise UserError(
+                    f"view {view} spans {extent:.0f} units (1st to 99th percentile): not a scene "
+                    f"in metres, which jaxgng expects; it looks like {words[unit]} "
+                    f"({extent * UNITS[unit]:.1f} m). Pass --units {unit} to convert it (or "
+                    f"--units {'mm' if unit == 'cm' else 'cm'}), or --units m if it really is "
+                    f"{extent:.0f} m across"
+                )
+        elif args.units != "m":
+            cloud = to_metres(cloud, args.units)
+            if extent * UNITS[args.units] < METRES_FROM:
+                raise UserError(
+                    f"--units {args.units} makes view {view} {extent * UNITS[args.units]:.4f} m "
+                    f"across, too small a scene to calibrate: it is in metres already? Leave "
+                    "--units out (auto) or pass --units m"
+                )
+        out.append(cloud)
+    return out
+
+
+def _calibration_outputs(outdir: Path, args):
+    from jaxgng.io.exports import export_paths
+
     names = ["extrinsics.json", "merged_cloud.ply", "merged_map.npz", "merged_map.ply"]
-    if png:
-        names += ["merged_cloud.png", "merged_map.png", "walkable.png"]
-    return [outdir / name for name in names]
+    if not args.no_png:
+        names += ["merged_cloud.png", "merged_map.png", "walkable.png", "calibration.png"]
+    return [outdir / name for name in names] + export_paths(outdir, args.export)
 
 
 # The per-camera fields of ``MultiViewResult.cameras`` that extrinsics.json keeps.
@@ -82,19 +131,43 @@ CAMERA_REPORT = (
 )
 
 
-def _prepare_outdir(outdir: Path, png: bool, force: bool):
+def _prepare_outdir(outdir: Path, args):
     if outdir.exists() and not outdir.is_dir():
         raise UserError(f"-o {outdir} is a file; give a folder")
-    outputs = _calibration_outputs(outdir, png)
+    outputs = _calibration_outputs(outdir, args)
     if outdir.is_dir():
-        check_outputs(outputs, force)
+        check_outputs(outputs, args.force)
     elif not outdir.parent.is_dir() if str(outdir.parent) else False:
         raise UserError(f"the folder above -o {outdir} does not exist; create it first")
     return outputs
 
 
-def _write_calibration(outdir: Path, result, names, args, extra=None):
+def _frames(bases, args) -> list[str]:
+    """Each camera's frame name (``--frame-prefix`` + its name), checked against
+    ``--reference-frame`` before any work."""
+    from jaxgng.io.exports import camera_frames
+
+    try:
+        frames = camera_frames(bases, args.frame_prefix)
+    except ValueError as error:
+        raise UserError(f"--frame-prefix {args.frame_prefix!r}: {error}") from None
+    if args.reference_frame in frames:
+        raise UserError(
+            f"--reference-frame {args.reference_frame} is the frame of camera "
+            f"{frames.index(args.reference_frame)}; leave it out to use the reference camera's "
+            "frame, or give the parent frame another name"
+        )
+    return frames
+
+
+def _write_calibration(
+    outdir: Path, result, names, args, *, frames, clouds, intrinsics=None, extra=None
+):
+    """Write every output of a calibration; returns ``(extrinsics dict, walkable area or None,
+    an error message or None)`` (``--world floor`` with no floor found: no exports written)."""
     from jaxgng.io import export_graph_ply, save_map, write_cloud, write_json
+    from jaxgng.io.exports import camera_rig, write_exports
+    from jaxgng.walkable import floor_frame
 
     outdir.mkdir(parents=True, exist_ok=True)
     walk = None
@@ -106,11 +179,36 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
             walk = walkable_area(result.merged_nodes, result.merged_edges, up=up)
     except (ValueError, RuntimeError) as error:  # a walkable area is a bonus, not a must
         print(f"jaxgng: warning: no walkable area ({error})", file=sys.stderr)
+    # the gravity-aligned frame on the floor under the reference camera, when a floor is found:
+    # the pictures use it always, the exports with --world floor
+    world = None
+    if walk is not None and walk.mask.any() and np.isfinite(walk.floor_height):
+        world = floor_frame(walk.up, walk.floor_height)
+    problem = None
+    if args.world == "floor" and world is None:
+        problem = (
+            "--world floor: no floor was found in the merged map, so no gravity-aligned frame; "
+            "the exports (" + ", ".join(args.export) + ") were not written. Check that the "
+            "floor is in view (and pass --gravity FILE if it is not the largest plane), or "
+            "leave --world out for poses in the reference camera's frame"
+        )
+    try:
+        rig = camera_rig(
+            result,
+            frames=frames,
+            sources=names,
+            intrinsics=intrinsics,
+            world=world if args.world == "floor" else None,
+            reference_frame=args.reference_frame,
+        )
+    except ValueError as error:  # the calibration itself is still written
+        rig, problem = None, f"the exports were not written: {error}"
     data = {
         "cameras": [
             {
                 "index": c,
                 "view": names[c],
+                "frame": frames[c],
                 "connected": bool(pose is not None),
                 "camera_to_reference": None if pose is None else np.asarray(pose).tolist(),
                 # what the pose can be trusted for, and why a view is not placed
@@ -125,6 +223,20 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
         "reference": names[result.reference],
         "reference_index": int(result.reference),
         "convention": "X_reference = camera_to_reference @ X_camera (metres)",
+        "world": None
+        if world is None
+        else {
+            "reference_to_world": world.tolist(),
+            "convention": "X_world = reference_to_world @ X_reference (metres); z up, origin on "
+            "the floor under the reference camera, x along its view direction on the floor",
+            "up_in_reference": np.asarray(walk.up).tolist(),
+        },
+        "exports": {
+            "formats": [] if problem else list(args.export),
+            "parent_frame": None if rig is None else rig.parent,
+            "frame_convention": "X_parent = T @ X_camera; camera frames x right, y down, "
+            "z forward (optical); see jaxgng/io/exports.py",
+        },
         "refine": result.refine,
         "groups": result.groups,
         "seconds": result.seconds,
@@ -138,20 +250,24 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
     export_graph_ply(
         outdir / "merged_map.ply", result.merged_nodes, result.merged_edges, overwrite=True
     )
+    if args.export and rig is not None and problem is None:
+        write_exports(rig, outdir, formats=args.export, overwrite=True)
     if not args.no_png:
-        from jaxgng.render import render_clouds, render_map
+        from jaxgng.render import render_calibration, render_clouds, render_map
 
-        clouds = [
-            _moved(result.maps[c][0], pose)
+        # drawn in the world frame (z up) when the floor was found, else along camera 0's -y
+        place = np.eye(4) if world is None else world
+        view = {} if world is None else {"up": (0.0, 0.0, 1.0)}
+        maps = [
+            _moved(result.maps[c][0], place @ pose)
             for c, pose in enumerate(result.poses)
             if pose is not None
         ]
-        # draw with the floor's up when one was found (camera 0's -y otherwise)
-        view = {} if walk is None or not walk.mask.any() else {"up": walk.up}
-        render_clouds(outdir / "merged_cloud.png", clouds, title="calibrated views", **view)
+        nodes = _moved(result.merged_nodes, place)
+        render_clouds(outdir / "merged_cloud.png", maps, title="calibrated views", **view)
         render_map(
             outdir / "merged_map.png",
-            result.merged_nodes,
+            nodes,
             result.merged_edges,
             title="merged topological map",
             **view,
@@ -159,13 +275,22 @@ def _write_calibration(outdir: Path, result, names, args, extra=None):
         mask = walk.mask if walk is not None else np.zeros(len(result.merged_nodes), bool)
         render_map(
             outdir / "walkable.png",
-            result.merged_nodes,
+            nodes,
             result.merged_edges,
             highlight=mask,
             title="walkable area",
             **view,
         )
-    return data, walk
+        render_calibration(
+            outdir / "calibration.png",
+            result,
+            clouds,
+            names=frames,
+            intrinsics=intrinsics,
+            world=world,
+            seed=args.seed,
+        )
+    return data, walk, problem
 
 
 def _camera_lines(names, result) -> list[str]:
@@ -202,14 +327,18 @@ def command_calibrate(args) -> int:
             f"(0..{len(args.views) - 1}), or pass --reference largest"
         )
     outdir = Path(args.output)
-    outputs = _prepare_outdir(outdir, not args.no_png, args.force)
+    outputs = _prepare_outdir(outdir, args)
+    # a view's frame is named after its file (a.ply: a) or folder (--rgbd cam0/: cam0)
+    frames = _frames([Path(v).name if args.rgbd else Path(v).stem for v in args.views], args)
+    intrinsics = None
     if args.rgbd:
-        clouds = _read_rgbd_views(args)
+        clouds, intrinsics = _read_rgbd_views(args)
     else:
         clouds = [read_points(existing_file(v, "view")) for v in args.views]
     widths = {c.shape[1] for c in clouds}
     if len(widths) > 1:
         raise UserError("views must all have colours or all have none")
+    clouds = _check_units(clouds, args.views, args)
     extra = None
     if args.gravity:  # read before the fits: a bad file must not cost them
         from jaxgng.io import read_gravity
@@ -231,7 +360,17 @@ def command_calibrate(args) -> int:
         )
     finally:
         bar.close()
-    _write_calibration(outdir, result, [str(v) for v in args.views], args, extra)
+    _, _, problem = _write_calibration(
+        outdir,
+        result,
+        [str(v) for v in args.views],
+        args,
+        frames=frames,
+        clouds=clouds,
+        intrinsics=intrinsics,
+        extra=extra,
+    )
+    outputs = [p for p in outputs if p.exists()]
     missing = [args.views[c] for c, ok in enumerate(result.connected) if not ok]
     summary = {
         "command": "calibrate",
@@ -248,6 +387,8 @@ def command_calibrate(args) -> int:
     lines += _camera_lines(args.views, result)
     lines.append(f"wrote {outdir}/ ({', '.join(p.name for p in outputs)})")
     emit(args, summary, lines)
+    if problem:
+        raise UserError(problem)
     if missing:
         print(
             f"jaxgng: {len(missing)} view(s) could not be connected: {', '.join(missing)}",
@@ -262,7 +403,9 @@ def command_demo(args) -> int:
     from jaxgng.synthetic import demo_scene
 
     outdir = Path(args.output)
-    outputs = _prepare_outdir(outdir, not args.no_png, args.force)
+    outputs = _prepare_outdir(outdir, args)
+    names = [f"camera {c}" for c in range(args.cameras)]
+    frames = _frames(names, args)
     start = time.perf_counter()
     if not args.json:
         print(f"rendering {args.cameras} virtual RGB-D cameras in a synthetic room ...")
@@ -285,12 +428,14 @@ def command_demo(args) -> int:
         if result.greedy_poses is None
         else pose_errors(result.greedy_poses, scene["poses"], result.reference)
     )
-    names = [f"camera {c}" for c in range(len(scene["clouds"]))]
-    _, walk = _write_calibration(
+    _, walk, problem = _write_calibration(
         outdir,
         result,
         names,
         args,
+        frames=frames,
+        clouds=scene["clouds"],
+        intrinsics=scene["intrinsics"],
         # gravity as an IMU would give it, expressed in camera 0's frame
         extra={
             "pose_errors": errors,
@@ -307,7 +452,7 @@ def command_demo(args) -> int:
         "walkable_area_m2": None if walk is None else walk.area,
         "free_floor_area_m2": scene["free_floor_area"],
         "seconds_total": seconds,
-        "outputs": [str(p) for p in outputs],
+        "outputs": [str(p) for p in outputs if p.exists()],
     }
     lines = [
         f"{len(names)} cameras, {sum(result.connected)} placed ({args.refine}); "
@@ -329,4 +474,6 @@ def command_demo(args) -> int:
         )
     lines.append(f"total {seconds:.1f} s; wrote {outdir}/")
     emit(args, summary, lines)
+    if problem:
+        raise UserError(problem)
     return EXIT_OK if all(result.connected) else EXIT_PARTIAL

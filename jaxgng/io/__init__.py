@@ -2,7 +2,8 @@
 
 One module per kind of file: ``clouds`` (PLY, PCD, XYZ, PTS), ``rgbd`` (intrinsics, depth and
 colour images), ``poses`` (pose files, gravity, ground-truth logs), ``maps`` (saved maps, JSON,
-graph exports) and ``atomic`` (how every writer writes). Conventions follow the shared data's
+graph exports), ``exports`` (a calibration for ROS 2, URDF, OpenCV, Kalibr and Open3D) and
+``atomic`` (how every writer writes). Conventions follow the shared data's
 README: camera frames are OpenCV (x right, y down, z forward, metres); pose files hold
 camera-to-world matrices (``X_world = P @ X_cam``); ``*_gt.log`` blocks map the first frame
 (source) into the second (target).
@@ -13,6 +14,7 @@ Importing this package does not load Open3D; reading or writing a cloud does.
 """
 
 from jaxgng.io.clouds import CLOUD_SUFFIXES, read_cloud, write_cloud
+from jaxgng.io.exports import CameraRig, camera_rig, write_exports
 from jaxgng.io.maps import (
     MAP_FORMAT,
     MAP_VERSION,
@@ -41,11 +43,13 @@ from jaxgng.io.rgbd import (
 
 __all__ = [
     "CLOUD_SUFFIXES",
+    "CameraRig",
     "IMAGE_SUFFIXES",
     "MAP_FORMAT",
     "MAP_VERSION",
     "SLAMBOOK_INTRINSICS",
     "Intrinsics",
+    "camera_rig",
     "export_graph_ply",
     "graph_to_lineset",
     "load_map",
@@ -61,5 +65,6 @@ __all__ = [
     "rgbd_to_cloud",
     "save_map",
     "write_cloud",
+    "write_exports",
     "write_json",
 ]
