@@ -47,7 +47,8 @@ from _poses import add_error, pose_errors  # noqa: E402
 
 SET_7SCENES, SET_SLAMBOOK, SET_SYNTHETIC = "7scenes_redkitchen", "slambook", "synthetic"
 GREEDY = "GNG + RANSAC, greedy (paper; colour-gated score)"
-JOINT = "GNG + RANSAC, cycles + joint dense refinement (default)"
+JOINT = "GNG + RANSAC, cycles + joint dense refinement"
+VERIFIED = "GNG + RANSAC + plane search, verified placement + joint refinement (default)"
 TRUTH = "the ground-truth poses themselves (no method)"
 
 
@@ -309,6 +310,23 @@ def run(args):
             GREEDY: scored(gng.greedy_poses, greedy_seconds, ref),
             "GNG + RANSAC, pose graph": scored(gng.poses, total, ref),
         }
+        # the default: the same maps, its own pair candidates, each camera's centre given (the
+        # clouds were moved out of their camera frames)
+        start = time.perf_counter()
+        verified = build_map(
+            inputs,
+            seed=seed,
+            config=config,
+            maps=gng.maps,
+            reference=args.reference,
+            viewpoints=[moves[i][:3, 3] for i in order],
+        )
+        runs[VERIFIED] = scored(
+            verified.poses,
+            time.perf_counter() - start + gng.seconds["fit"],
+            verified.reference,
+        )
+        runs[VERIFIED]["status"] = [row["status"] for row in verified.cameras]
         # the new default (refine="joint") from the same registrations: cycles, then joint
         stages = {}
         start = time.perf_counter()

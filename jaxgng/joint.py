@@ -58,6 +58,10 @@ class JointConfig:
         from opposite sides disagree in colour by more than any misalignment would explain
         (exact-truth ICL-NUIM: 0.004-0.014 for neighbouring views, 0.025-0.08 for opposite
         ones, whose colour pulled the poses 1.5 deg / 5 cm off the truth).
+      noise_power: correspondences are weighted by the inverse of their expected depth noise,
+        taken as range ** noise_power of each of the two points from its own camera (2: a
+        structured-light sensor, whose depth noise grows as the square of the range; 0: all
+        alike). The weights are normalised to a median of 1.
       colour_weight: the weight (1 - lambda of Colored ICP, Park et al. 2017) of the colour
         residual, the intensity difference along the target's tangent plane; 0 turns colour off
         (clouds without rgb never use it).
@@ -73,6 +77,7 @@ class JointConfig:
     overlap_loss: float = 0.01
     min_step: float = 1e-3
     colour_spread: float = 0.02
+    noise_power: float = 0.0
 
     def __post_init__(self):
         distances = tuple(float(d) for d in self.distances)
@@ -95,6 +100,8 @@ class JointConfig:
             raise ValueError(
                 f"JointConfig.overlap_loss must lie in [0, 1); got {self.overlap_loss}"
             )
+        if not (np.isfinite(self.noise_power) and self.noise_power >= 0.0):
+            raise ValueError(f"JointConfig.noise_power must be >= 0; got {self.noise_power}")
         if not float(self.colour_spread) >= 0.0:
             raise ValueError(f"JointConfig.colour_spread must be >= 0; got {self.colour_spread}")
         if not float(self.min_step) >= 0.0:
@@ -128,7 +135,13 @@ class JointResult:
 
 
 def joint_refine(
-    clouds, poses, *, reference: int = 0, config: JointConfig | None = None, viewpoints=None
+    clouds,
+    poses,
+    *,
+    reference: int = 0,
+    config: JointConfig | None = None,
+    viewpoints=None,
+    prepared=None,
 ):
     """Refine all placed cameras at once on their dense clouds.
 
@@ -138,6 +151,9 @@ def joint_refine(
       reference: the camera whose pose stays fixed.
       config: a ``JointConfig`` (default ``JointConfig()``).
       viewpoints: per camera f[3] the camera centre the normals face (default the origin).
+      prepared: optional per camera ``(KD-tree, neighbours i64[D, k], normals f64[D, 3])`` of
+        its cloud, computed already with ``config.normal_neighbours`` neighbours and facing its
+        viewpoint (``jaxgng.visibility.CameraView`` holds them), or None per camera.
 
     Returns:
       A ``JointResult``. Poses of cameras in no constrained pair are returned unchanged.
@@ -152,7 +168,8 @@ def joint_refine(
         raise ValueError(f"reference {reference} must be a placed camera")
     placed = [c for c, p in enumerate(poses) if p is not None]
     centres = [None] * len(poses) if viewpoints is None else viewpoints
-    views = {c: _View.build(np.asarray(clouds[c]), cfg, centres[c]) for c in placed}
+    ready = [None] * len(poses) if prepared is None else prepared
+    views = {c: _View.build(np.asarray(clouds[c]), cfg, centres[c], ready[c]) for c in placed}
     pairs = _overlapping_pairs(views, poses, placed, cfg.distances[0], cfg.min_overlap)
     steps = {"accepted": 0, "tried": 0}
     colour = cfg.colour_weight if all(v.intensity is not None for v in views.values()) else 0.0
@@ -169,10 +186,13 @@ def joint_refine(
             poses = _refine_at(
                 views, poses, pairs, reference, distance, cfg, colour, steps, coloured
             )
+    power = cfg.noise_power
     start_cost = _Evaluation.of(
-        views, start, pairs, cfg.distances[-1], colour, coloured=coloured
+        views, start, pairs, cfg.distances[-1], colour, coloured=coloured, noise_power=power
     ).cost
-    final = _Evaluation.of(views, poses, pairs, cfg.distances[-1], colour, coloured=coloured)
+    final = _Evaluation.of(
+        views, poses, pairs, cfg.distances[-1], colour, coloured=coloured, noise_power=power
+    )
     overlap, residual = _per_camera(views, poses, placed, cfg.distances[-1])
     return JointResult(
         poses=poses,
@@ -252,24 +272,32 @@ class _View:
     gradient: np.ndarray | None  # f64[D, 3] intensity gradient in the tangent plane, own frame
     sources: np.ndarray  # i64[S] the subsample that acts as source
     tree: object
+    ranges: np.ndarray  # f64[D] distance of each point from the camera centre
 
     @classmethod
-    def build(cls, cloud, cfg, viewpoint=None):
+    def build(cls, cloud, cfg, viewpoint=None, prepared=None):
+        """``prepared``: ``(tree, neighbours, normals)`` of these points computed already (a
+        ``jaxgng.visibility.CameraView``'s, with ``cfg.normal_neighbours`` neighbours and the
+        same viewpoint), so they are not computed twice."""
         from scipy.spatial import cKDTree
 
         cloud = np.asarray(cloud, np.float64)
         xyz = cloud[:, :3]
-        tree = cKDTree(xyz)
-        k = min(cfg.normal_neighbours, len(xyz))
-        _, neighbours = tree.query(xyz, k=k, workers=-1)
         centre = np.zeros(3) if viewpoint is None else np.asarray(viewpoint, np.float64)
-        normals = _normals(xyz - centre, neighbours)
+        if prepared is not None:
+            tree, neighbours, normals = prepared
+        else:
+            tree = cKDTree(xyz)
+            k = min(cfg.normal_neighbours, len(xyz))
+            _, neighbours = tree.query(xyz, k=k, workers=-1)
+            normals = _normals(xyz - centre, neighbours)
         intensity = gradient = None
         if cloud.shape[1] >= 6 and cfg.colour_weight > 0:
             intensity = cloud[:, 3:6].mean(axis=1)
             gradient = _gradients(xyz, normals, intensity, neighbours)
         sources = np.arange(0, len(xyz), _stride(len(xyz), cfg.max_points))
-        return cls(xyz, normals, intensity, gradient, sources, tree)
+        ranges = np.linalg.norm(xyz - centre, axis=1)
+        return cls(xyz, normals, intensity, gradient, sources, tree, ranges)
 
 
 def _stride(n_points, max_points):
@@ -324,18 +352,28 @@ class _Evaluation:
     colour: np.ndarray  # f64[N] source minus target intensity (zeros without colour)
     cam_i: np.ndarray  # i32[N] source camera
     cam_j: np.ndarray  # i32[N] target camera
+    weight: np.ndarray  # f64[N] inverse expected noise of each correspondence (median 1)
     cost: float  # truncated robust cost, unmatched sources counted at the truncation
     matched: int
 
     @classmethod
     def of(
-        cls, views, poses, pairs, distance, colour_weight=0.0, scale=None, stride=1, coloured=None
+        cls,
+        views,
+        poses,
+        pairs,
+        distance,
+        colour_weight=0.0,
+        scale=None,
+        stride=1,
+        coloured=None,
+        noise_power=0.0,
     ):
         """``stride``: every how-manieth source point takes part (coarse stages need fewer);
         ``coloured``: the pairs whose colour residual enters (None: every pair)."""
         scale = distance if scale is None else scale
-        parts = {key: [] for key in ("x", "q", "n", "d", "colour", "cam_i", "cam_j")}
-        unmatched = 0
+        parts = {key: [] for key in ("x", "q", "n", "d", "colour", "cam_i", "cam_j", "var")}
+        missed = []  # the noise variance of each unmatched source point
         for i, j in pairs:
             for s, t in ((i, j), (j, i)):
                 source, target = views[s], views[t]
@@ -346,8 +384,10 @@ class _Evaluation:
                     moved, k=1, distance_upper_bound=distance, workers=-1
                 )
                 hit = np.isfinite(gap)
-                unmatched += int(np.sum(~hit))
+                source_var = source.ranges[sources] ** (2.0 * noise_power)
+                missed.append(source_var[~hit])
                 index = index[hit]
+                parts["var"].append(source_var[hit] + target.ranges[index] ** (2.0 * noise_power))
                 rotation = poses[t][:3, :3]
                 parts["x"].append(_apply(poses[t], moved[hit]))
                 parts["q"].append(_apply(poses[t], target.points[index]))
@@ -368,16 +408,25 @@ class _Evaluation:
         if not parts["x"]:
             empty = np.zeros((0, 3))
             none = np.zeros(0, np.int32)
-            return cls(empty, empty, empty, empty, np.zeros(0), none, none, 0.0, 0)
+            return cls(empty, empty, empty, empty, np.zeros(0), none, none, np.zeros(0), 0.0, 0)
         joined = {key: np.concatenate(value) for key, value in parts.items()}
+        variance = joined.pop("var")
+        missed = np.concatenate(missed)
+        if noise_power > 0:  # a missed point counts as a pair of two points like it
+            middle = float(np.median(variance))
+            weight = np.clip(middle / variance, 0.05, 20.0)
+            missed_weight = np.clip(0.5 * middle / np.maximum(missed, 1e-12), 0.05, 20.0)
+        else:
+            weight, missed_weight = np.ones(len(variance)), np.ones(len(missed))
         geometric, photometric = _residuals(joined)
+        unmatched = float(np.sum(missed_weight))
         cost = float(
-            (1.0 - colour_weight) * np.sum(_tukey(geometric, scale))
-            + colour_weight * np.sum(_tukey(photometric, _COLOUR_SCALE))
+            (1.0 - colour_weight) * np.sum(weight * _tukey(geometric, scale))
+            + colour_weight * np.sum(weight * _tukey(photometric, _COLOUR_SCALE))
             + unmatched * ((1.0 - colour_weight) * _tukey_max(scale))
             + unmatched * colour_weight * _tukey_max(_COLOUR_SCALE)
         )
-        return cls(**joined, cost=cost, matched=len(joined["x"]))
+        return cls(**joined, weight=weight, cost=cost, matched=len(joined["x"]))
 
 
 _COLOUR_SCALE = 0.2  # Tukey scale of the intensity residual (intensities in [0, 1])
@@ -521,8 +570,8 @@ def _system(evaluation, n_cams, distance, centre, colour_weight):
         out[:size] = array
         return out
 
-    mask = np.zeros(pad, np.float32)
-    mask[:size] = 1.0
+    mask = np.zeros(pad, np.float32)  # each correspondence's weight, 0 for padding
+    mask[:size] = evaluation.weight
     cam_i = np.zeros(pad, np.int32)
     cam_j = np.zeros(pad, np.int32)
     cam_i[:size], cam_j[:size] = evaluation.cam_i, evaluation.cam_j
@@ -567,7 +616,9 @@ def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps, col
     index = np.concatenate([np.arange(6 * c, 6 * c + 6) for c in cams])
     # a coarse stage only has to reach the finer one's basin: sources thinned by distance ratio
     stride = max(1, int(round(distance / cfg.distances[-1])))
-    current = _Evaluation.of(views, poses, pairs, distance, colour, scale, stride, coloured)
+    current = _Evaluation.of(
+        views, poses, pairs, distance, colour, scale, stride, coloured, cfg.noise_power
+    )
     least_matched = (1.0 - cfg.overlap_loss) * current.matched
     damping = 1e-4
     previous = None  # the last Gauss-Newton step taken as it came
@@ -592,7 +643,7 @@ def _refine_at(views, poses, pairs, reference, distance, cfg, colour, steps, col
                 for k, c in enumerate(cams):
                     trial[c] = _exp(step[6 * k : 6 * k + 6], centre) @ poses[c]
                 candidate = _Evaluation.of(
-                    views, trial, pairs, distance, colour, scale, stride, coloured
+                    views, trial, pairs, distance, colour, scale, stride, coloured, cfg.noise_power
                 )
                 if candidate.cost < current.cost and candidate.matched >= least_matched:
                     poses, current, taken = trial, candidate, step

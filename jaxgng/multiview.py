@@ -21,6 +21,7 @@ baselines of Table 7); the result type and the merged output are in ``jaxgng.mer
 
 from __future__ import annotations
 
+import concurrent.futures
 import os
 import pickle
 import time
@@ -259,15 +260,18 @@ def _build_verified(
     # the clouds' own spacing when they were not averaged
     fine_voxel = opts.fine_voxel or opts.voxel_size or max(spacing(c[:, :3]) for c in fine)
     cfg = opts.verification
-    views = [
-        CameraView(
-            fine[c],
-            dense[c],
-            viewpoint=False if viewpoints[c] is None else viewpoints[c],
-            config=cfg.visibility,
+    with concurrent.futures.ThreadPoolExecutor(max(1, min(workers, len(clouds)))) as pool:
+        views = list(
+            pool.map(
+                lambda c: CameraView(
+                    fine[c],
+                    dense[c],
+                    viewpoint=False if viewpoints[c] is None else viewpoints[c],
+                    config=cfg.visibility,
+                ),
+                range(len(clouds)),
+            )
         )
-        for c in range(len(clouds))
-    ]
     viewpoints = [np.zeros(3) if v is None else v for v in viewpoints]  # normals face it
     seconds["views"] = time.perf_counter() - tick
     candidates, rows, seconds["register"] = pair_candidates(
@@ -290,7 +294,15 @@ def _build_verified(
     seconds["placement"] = time.perf_counter() - tick
     report(progress, stage="joint", done=0, total=1)
     tick = time.perf_counter()
-    joint = joint_refine(fine, placement.poses, reference=ref, config=opts.joint)
+    same = opts.joint.normal_neighbours == cfg.visibility.normal_neighbours
+    joint = joint_refine(
+        fine,
+        placement.poses,
+        reference=ref,
+        config=opts.joint,
+        viewpoints=viewpoints,
+        prepared=[(v.tree, v.neighbours, v.normals) if same else None for v in views],
+    )
     seconds["joint"] = time.perf_counter() - tick
     report(progress, stage="joint", done=1, total=1)
     tick = time.perf_counter()

@@ -162,8 +162,8 @@ class CameraView:
         self.points = cloud[:, :3]
         self.colours = cloud[:, 3:6] if cloud.shape[1] == 6 else None
         self.tree = cKDTree(self.points)
-        _, neighbours = self.tree.query(self.points, k=cfg.normal_neighbours)
-        self.normals = _normals(self.points - self.viewpoint, neighbours)
+        _, self.neighbours = self.tree.query(self.points, k=cfg.normal_neighbours)
+        self.normals = _normals(self.points - self.viewpoint, self.neighbours)
         self.sources = np.arange(0, len(cloud), max(1, -(-len(cloud) // cfg.max_points)))
         # the ICP's sources: as many of each normal direction as there are (normal-space
         # sampling), so that a floor does not outvote the few faces that fix a slide along it

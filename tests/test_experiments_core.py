@@ -132,3 +132,18 @@ def test_ground_truth_check_finds_an_exact_truth(tmp_path):
     assert np.median([p["optimum_from_truth_deg"] for p in good]) < 0.2
     assert np.median([p["optimum_from_truth_m"] for p in good]) < 0.01
     assert result["loops"] and all(loop["m"] < 0.01 for loop in result["loops"])
+
+
+def test_exact_truth_smoke(tmp_path, data_dir):
+    """experiments/exact_truth.py --smoke: three ICL-NUIM cameras, clean depth, exact truth."""
+    del data_dir  # the script reads it; the fixture fails under CI when it is missing
+    run_smoke("exact_truth.py", tmp_path)
+    assert (tmp_path / "exact_truth.md").read_text().count("|") > 20
+    trials = json.loads((tmp_path / "exact_truth.json").read_text())["trials"]
+    default = next(t for t in trials if t["method"] == "default")
+    assert default["status"].count("reference") == 1
+    for camera in default["cameras"]:  # the README's example set: every camera, right
+        assert camera["placed"], default["reasons"]
+        assert camera["rotation_deg"] < 0.5 and camera["translation_m"] < 0.02, camera
+    floor = next(t for t in trials if t["method"] == "floor")
+    assert all(c["rotation_deg"] < 0.5 for c in floor["cameras"])
