@@ -53,7 +53,8 @@ class VisibilityConfig:
       margin_fraction: ... plus this fraction of that surface's range (sensor noise grows with
         range: 1.4 cm steps at 2 m for a Kinect).
       colour_tolerance: the RGB distance (colours in [0, 1]) within which two matched points agree
-        in colour.
+        in colour, after the two views' median difference over their matched points is taken
+        off (another exposure or white balance is no disagreement).
       edge_bins: the range image keeps, in each bin, the nearest range within this many bins:
         a point that a pose a little off moves across a depth edge (a table's rim over the
         floor behind it) is not called a contradiction; a flip's points in free space lie
@@ -66,7 +67,7 @@ class VisibilityConfig:
     bin_size: float = 0.006
     margin: float = 0.05
     margin_fraction: float = 0.03
-    colour_tolerance: float = 0.1
+    colour_tolerance: float = 0.05
     edge_bins: int = 4
 
     def __post_init__(self):
@@ -275,6 +276,9 @@ class CameraView:
         colour_matched = len(matched)
         if self.colours is not None and target.colours is not None and len(matched):
             difference = self.colours[index[matched]] - target.colours[nearest[matched]]
+            # two cameras rarely share an exposure and white balance: their median difference
+            # is no disagreement
+            difference -= np.median(difference, axis=0)
             colour_matched = int(
                 np.sum(np.linalg.norm(difference, axis=1) < self.config.colour_tolerance)
             )
