@@ -13,6 +13,8 @@ import sys
 
 import numpy as np
 
+from jaxgng.origin import is_far
+
 
 @functools.cache
 def open3d():
@@ -72,14 +74,28 @@ def is_point_cloud(value) -> bool:
 def as_points(value):
     """``value`` as f32[D, 3] (or f32[D, 6] with its colours) when it is an Open3D PointCloud.
 
-    Anything else is returned unchanged for the caller's own checks.
+    A cloud whose mean lies 256 m or more from the origin comes back as float64, as Open3D
+    holds it, so that it keeps its detail until ``fit`` or ``assign`` moves it near the origin
+    (``jaxgng.origin``). Anything else is returned unchanged for the caller's own checks.
+
+    Raises:
+      ValueError: the cloud holds colours, but not one per point (Open3D's ``has_colors``
+        is then False, and the colours would be dropped without a word).
     """
     if not is_point_cloud(value):
         return value
-    xyz = np.asarray(value.points, dtype=np.float32)
-    if value.has_colors():
-        return np.concatenate([xyz, np.asarray(value.colors, dtype=np.float32)], axis=1)
-    return xyz
+    xyz = np.asarray(value.points, dtype=np.float64).reshape(-1, 3)
+    n_colours = len(value.colors)
+    if n_colours and n_colours != len(xyz):
+        raise ValueError(
+            f"the Open3D PointCloud holds {n_colours} colours for {len(xyz)} points: give one "
+            "colour per point (cloud.colors = open3d.utility.Vector3dVector(rgb), rgb [D, 3] in "
+            "[0, 1]) or none (cloud.colors = open3d.utility.Vector3dVector())"
+        )
+    if n_colours:
+        rgb = np.asarray(value.colors, dtype=np.float64).reshape(-1, 3)
+        xyz = np.concatenate([xyz, rgb], axis=1)
+    return xyz if is_far(xyz[:, :3]) else xyz.astype(np.float32)
 
 
 def to_open3d(nodes, edges, *, color: str = "auto"):

@@ -34,6 +34,7 @@ from jax import lax
 
 from jaxgng._open3d import as_points
 from jaxgng.curves import grid_cells, hilbert_codes
+from jaxgng.origin import F32_MAX, choose_origin, shift
 from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length
 from jaxgng.state import GNGState
@@ -46,6 +47,10 @@ _TIERS = (64, 256)  # candidate counts tried in turn; a chunk with more searches
 _ANCHORS = 4  # nodes nearest a chunk's centre that bound its points' nearest-node distances
 _NODE_PAD = 256  # node counts are padded to a multiple of this, so maps share programs
 _MARGIN = 1e-5  # relative slack on the box test, far above float32 rounding of a distance
+# Points searched at a time: the input is read, moved and cast to float32 one block at a time,
+# so memory beyond the input and the two results stays bounded. 2^21 keeps the fused 7-Scenes
+# cloud (1.09M points) in one block (docs/algorithm.md, "Nearest node of every point").
+_BLOCK = 1 << 21
 
 
 def assign(points, nodes) -> tuple[np.ndarray, np.ndarray]:
@@ -60,14 +65,21 @@ def assign(points, nodes) -> tuple[np.ndarray, np.ndarray]:
       index: i32[D] the exact nearest node of each point, ties to the lower index.
       distance: f32[D] the Euclidean distance to it (``quantization_error`` is its mean).
 
-    Memory stays bounded (a few thousand points at a time) and chunk counts are padded to size
-    buckets, so clouds of similar sizes share the compiled programs.
+    The search is in float32. Nodes whose mean lies 256 m or more from the origin (a map of a
+    survey, LiDAR or GIS cloud, whose ``export_graph`` nodes are float64) move points and nodes
+    by the nodes' mean rounded to whole metres, in float64, before the cast
+    (``jaxgng.origin``), so that far coordinates keep their detail; nearer ones are searched
+    as they are. The points are searched in blocks of at most 2^21, each read, moved and cast
+    alone, so memory beyond the input and the two results stays bounded whatever D; chunk
+    counts are padded to size buckets, so clouds of similar sizes share the compiled programs.
     """
     return nearest_nodes(check_xyz(points, "points"), check_nodes(nodes, "nodes"))
 
 
 def check_xyz(array, name: str) -> np.ndarray:
-    """f32[N, 3] C-contiguous xyz of ``array`` [N, 3 | 6]; ValueError / TypeError naming the fix."""
+    """The xyz columns of ``array`` [N, 3 | 6]: f32[N, 3] C-contiguous, or f64[N, 3] (a view)
+    for wider floats, which ``nearest_nodes`` moves and casts block by block; ValueError /
+    TypeError naming the fix."""
     array = as_points(array)
     if isinstance(array, GNGState):
         raise TypeError(
@@ -82,10 +94,20 @@ def check_xyz(array, name: str) -> np.ndarray:
         raise ValueError(f"{name} must be [N, 3] or [N, 6]; got shape {array.shape}")
     if not np.issubdtype(array.dtype, np.floating):
         raise TypeError(f"{name} must hold floats; got {array.dtype}")
-    xyz = np.ascontiguousarray(array[:, :3], dtype=np.float32)
-    if not np.isfinite(xyz).all():
-        bad = int((~np.isfinite(xyz).all(axis=1)).sum())
-        raise ValueError(f"{name} holds {bad} rows with NaN or Inf; drop those rows first")
+    if array.dtype.itemsize > 4:
+        xyz = np.asarray(array[:, :3], np.float64)
+    else:
+        xyz = np.ascontiguousarray(array[:, :3], dtype=np.float32)
+    bad = 0
+    for start in range(0, len(xyz), _BLOCK):  # (a [D, 3] mask of a large cloud is not small)
+        block = xyz[start : start + _BLOCK]
+        ok = np.isfinite(block) if block.dtype == np.float32 else np.abs(block) <= F32_MAX
+        bad += int(np.count_nonzero(~ok.all(axis=1)))
+    if bad:
+        raise ValueError(
+            f"{name} holds {bad} rows with NaN or Inf (or beyond float32's 3.4e38); drop those "
+            "rows first"
+        )
     return xyz
 
 
@@ -98,19 +120,37 @@ def check_nodes(nodes, name: str) -> np.ndarray:
 
 
 def nearest_nodes(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The exact nearest node of each point, for checked inputs.
+    """The exact nearest node of each point, for checked inputs (``check_xyz``).
+
+    Both are moved by the nodes' origin (``origin.choose_origin``: None for nodes near the
+    origin) in float64 and cast to float32, the points one block of at most ``_BLOCK`` at a
+    time; each block is searched alone (the search is exact, so blocks change nothing).
 
     Args:
-      points: f32[D, 3] finite, C-contiguous.
-      nodes: f32[m, 3] finite, m >= 1.
+      points: f32[D, 3] or f64[D, 3], finite.
+      nodes: f32[m, 3] or f64[m, 3], finite, m >= 1.
 
     Returns:
       index: i32[D] the nearest node, ties to the lower index.
       distance: f32[D] the Euclidean distance to it.
     """
-    n, m = len(points), len(nodes)
+    origin = choose_origin(nodes)
+    nodes = shift(nodes, origin)
+    n = len(points)
+    index = np.empty(n, np.int32)
+    distance = np.empty(n, np.float32)
     if n == 0:
-        return np.zeros(0, np.int32), np.zeros(0, np.float32)
+        return index, distance
+    size = -(-n // -(-n // _BLOCK))  # equal blocks: one size bucket for all of them
+    for start in range(0, n, size):
+        block = slice(start, start + size)
+        index[block], distance[block] = _nearest_block(shift(points[block], origin), nodes)
+    return index, distance
+
+
+def _nearest_block(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``nearest_nodes`` of f32[D, 3] C-contiguous points (D >= 1) and f32[m, 3] nodes."""
+    n, m = len(points), len(nodes)
     order = np.argsort(_curve_codes(points))
     # A chunk spans about _POINTS_PER_NODE nodes' share of the points: its box then holds a few
     # nodes, and its candidates are those and a ring around them (a 293k frame: 512 points;

@@ -71,7 +71,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgng.config import GNGConfig
-from jaxgng.state import GNGState
+from jaxgng.state import ERROR_LIMIT, GNGState
 
 # Seeds go on points farther than this many median edge lengths of the old map from every node.
 SEED_SPACINGS = 2.0
@@ -120,7 +120,7 @@ def check_init(init, cfg: GNGConfig, n_features: int, n_cams: int | None = None)
     Raises:
       TypeError: not a GNGState.
       ValueError: capacity, feature width or batch axis differ from the new fit's; a map with
-        fewer than two nodes; non-finite node weights.
+        fewer than two nodes; non-finite node weights or origin; negative or huge errors.
     """
     if not isinstance(init, GNGState):
         raise TypeError(
@@ -172,6 +172,21 @@ def check_init(init, cfg: GNGConfig, n_features: int, n_cams: int | None = None)
             )
     if not np.isfinite(weights).all() or not np.isfinite(np.asarray(init.error)).all():
         raise ValueError("init holds NaN or Inf weights or errors: continue from a fitted map")
+    error = np.asarray(init.error)
+    if error.min() < 0 or error.max() >= ERROR_LIMIT:
+        raise ValueError(
+            f"init's node errors must lie in [0, {ERROR_LIMIT:g}); got [{error.min():g}, "
+            f"{error.max():g}]: continue from a fitted map"
+        )
+    if init.origin is not None:
+        origin = np.asarray(init.origin)
+        if origin.shape != batch + (3,) or origin.dtype != np.float32:
+            raise ValueError(
+                f"init.origin must be None or float32{list(batch + (3,))}; got "
+                f"{origin.dtype}{list(origin.shape)}: pass a state made by fit / fit_batch"
+            )
+        if not np.isfinite(origin).all():
+            raise ValueError("init.origin holds NaN or Inf: continue from a fitted map")
     nodes = np.asarray(init.active).sum(axis=-1)
     if np.any(nodes < 2):
         raise ValueError(

@@ -25,6 +25,7 @@ from jaxgng.continuation import (
 from jaxgng.curves import spatial_order
 from jaxgng.initialise import initialise
 from jaxgng.learning import grow, learn_rows, search_slots, slot_bounds, update
+from jaxgng.origin import choose_origin, is_far, rebase, shift, state_origin
 from jaxgng.programs import StoredProgram
 from jaxgng.scale import bucket_length, camera_sharding, check_mesh, over_cameras
 from jaxgng.state import GNGState, empty_state, select
@@ -245,7 +246,11 @@ def fit(
     Args:
       points: f32[D, 3] xyz or f32[D, 6] xyz + rgb in [0, 1] (numpy or jax, any float dtype;
         computed in float32), or an ``open3d.geometry.PointCloud`` (its colours are used when
-        it has them). Rows holding NaN or Inf are dropped with a warning.
+        it has them). Rows holding NaN or Inf are dropped with a warning. A cloud whose mean
+        lies 256 m or more from the origin (survey, LiDAR and GIS coordinates) is moved by its
+        mean rounded to whole metres, in float64, before the cast, and fitted there: the
+        state keeps that ``origin`` and ``export_graph`` moves the nodes back, in float64
+        (``jaxgng.origin``). Any other cloud is fitted where it is, as it always was.
       seed: integer seed (default 0); or give ``key`` instead.
       key: a ``jax.random`` key.
       config: ``GNGConfig()`` by default (the paper's parameters).
@@ -262,7 +267,9 @@ def fit(
         growth goes on up to ``max_nodes``. The regions of the balanced batches are runs of
         the new cloud's Hilbert order (``continuation.curve_regions``). Epochs run as
         in a fresh fit (at least one, until the map is full), each running only the phases
-        ``L-3 .. L-1`` (``continuation.continued_phases``); nothing new is compiled.
+        ``L-3 .. L-1`` (``continuation.continued_phases``); nothing new is compiled. The map
+        keeps its ``origin`` while the new cloud's mean lies within 256 m of it; a cloud
+        farther away moves it to the new cloud's own origin (``jaxgng.origin``).
 
     Returns:
       The network (unbatched ``GNGState``); with ``return_info``, ``(state, info)``.
@@ -278,6 +285,7 @@ def fit(
     length = bucket_length(len(cloud)) if bucket else len(cloud)
     if init is not None:
         init = check_init(init, cfg, cloud.shape[1])
+    cloud, origin, init = _centre(cloud, init, "points")
     padded, mask = pad_clouds([cloud], length=length)
     points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
 
@@ -304,6 +312,8 @@ def fit(
             break
     nodes = _node_counts(state)
     _warn_short(nodes, cfg)
+    if origin is not None:
+        state = dataclasses.replace(state, origin=jnp.asarray(origin, jnp.float32))
     if not return_info:
         return state
     info = FitInfo(
@@ -351,6 +361,9 @@ def fit_batch(
 
     Returns:
       A ``GNGState`` whose arrays have a leading camera axis (``jaxgng.select(state, c)``).
+      A camera far from the origin is fitted about its own origin, as by ``fit``; the state's
+      ``origin`` is then f32[C, 3], zeros for the cameras fitted where they are (None when
+      no camera is far).
     """
     cfg = config if config is not None else GNGConfig()
     _check_config(cfg)
@@ -369,15 +382,17 @@ def fit_batch(
         raise ValueError(
             f"valid must be bool[{n_cams}, {n_rows}]; got {valid.dtype}{list(valid.shape)}"
         )
-    clouds, masks = [], []
-    for c in range(n_cams):
-        cloud = prepare_points(points[c][valid[c]], cfg, name=f"points[{c}]")
-        clouds.append(cloud)
-    length = bucket_length(n_rows) if bucket else n_rows
-    padded, masks = pad_clouds(clouds, length=length)
+    clouds = [prepare_points(points[c][valid[c]], cfg, name=f"points[{c}]") for c in range(n_cams)]
     keys = _resolve_keys(seeds, keys, n_cams)
     if init is not None:
-        init = check_init(init, cfg, padded.shape[2], n_cams=n_cams)
+        init = check_init(init, cfg, clouds[0].shape[1], n_cams=n_cams)
+    inits = [None if init is None else select(init, c) for c in range(n_cams)]
+    origins = []
+    for c in range(n_cams):
+        clouds[c], origin, inits[c] = _centre(clouds[c], inits[c], f"points[{c}]")
+        origins.append(origin)
+    length = bucket_length(n_rows) if bucket else n_rows
+    padded, masks = pad_clouds(clouds, length=length)
     n_total = n_cams
     if mesh is not None and n_cams % mesh.size:
         # Top up to a multiple of the device count with copies of camera 0 (dropped below).
@@ -403,7 +418,7 @@ def fit_batch(
         )
         _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
         # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its map)
-        refreshed = [refresh(select(init, c), clouds[c])[0] for c in range(n_cams)]
+        refreshed = [refresh(inits[c], clouds[c])[0] for c in range(n_cams)]
         refreshed += [refreshed[0]] * (n_total - n_cams)
         state = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
         state = state if mesh is None else jax.device_put(state, camera_sharding(mesh))
@@ -427,6 +442,9 @@ def fit_batch(
         epochs = epochs[:n_cams]
     nodes = _node_counts(state)
     _warn_short(nodes, cfg)
+    if any(origin is not None for origin in origins):
+        stacked = np.stack([np.zeros(3) if o is None else o for o in origins])
+        state = dataclasses.replace(state, origin=jnp.asarray(stacked, jnp.float32))
     if not return_info:
         return state
     info = FitInfo(
@@ -445,8 +463,14 @@ def pad_clouds(clouds, length: int | None = None) -> tuple[np.ndarray, np.ndarra
       clouds: a list of f32[D_i, F] arrays (or ``open3d.geometry.PointCloud``s) with one
         common F.
       length: D, at least the largest D_i (default: the largest D_i).
+
+    Returns:
+      f32[C, D, F] (f64[C, D, F] when a float64 cloud lies far from the origin, so that
+      ``fit_batch`` can centre it without loss: ``jaxgng.origin``) and bool[C, D].
     """
-    clouds = [np.asarray(as_points(c), np.float32) for c in clouds]
+    clouds = [np.asarray(as_points(c)) for c in clouds]
+    wide = any(_keeps_float64(c) for c in clouds)
+    clouds = [np.asarray(c, np.float64 if wide else np.float32) for c in clouds]
     if not clouds:
         raise ValueError("pad_clouds needs at least one cloud")
     widths = {c.shape[1] if c.ndim == 2 else None for c in clouds}
@@ -458,7 +482,7 @@ def pad_clouds(clouds, length: int | None = None) -> tuple[np.ndarray, np.ndarra
     length = longest if length is None else length
     if length < longest:
         raise ValueError(f"length {length} is shorter than the longest cloud ({longest})")
-    padded = np.zeros((len(clouds), length, widths.pop()), np.float32)
+    padded = np.zeros((len(clouds), length, widths.pop()), np.float64 if wide else np.float32)
     valid = np.zeros((len(clouds), length), bool)
     for c, cloud in enumerate(clouds):
         padded[c, : len(cloud)] = cloud
@@ -468,6 +492,10 @@ def pad_clouds(clouds, length: int | None = None) -> tuple[np.ndarray, np.ndarra
 
 def prepare_points(points, cfg: GNGConfig | None = None, name: str = "points") -> np.ndarray:
     """Check a cloud and return it as C-contiguous float32 (the checks ``fit`` makes).
+
+    A float64 cloud whose mean lies 256 m or more from the origin comes back as float64, its
+    coordinates as given and its colours rounded to float32, so that ``fit`` can move it near
+    the origin before the cast (``jaxgng.origin``).
 
     Raises:
       TypeError: non-float data.
@@ -490,10 +518,15 @@ def prepare_points(points, cfg: GNGConfig | None = None, name: str = "points") -
         )
     cloud = np.asarray(points, dtype=np.float32)
     finite = np.isfinite(cloud).all(axis=1)
+    # Far float64 coordinates are kept as they are: the cast would round them (jaxgng.origin).
+    wide = np.asarray(points, np.float64) if np.dtype(points.dtype).itemsize > 4 else None
+    if wide is not None and not is_far(wide[:, :3] if finite.all() else wide[finite, :3]):
+        wide = None
     if not finite.all():
         dropped = int((~finite).sum())
         warnings.warn(f"{name}: dropped {dropped} rows holding NaN or Inf", stacklevel=3)
         cloud = cloud[finite]
+        wide = None if wide is None else wide[finite]
     if cloud.shape[1] == 6 and len(cloud):
         low, high = float(cloud[:, 3:].min()), float(cloud[:, 3:].max())
         if low < 0.0 or high > 1.0:
@@ -505,7 +538,53 @@ def prepare_points(points, cfg: GNGConfig | None = None, name: str = "points") -
             f"= {cfg.min_points} for every phase to see every region: give more points or a "
             "config with smaller n_starts / n_phases"
         )
+    if wide is not None:
+        wide = np.array(wide, np.float64, order="C")  # a copy: the caller's array is theirs
+        wide[:, 3:] = cloud[:, 3:]
+        return wide
     return np.ascontiguousarray(cloud)
+
+
+def _keeps_float64(cloud: np.ndarray) -> bool:
+    """Whether a float64 cloud f[D, >=3] lies far from the origin (``jaxgng.origin``)."""
+    return (
+        cloud.ndim == 2
+        and cloud.shape[1] >= 3
+        and np.issubdtype(cloud.dtype, np.floating)
+        and cloud.dtype.itemsize > 4
+        and is_far(cloud[:, :3])
+    )
+
+
+def _centre(cloud: np.ndarray, init: GNGState | None, name: str):
+    """A checked cloud about its origin, as float32, with that origin and ``init`` moved to it.
+
+    Returns ``(f32[D, F], origin f64[3] or None, init or None)``: the origin is
+    ``origin.choose_origin`` of the cloud, keeping ``init``'s while the cloud is near it; the
+    returned ``init`` has its weights about the new origin and no ``origin`` leaf, as the
+    jitted programs take it. Far float32 coordinates, which the caller has already rounded
+    to a millimetre or coarser, are fitted as they are, with a warning.
+    """
+    old = None if init is None else state_origin(init)
+    origin = choose_origin(cloud[:, :3], old)
+    if origin is not None and cloud.dtype == np.float32:
+        spacing = float(np.spacing(np.float32(np.max(np.abs(origin)))))
+        if spacing >= 1e-3:
+            warnings.warn(
+                f"{name}: float32 coordinates {np.max(np.abs(origin)):.3g} m from the origin "
+                f"hold only steps of {spacing:.2g} m: give them as float64 (read_cloud keeps a "
+                "PLY's doubles) to fit them at full precision",
+                stacklevel=3,
+            )
+    if init is not None:
+        same = (old is None and origin is None) or (
+            old is not None and origin is not None and np.array_equal(old, origin)
+        )
+        weights = init.weights
+        if not same:
+            weights = jnp.asarray(rebase(init.weights, init.active, old, origin))
+        init = dataclasses.replace(init, weights=weights, origin=None)
+    return shift(cloud, origin), origin, init
 
 
 def _warn_short(nodes: np.ndarray, cfg: GNGConfig) -> None:

@@ -369,7 +369,8 @@ def grow(state: GNGState, cfg: GNGConfig) -> GNGState:
         new = jnp.where(jnp.arange(6) < 2, old & ~ok, old | ok)
         edges = state.edges.at[rows, cols].set(new)
         middle = 0.5 * (state.weights[q1] + state.weights[q2])
-        state = GNGState(
+        state = dataclasses.replace(
+            state,
             weights=state.weights.at[q3].set(jnp.where(ok, middle, state.weights[q3])),
             error=state.error.at[q1]
             .set(e1)

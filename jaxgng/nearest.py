@@ -263,5 +263,14 @@ def quantization_error(points_xyz, nodes_xyz) -> float:
 
     Returns:
       The mean distance, accumulated in float64.
+
+    Raises:
+      ValueError: no points (the mean of nothing), no nodes, or rows holding NaN or Inf.
     """
-    return float(np.mean(nearest_distances(points_xyz, nodes_xyz), dtype=np.float64))
+    distances = nearest_distances(points_xyz, nodes_xyz)
+    if len(distances) == 0:
+        raise ValueError(
+            "points_xyz is empty: a quantization error needs at least one point (an empty "
+            "Open3D PointCloud, or every row dropped?)"
+        )
+    return float(np.mean(distances, dtype=np.float64))

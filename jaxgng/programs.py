@@ -12,15 +12,25 @@ program is the same StableHLO either way (``tests/test_fidelity.py`` checks it).
 Where: ``<compilation cache dir>/jaxgng-programs/``, so programs are stored exactly when compiled
 code is (``JAXGNG_CACHE_DIR=off`` turns both off; a cache the user configured for JAX is used as
 it is). One file per program, written to a temporary name and renamed, so a crash or a second
-process never leaves half a file; a file that cannot be read is exported again.
+process never leaves half a file.
+
+Integrity: a file is ``jaxgng-program 1\n``, the SHA-256 of the serialised program, then the
+program. ``jax.export`` checks nothing: one flipped bit changed a stored phase program's map
+without a word (edges 4033 -> 3527, QE 1.76 -> 1.86 cm) or crashed the process (exit 139), in
+every later run. A file whose checksum does not match (damaged, cut short, or of an older
+layout), that does not deserialise, or whose program does not compile for its inputs is
+discarded and exported again, which rewrites it; each process warns once
+(``cache.note_damaged``). A folder that cannot be written gives one note per process
+(``cache.note_unwritable``) and the programs are used from memory.
 
 Key: a SHA-256 of the jaxgng sources (any code change gives new keys), the JAX and jaxlib
 versions, the JAX settings that change what is traced, the backend, the program's name, its
 static arguments and the shapes and dtypes of its inputs. Stale files are never used, and are
 not deleted either: a few hundred kilobytes each.
 
-When a program cannot be stored (``flatbuffers``, which ``jax.export`` serialises with, is
-missing, or exporting fails), the call falls back to the plain ``jax.jit`` with one warning.
+When a program cannot be exported (``flatbuffers``, which ``jax.export`` serialises with, is
+missing, or exporting fails) or a fresh export does not compile, the call falls back to the
+plain ``jax.jit`` with one warning naming that cause.
 
 Prefetch: a fit calls its four programs (order, initialise, shuffle, phase) one after another,
 and each first call waits for its program to compile (an empty cache) or to be read (XLA
@@ -35,12 +45,10 @@ lowering).
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import hashlib
 import inspect
 import os
-import tempfile
 import threading
 import warnings
 from collections.abc import Callable
@@ -50,7 +58,10 @@ from pathlib import Path
 import jax
 import jaxlib
 
+from jaxgng.cache import note_damaged, note_unwritable, pack, unpack, write_atomic
+
 _FOLDER = "jaxgng-programs"
+_MAGIC = b"jaxgng-program 1\n"  # then the SHA-256 of the serialised program, then the program
 _SETTINGS = (
     "jax_enable_x64",
     "jax_threefry_partitionable",
@@ -186,18 +197,25 @@ class StoredProgram:
             # A program stored before has its compiled code in the cache: reading it is light,
             # and several are read side by side. A new one is traced and exported side by side
             # (one core's work, little memory) but compiled one at a time.
-            stored = path.exists()
-            loaded = self._load_or_export(path, dynamic, statics)
-            with contextlib.nullcontext() if stored else _COMPILING:
-                call = self._compile(loaded, dynamic)
+            loaded = self._load(path)
+            if loaded is not None:
+                try:
+                    call = self._compile(loaded, dynamic)
+                except Exception as error:  # noqa: BLE001 - stored, but not for these inputs
+                    note_damaged("stored program", path, f"it does not compile: {_short(error)}")
+                    loaded = None
+            if loaded is None:
+                loaded = self._export(path, dynamic, statics)
+                with _COMPILING:
+                    call = self._compile(loaded, dynamic)
         except Exception as error:  # noqa: BLE001 - any failure: the plain jit still works
             with self._lock:
                 self._failed = True
                 self._loaded.pop(memo, None)
+            cause = error if isinstance(error, _ExportError) else _short(error)
             warnings.warn(
-                f"jaxgng could not store its program {self.name!r} ({error}); it will be "
-                "traced in every process (install flatbuffers, or set JAXGNG_CACHE_DIR=off "
-                "to silence this)",
+                f"jaxgng could not prepare its stored program {self.name!r} ({cause}); it is "
+                "traced in every process instead (JAXGNG_CACHE_DIR=off stores no programs)",
                 stacklevel=3,
             )
             return None
@@ -224,20 +242,64 @@ class StoredProgram:
         """The executable of the loaded program: compiled, or read from the persistent cache."""
         return loaded.lower(*args).compile()
 
-    def _load_or_export(self, path: Path, args, statics: dict):
+    @staticmethod
+    def _load(path: Path):
+        """The program stored at ``path``, or None: none there, or a damaged file (discarded,
+        with ``cache.note_damaged``)."""
         from jax import export
 
         _register_state()
-        exported = None
-        if path.exists():
+        try:
+            stored = path.read_bytes()
+        except FileNotFoundError:
+            return None
+        except OSError:  # unreadable: export it again (and try to replace it)
+            return None
+        payload = unpack(stored, _MAGIC)
+        if payload is None:
+            cause = (
+                "its checksum does not match: damaged or cut short"
+                if stored.startswith(_MAGIC)
+                else "not a jaxgng program file"
+            )
+        else:
             try:
-                exported = export.deserialize(bytearray(path.read_bytes()))
-            except Exception:  # noqa: BLE001 - a damaged file is exported again below
-                exported = None
-        if exported is None:
+                return jax.jit(export.deserialize(bytearray(payload)).call)
+            except Exception as error:  # noqa: BLE001 - whole, but not a program this JAX reads
+                cause = f"it does not deserialise: {_short(error)}"
+        note_damaged("stored program", path, cause)
+        return None
+
+    def _export(self, path: Path, args, statics: dict):
+        """Export the program, store it at ``path`` (a folder that cannot be written gets one
+        note per process) and return it."""
+        from jax import export
+
+        _register_state()
+        try:
             exported = export.export(self.jitted)(*args, **statics)
-            _write_atomic(path, exported.serialize())
+            payload = exported.serialize()
+        except ImportError as error:
+            raise _ExportError(
+                f"jax.export needs a package that is missing ({error}): pip install flatbuffers"
+            ) from error
+        except Exception as error:  # noqa: BLE001 - reported by _prepare
+            raise _ExportError(f"jax.export could not export it: {_short(error)}") from error
+        try:
+            write_atomic(path, pack(payload, _MAGIC))
+        except OSError as error:
+            note_unwritable(path.parent, error)
         return jax.jit(exported.call)
+
+
+class _ExportError(RuntimeError):
+    """A program that jax.export could not export or serialise (the message says why)."""
+
+
+def _short(error: Exception, limit: int = 240) -> str:
+    """``Type: first line of the message``, cut at ``limit`` characters, for a warning."""
+    text = f"{type(error).__name__}: {str(error).strip().splitlines()[0] if str(error) else ''}"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 # Held while a program not stored before is compiled. XLA's compiler already uses
@@ -254,16 +316,3 @@ def _pool() -> ThreadPoolExecutor:
     program on one thread and releases the GIL while it does (compiling already uses every
     core, so an empty cache gains little; docs/algorithm.md)."""
     return ThreadPoolExecutor(max_workers=os.cpu_count() or 2, thread_name_prefix="jaxgng-programs")
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "wb") as file:
-            file.write(data)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise

@@ -269,6 +269,10 @@ def fit_batch_distributed(
         "epochs": np.asarray(info.epochs),
         "nodes": np.asarray(info.nodes),
         "n_points": np.asarray(info.n_points),
+        # zeros for cameras fitted where they are (GNGState.origin)
+        "origin": np.zeros((len(chosen), 3), np.float32)
+        if state.origin is None
+        else np.asarray(state.origin),
     }
     if count > 1:
         block = multihost_utils.process_allgather(block, tiled=False)
@@ -276,6 +280,8 @@ def fit_batch_distributed(
     whole = _join_blocks(block, count, n_cams)
     fields = ("weights", "error", "active", "edges", "fresh")
     state = GNGState(**{name: jax.numpy.asarray(whole[name]) for name in fields})
+    if np.any(whole["origin"]):  # as fit_batch: an origin only where some camera is far
+        state = dataclasses.replace(state, origin=jax.numpy.asarray(whole["origin"]))
     if not return_info:
         return state
     nodes = whole["nodes"]

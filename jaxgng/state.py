@@ -8,6 +8,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgng.origin import restore, state_origin
+
+# Node errors at or above this are refused in a loaded or continued map: far above any error a fit
+# accumulates (alpha x points x squared distance: about 1e19 for 1e9 points 1e5 m apart), far
+# below float32's 3.4e38, which eq. 35's e1 + e2 would overflow into inf.
+ERROR_LIMIT = 1e30
+
 
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
@@ -26,6 +33,12 @@ class GNGState:
       fresh: bool[M] nodes inserted by the latest growth: the next update does not delete them
         for having won no point (they had no chance to), as the authors' code does by starting
         a new node's activation count at 1.
+      origin: None, or f32[3] (f32[C, 3] for a batch): the point of the input's frame that
+        ``weights`` are relative to. ``fit`` sets it for a cloud whose mean lies 256 m or more
+        from the origin (``jaxgng.origin``: its mean rounded to whole metres, exact in float32),
+        so that the map keeps float32's detail; ``export_graph`` adds it back in float64. None
+        (no leaf: the pytree of earlier versions) for every other map; the jitted programs
+        never see it. Zeros mark the near cameras of a batch that has far ones.
     """
 
     weights: jax.Array
@@ -33,6 +46,7 @@ class GNGState:
     active: jax.Array
     edges: jax.Array
     fresh: jax.Array
+    origin: jax.Array | None = None
 
     @property
     def capacity(self) -> int:
@@ -65,7 +79,9 @@ def export_graph(state: GNGState) -> tuple[np.ndarray, np.ndarray]:
       state: one (unbatched) network; index a ``fit_batch`` result first (``select(state, c)``).
 
     Returns:
-      nodes: f32[m, F] the active nodes in slot order.
+      nodes: f32[m, F] the active nodes in slot order, in the input cloud's frame; f64[m, F]
+        for a map with an ``origin`` (a cloud far from the origin), whose positions are the
+        float32 weights plus the origin, added in float64.
       edges: i32[k, 2] each undirected edge once, with ``edges[:, 0] < edges[:, 1]``.
     """
     active = np.asarray(state.active)
@@ -75,7 +91,7 @@ def export_graph(state: GNGState) -> tuple[np.ndarray, np.ndarray]:
             "use jaxgng.select(state, camera) first"
         )
     slots = np.flatnonzero(active)
-    nodes = np.asarray(state.weights)[slots].astype(np.float32)
+    nodes = restore(np.asarray(state.weights)[slots].astype(np.float32), state_origin(state))
     adjacency = np.asarray(state.edges)[np.ix_(slots, slots)]
     i, j = np.nonzero(np.triu(adjacency, k=1))
     return nodes, np.stack([i, j], axis=1).astype(np.int32)

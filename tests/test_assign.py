@@ -65,6 +65,35 @@ def test_all_tiers_are_exercised_and_exact(monkeypatch):
     np.testing.assert_allclose(distance, want_distance, rtol=1e-6)
 
 
+def test_assign_reads_a_large_cloud_block_by_block(monkeypatch):
+    """Memory beyond the input and the results is bounded: the points are read, cast and searched
+    ``_BLOCK`` at a time (a warm assign of 10M float64 points added 648 MB in one piece)."""
+    seen = []
+    real = assign_module._curve_codes
+
+    def watched(points):
+        seen.append((len(points), points.dtype))
+        return real(points)
+
+    monkeypatch.setattr(assign_module, "_curve_codes", watched)
+    monkeypatch.setattr(assign_module, "_BLOCK", 4096, raising=False)
+    rng = np.random.default_rng(5)
+    points = rng.uniform(-1, 1, (10_000, 6))  # float64, as Open3D and most files give
+    nodes = rng.uniform(-1, 1, (40, 3)).astype(np.float32)
+    index, distance = jaxgng.assign(points, nodes)
+    assert max(n for n, _ in seen) <= 4096 and sum(n for n, _ in seen) == len(points)
+    assert {dtype for _, dtype in seen} == {np.dtype(np.float32)}
+    want_index, want_distance = brute_force(points, nodes)
+    np.testing.assert_array_equal(index, want_index)
+    np.testing.assert_allclose(distance, want_distance, rtol=1e-6)
+
+
+def test_quantization_error_of_no_points_is_refused():
+    nodes = np.ones((4, 3), np.float32)
+    with pytest.raises(ValueError, match="points_xyz is empty"):
+        jaxgng.quantization_error(np.zeros((0, 3), np.float32), nodes)
+
+
 def test_assign_bad_input():
     points = np.zeros((10, 3), np.float32)
     nodes = np.ones((4, 3), np.float32)

@@ -130,6 +130,19 @@ def grid_map(xs, ys, capacity):
     )
 
 
+def test_init_with_poisoned_errors_or_origin_is_refused():
+    state = grid_map(np.arange(8) * 0.1, np.arange(8) * 0.1, 64)
+    cloud = patch(0.0, 0)[:, :3]
+    for value in (3e38, -1.0):
+        error = np.array(state.error)
+        error[3] = value
+        with pytest.raises(ValueError, match="node errors must lie in"):
+            jaxgng.fit(cloud, config=SMALL, init=dataclasses.replace(state, error=error))
+    for origin in (np.zeros(2, np.float32), np.array([np.inf, 0, 0], np.float32)):
+        with pytest.raises(ValueError, match="init.origin"):
+            jaxgng.fit(cloud, config=SMALL, init=dataclasses.replace(state, origin=origin))
+
+
 def test_refresh_deletes_stale_nodes_and_seeds_uncovered_ground():
     # nodes every 10 cm on x, y in [0, 1]; the new cloud covers x in [0.5, 1.5]: the nodes of
     # x < 0.45 win no point, the points of x > 1.2 lie over 2 edge lengths from every node

@@ -1,5 +1,6 @@
 """jaxgng.io: RGB-D back-projection, the shared data's formats, map files, graph exports."""
 
+import dataclasses
 import os
 import struct
 
@@ -497,6 +498,36 @@ def test_load_rejects_broken_and_foreign_files(tmp_path):
     np.savez(edited, **(contents | {"weights": nan_weights}))
     with pytest.raises(ValueError, match="NaN"):
         load_map(edited)
+
+
+def test_load_refuses_a_text_file_and_poisoned_errors_naming_the_cause(tmp_path):
+    text = tmp_path / "notes.npz"
+    text.write_text("x y z\n1 2 3\n")
+    with pytest.raises(ValueError, match="notes.npz is not a jaxgng map") as refused:
+        load_map(text)
+    assert "pickle" not in str(refused.value)  # numpy's advice, wrong for a map
+    path = save_map(tmp_path / "map.npz", random_state(0))
+    with np.load(path) as archive:
+        contents = dict(archive)
+    edited = tmp_path / "edited.npz"
+    node = np.flatnonzero(contents["active"])[0]
+    for value in (3e38, 1e31, -1.0):
+        error = contents["error"].copy()
+        error[node] = value
+        np.savez(edited, **(contents | {"error": error}))
+        with pytest.raises(ValueError, match="edited.npz is a broken map: node errors"):
+            load_map(edited)
+        poisoned = dataclasses.replace(random_state(0), error=jnp.asarray(error))
+        with pytest.raises(ValueError, match="node errors"):
+            save_map(tmp_path / "poisoned.npz", poisoned)
+    # a version-2 map (one with an origin) must hold its origin
+    np.savez(edited, **(contents | {"version": np.array(2)}))
+    with pytest.raises(ValueError, match="missing origin"):
+        load_map(edited)
+    for origin in (np.zeros(2, np.float32), np.array([np.nan, 0, 0], np.float32)):
+        np.savez(edited, **(contents | {"version": np.array(2), "origin": origin}))
+        with pytest.raises(ValueError, match="broken map: origin"):
+            load_map(edited)
 
 
 def test_load_names_the_file_for_a_malformed_version_meta_or_colour(tmp_path):

@@ -4,6 +4,7 @@ that imports without loading Open3D."""
 import json
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -76,6 +77,25 @@ def test_point_cloud_in_gives_the_result_of_arrays():
 
     np.testing.assert_array_equal(check_cloud(cloud), check_cloud(array))
     np.testing.assert_array_equal(_check_clouds([cloud])[0], array)
+
+
+def test_empty_point_clouds_and_short_colours_are_refused():
+    o3d = open3d()
+    nodes = points(0)[:10]
+    with pytest.raises(ValueError, match="empty"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # not numpy's "Mean of empty slice" and a nan
+            jaxgng.quantization_error(o3d.geometry.PointCloud(), nodes)
+    cloud = point_cloud(points(0))
+    cloud.colors = o3d.utility.Vector3dVector(np.asarray(cloud.colors)[:100])
+    assert not cloud.has_colors()  # Open3D's own answer: the colours would be dropped
+    for call in (
+        lambda: jaxgng.fit(cloud, seed=0, config=SMALL),
+        lambda: jaxgng.assign(cloud, nodes),
+        lambda: jaxgng.pad_clouds([cloud]),
+    ):
+        with pytest.raises(ValueError, match="100 colours for 3000 points"):
+            call()
 
 
 def test_register_takes_point_clouds():

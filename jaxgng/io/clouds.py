@@ -12,6 +12,7 @@ from jaxgng._open3d import open3d
 from jaxgng.filecheck import check_cloud_file
 from jaxgng.io.atomic import _write_atomically
 from jaxgng.io.ply import read_ply_vertices
+from jaxgng.origin import is_far
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
 
@@ -20,7 +21,10 @@ def read_cloud(path, *, colors: bool = True) -> np.ndarray:
     """A point cloud file as f32[D, 6] (xyz + rgb in [0, 1]) or f32[D, 3] when it has no colour.
 
     Rows holding NaN or Inf come back as the file stores them (``fit`` drops them with a
-    warning; the command line too).
+    warning; the command line too). A cloud whose mean lies 256 m or more from the origin
+    (survey, LiDAR, GIS coordinates) comes back as float64 when the file holds more than
+    float32's digits (doubles in a PLY; Open3D's other readers), so that ``fit`` can centre it
+    without loss (``jaxgng.origin``); its colours are rounded to float32 as always.
 
     Args:
       path: a .ply, .pcd, .xyz, .xyzrgb, .xyzn or .pts file.
@@ -43,11 +47,14 @@ def read_cloud(path, *, colors: bool = True) -> np.ndarray:
                 raise ValueError(f"{path} holds no points")
             return fast
     cloud = open3d().io.read_point_cloud(str(path))
-    xyz = np.asarray(cloud.points, dtype=np.float32)
+    xyz = np.asarray(cloud.points, dtype=np.float64)
     if len(xyz) == 0:
         raise ValueError(f"{path} holds no points (or is not a point cloud Open3D can read)")
+    dtype = np.float64 if is_far(xyz) else np.float32
+    xyz = xyz.astype(dtype, copy=False)
     if colors and cloud.has_colors():
-        return np.concatenate([xyz, np.asarray(cloud.colors, dtype=np.float32)], axis=1)
+        rgb = np.asarray(cloud.colors, dtype=np.float32).astype(dtype)
+        return np.concatenate([xyz, rgb], axis=1)
     return xyz
 
 
@@ -84,6 +91,8 @@ def write_cloud(path, cloud, *, overwrite: bool = False) -> Path:
 
 
 def _check_cloud(cloud, name: str) -> np.ndarray:
+    """f32[D, 3 | 6] checked; f64 as given for a float64 cloud far from the origin
+    (``jaxgng.origin``), which float32 would round."""
     array = np.asarray(cloud)
     if array.ndim != 2 or array.shape[1] not in (3, 6):
         raise ValueError(f"{name} must be [D, 3] or [D, 6] (xyz + rgb); got shape {array.shape}")
@@ -93,4 +102,6 @@ def _check_cloud(cloud, name: str) -> np.ndarray:
         raise ValueError(f"{name} holds NaN or infinite values; drop those points first")
     if array.shape[1] == 6 and array.size and (array[:, 3:].min() < 0 or array[:, 3:].max() > 1):
         raise ValueError(f"{name}'s colours must lie in [0, 1] (divide 8-bit colours by 255)")
+    if array.dtype.itemsize > 4 and is_far(array[:, :3]):
+        return array.astype(np.float64, copy=False)
     return array.astype(np.float32, copy=False)

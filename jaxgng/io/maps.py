@@ -13,10 +13,14 @@ import numpy as np
 from jaxgng._open3d import open3d
 from jaxgng.io.atomic import _write_atomically
 from jaxgng.io.clouds import _check_cloud
-from jaxgng.state import GNGState
+from jaxgng.origin import choose_origin, shift, state_origin
+from jaxgng.state import ERROR_LIMIT, GNGState
 
 MAP_FORMAT = "jaxgng.map"
 MAP_VERSION = 1
+# A map with an origin (a cloud far from the origin, GNGState.origin) is written as version 2,
+# so that a jaxgng that predates origins refuses it instead of placing it near the origin.
+MAP_VERSION_ORIGIN = 2
 
 
 def save_map(path, state_or_nodes_edges, *, overwrite: bool = False, meta=None) -> Path:
@@ -26,7 +30,11 @@ def save_map(path, state_or_nodes_edges, *, overwrite: bool = False, meta=None) 
       path: the ``.npz`` file to write; its folder must exist.
       state_or_nodes_edges: a ``GNGState`` (unbatched), or ``(nodes f32[m, F], edges i32[k, 2])``
         as from ``export_graph``; the latter is stored as a state of capacity m with every slot
-        active, zero error, and the edges as a symmetric adjacency.
+        active, zero error, and the edges as a symmetric adjacency. A map far from the origin
+        keeps its ``origin`` (float64 nodes far out are stored about their own, as ``fit``
+        would: ``jaxgng.origin``), so that ``export_graph(load_map(path))`` gives its nodes back
+        in float64; such a file is map format version 2, which earlier jaxgng refuses (it
+        reads version 1 only) rather than place the map near the origin.
       overwrite: replace an existing file (otherwise FileExistsError).
       meta: an optional JSON-serialisable dict (seed, config, timings, ...) stored beside the
         map; numpy scalars and arrays are converted to Python numbers and lists.
@@ -44,12 +52,15 @@ def save_map(path, state_or_nodes_edges, *, overwrite: bool = False, meta=None) 
         meta_json = json.dumps({} if meta is None else meta, default=_jsonable)
     except (TypeError, ValueError) as error:
         raise TypeError(f"meta must be JSON-serialisable ({error})") from None
+    origin = state_origin(state)
     arrays = {
         "format": np.array(MAP_FORMAT),
-        "version": np.array(MAP_VERSION, np.int64),
+        "version": np.array(MAP_VERSION if origin is None else MAP_VERSION_ORIGIN, np.int64),
         "meta_json": np.array(meta_json),
         **{field: np.asarray(getattr(state, field)) for field in _STATE_FIELDS},
     }
+    if origin is not None:
+        arrays["origin"] = np.asarray(state.origin, np.float32)
     return _write_atomically(path, lambda temporary: _write_npz(temporary, arrays), overwrite)
 
 
@@ -70,6 +81,15 @@ def load_map(path, *, return_meta: bool = False):
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such map file: {path}")
+    with open(path, "rb") as handle:
+        start = handle.read(6)
+    if not start.startswith((b"PK\x03\x04", b"PK\x05\x06")):
+        # numpy would read a text file as a pickle and advise allow_pickle: never for a map
+        kind = "a .npy array" if start.startswith(b"\x93NUMPY") else "not a zip archive"
+        raise ValueError(
+            f"{path} is not a jaxgng map: a map is a .npz (zip) file written by "
+            f"jaxgng.save_map, and this is {'empty' if not start else kind}"
+        )
     unreadable = (ValueError, OSError, EOFError, zipfile.BadZipFile, KeyError)
     try:
         archive = np.load(path, allow_pickle=False)
@@ -87,15 +107,22 @@ def load_map(path, *, return_meta: bool = False):
     version = contents.get("version", np.array(-1))
     if version.shape != () or not np.issubdtype(version.dtype, np.integer):
         raise ValueError(f"{path} is a broken map: its version is {version!r}, not one integer")
-    if int(version) != MAP_VERSION:
+    if int(version) not in (MAP_VERSION, MAP_VERSION_ORIGIN):
         raise ValueError(
-            f"{path} is map format version {int(version)}; this jaxgng reads {MAP_VERSION}"
+            f"{path} is map format version {int(version)}; this jaxgng reads {MAP_VERSION} and "
+            f"{MAP_VERSION_ORIGIN}"
         )
-    missing = [name for name in (*_STATE_FIELDS, "meta_json") if name not in contents]
+    needed = (*_STATE_FIELDS, "meta_json")
+    if int(version) == MAP_VERSION_ORIGIN:
+        needed += ("origin",)
+    missing = [name for name in needed if name not in contents]
     if missing:
         raise ValueError(f"{path} is a broken map: missing {', '.join(missing)}")
     try:
         _check_state_arrays(contents)
+        origin = (
+            _check_origin(contents.get("origin")) if int(version) == MAP_VERSION_ORIGIN else None
+        )
     except ValueError as error:
         raise ValueError(f"{path} is a broken map: {error}") from None
     try:
@@ -105,6 +132,8 @@ def load_map(path, *, return_meta: bool = False):
     if not isinstance(meta, dict):
         raise ValueError(f"{path} is a broken map: its meta is {type(meta).__name__}, not a dict")
     state = GNGState(**{field: jnp.asarray(contents[field]) for field in _STATE_FIELDS})
+    if origin is not None:
+        state = dataclasses.replace(state, origin=jnp.asarray(origin))
     return (state, meta) if return_meta else state
 
 
@@ -130,6 +159,8 @@ def _as_state(value) -> GNGState:
                 "(a batch from fit_batch): save jaxgng.select(state, camera)"
             )
         _check_state_arrays(arrays)
+        if value.origin is not None:
+            _check_origin(np.asarray(value.origin))
         return value
     if not isinstance(value, (tuple, list)) or len(value) != 2:
         raise TypeError(
@@ -141,12 +172,15 @@ def _as_state(value) -> GNGState:
     adjacency = np.zeros((m, m), bool)
     adjacency[edges[:, 0], edges[:, 1]] = True
     adjacency |= adjacency.T
+    # float64 nodes far from the origin (export_graph's, of a far map): about their own origin
+    origin = choose_origin(nodes[:, :3]) if nodes.dtype == np.float64 and m else None
     return GNGState(
-        weights=nodes,
+        weights=shift(nodes, origin),
         error=np.zeros(m, np.float32),
         active=np.ones(m, bool),
         edges=adjacency,
         fresh=np.zeros(m, bool),
+        origin=None if origin is None else np.asarray(origin, np.float32),
     )
 
 
@@ -166,6 +200,12 @@ def _check_state_arrays(arrays: dict) -> None:
             )
     if not (np.all(np.isfinite(weights)) and np.all(np.isfinite(arrays["error"]))):
         raise ValueError("weights or error hold NaN or infinite values")
+    error = arrays["error"]
+    if error.size and (error.min() < 0 or error.max() >= ERROR_LIMIT):
+        raise ValueError(
+            f"node errors must lie in [0, {ERROR_LIMIT:g}) (a fit accumulates distances); got "
+            f"[{error.min():g}, {error.max():g}]"
+        )
     edges, active = arrays["edges"], arrays["active"]
     colours = weights[active, 3:]
     if colours.size and (colours.min() < 0 or colours.max() > 1):
@@ -178,7 +218,18 @@ def _check_state_arrays(arrays: dict) -> None:
         raise ValueError("an edge touches an inactive node slot")
 
 
+def _check_origin(origin) -> np.ndarray:
+    """A stored map origin, checked: f32[3], finite."""
+    if origin is None or origin.shape != (3,) or origin.dtype != np.float32:
+        got = "none" if origin is None else f"{origin.dtype}{list(origin.shape)}"
+        raise ValueError(f"origin must be float32[3] (whole metres); got {got}")
+    if not np.all(np.isfinite(origin)):
+        raise ValueError("origin holds NaN or infinite values")
+    return origin
+
+
 def _check_graph(nodes, edges) -> tuple[np.ndarray, np.ndarray]:
+    """Nodes (``io.clouds._check_cloud``: f32, or f64 far from the origin) and i32 edges."""
     nodes = _check_cloud(nodes, "nodes")
     edges = np.asarray(edges)
     if edges.size == 0:
@@ -221,7 +272,9 @@ def export_graph_ply(path, nodes, edges, *, overwrite: bool = False) -> Path:
 
     Args:
       path: the ``.ply`` file to write.
-      nodes: f32[m, 3 | 6] node positions (and colours in [0, 1]).
+      nodes: f32[m, 3 | 6] node positions (and colours in [0, 1]); float64 nodes far from the
+        origin (``export_graph``'s of a far map: ``jaxgng.origin``) are written as doubles,
+        which float would round to 0.5 m at UTM northings.
       edges: i32[k, 2] node index pairs.
       overwrite: replace an existing file.
 
@@ -233,7 +286,8 @@ def export_graph_ply(path, nodes, edges, *, overwrite: bool = False) -> Path:
         raise ValueError(f"a graph export ends in .ply; got {path.name}")
     nodes, edges = _check_graph(nodes, edges)
     colored = nodes.shape[1] == 6
-    vertex_type = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    wide = nodes.dtype == np.float64  # _check_cloud keeps float64 only far from the origin
+    vertex_type = [(axis, "<f8" if wide else "<f4") for axis in "xyz"]
     if colored:
         vertex_type += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
     vertices = np.zeros(len(nodes), dtype=vertex_type)
@@ -245,7 +299,8 @@ def export_graph_ply(path, nodes, edges, *, overwrite: bool = False) -> Path:
             vertices[name] = rgb[:, channel]
     lines = np.zeros(len(edges), dtype=[("vertex1", "<i4"), ("vertex2", "<i4")])
     lines["vertex1"], lines["vertex2"] = edges[:, 0], edges[:, 1]
-    properties = "".join(f"property float {name}\n" for name in "xyz")
+    scalar = "double" if wide else "float"
+    properties = "".join(f"property {scalar} {name}\n" for name in "xyz")
     if colored:
         properties += "".join(f"property uchar {name}\n" for name in ("red", "green", "blue"))
     header = (

@@ -6,7 +6,8 @@ second run's time outside the fit. Most clouds are binary PLY files whose first 
 those the rows are one structured numpy read. Anything else (ASCII PLY, a vertex element after
 another element or holding a list property, coordinates or colours of another type) returns
 None and Open3D reads the file as before. What this gives is what Open3D's reader gives, bit
-for bit (``tests/test_io.py`` compares them): float32 xyz, and 8-bit colours divided by 255.
+for bit (``tests/test_io.py`` compares them): float32 xyz, and 8-bit colours divided by 255;
+double coordinates of a cloud far from the origin stay float64 (``jaxgng.origin``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxgng.filecheck import read_ply_header
+from jaxgng.origin import is_far
 
 _ORDER = {"binary_little_endian": "<", "binary_big_endian": ">"}
 _COLOURS = ("red", "green", "blue")
@@ -23,6 +25,9 @@ _COLOURS = ("red", "green", "blue")
 
 def read_ply_vertices(path, *, colors: bool = True) -> np.ndarray | None:
     """A binary PLY's vertices as f32[D, 6] (xyz + rgb in [0, 1]) or f32[D, 3], else None.
+
+    Double coordinates whose mean lies 256 m or more from the origin come back as float64
+    (colours rounded to float32), so that ``fit`` can centre them without loss.
 
     The file must have passed ``check_cloud_file`` (whole, its header well formed). Returns
     None, reading no data, when the file is not of the kind described in the module docstring.
@@ -54,8 +59,13 @@ def read_ply_vertices(path, *, colors: bool = True) -> np.ndarray | None:
         rows = np.fromfile(handle, dtype=row, count=count)
     if len(rows) != count:  # check_cloud_file promised the bytes; a file changed since
         raise ValueError(f"{path} is truncated: {len(rows)} of {count} vertices")
-    # Open3D keeps coordinates and colours as float64, which read_cloud casts to float32.
-    columns = [rows[axis].astype(np.float32) for axis in "xyz"]
+    # Open3D keeps coordinates and colours as float64, which read_cloud casts to float32 (but
+    # for far doubles).
+    wide = any(types[axis] == "f8" for axis in "xyz")
+    xyz = np.stack([rows[axis] for axis in "xyz"], axis=1)
+    dtype = np.float64 if wide and is_far(xyz) else np.float32
+    columns = [xyz.astype(dtype, copy=False)]
     if colors and has_colour:
-        columns += [(rows[name] / 255.0).astype(np.float32) for name in _COLOURS]
-    return np.stack(columns, axis=1)
+        rgb = [(rows[name] / 255.0).astype(np.float32) for name in _COLOURS]
+        columns.append(np.stack(rgb, axis=1).astype(dtype))
+    return np.concatenate(columns, axis=1) if len(columns) > 1 else columns[0]
