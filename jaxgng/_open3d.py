@@ -2,6 +2,9 @@
 
 Open3D 0.20's wheel links ``libusb-1.0.so.0``, which a fresh machine lacks; the pip package
 ``libusb-package`` ships it, and loading it globally first lets ``import open3d`` resolve it.
+``import jaxgng`` does that (without importing Open3D, or even ``libusb_package``: a file
+lookup and a ``dlopen``, well under a millisecond), so that a user's own ``import open3d``
+after ``import jaxgng`` works on a fresh machine too.
 """
 
 from __future__ import annotations
@@ -9,11 +12,38 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import functools
+import importlib.util
+import os
 import sys
 
 import numpy as np
 
 from jaxgng.origin import is_far
+
+_LIBUSB = {"darwin": "libusb-1.0.dylib", "win32": "libusb-1.0.dll"}.get(
+    sys.platform, "libusb-1.0.so"
+)
+
+
+def _preload_libusb() -> bool:
+    """Load the libusb that ``libusb-package`` bundles with ``RTLD_GLOBAL``, so that Open3D's
+    extension finds it; False when the package (or its library file) is not there."""
+    try:
+        spec = importlib.util.find_spec("libusb_package")
+    except (ImportError, ValueError):
+        return False
+    for folder in (spec.submodule_search_locations or []) if spec else []:
+        path = os.path.join(folder, _LIBUSB)
+        if os.path.isfile(path):
+            try:
+                ctypes.CDLL(path, mode=ctypes.RTLD_GLOBAL)
+            except OSError:  # a broken or foreign library file: Open3D's import will say so
+                return False
+            return True
+    return False
+
+
+_preload_libusb()
 
 
 @functools.cache

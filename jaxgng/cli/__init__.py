@@ -19,8 +19,15 @@ import sys
 
 import numpy as np
 
+from jaxgng.cli import process
 from jaxgng.cli.cameras import command_calibrate, command_demo
-from jaxgng.cli.common import EXIT_FAILED, EXIT_OK, EXIT_USAGE, MAX_SEED, UserError
+from jaxgng.cli.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_USAGE,
+    MAX_SEED,
+    UserError,
+)
 from jaxgng.cli.maps import command_fit, command_register
 from jaxgng.multiview import REFINES, MapOptions
 from jaxgng.registration import REFINEMENT, REFINEMENTS
@@ -267,6 +274,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     """Run ``jaxgng`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status."""
+    process.install()  # (the jaxgng program installed it before importing JAX)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
@@ -274,35 +282,47 @@ def main(argv=None) -> int:
         return EXIT_USAGE if exit_.code not in (0, None) else EXIT_OK
     debug = os.environ.get("JAXGNG_DEBUG", "") not in ("", "0")
     try:
-        return args.handler(args)
-    except UserError as error:
-        print(f"jaxgng {args.command}: error: {error}", file=sys.stderr)
+        with process.warnings_as_lines():
+            process.check()
+            code = args.handler(args)
+            process.check()  # a Ctrl-C that Python swallowed, or one held back while the
+            return code  # outputs were moved into place (they are then written in full)
+    except BaseException as error:
+        if isinstance(error, KeyboardInterrupt) or process.interrupted():
+            # however it surfaced (an error in an import it cut, say): it is the interrupt
+            with process.deferred():
+                print(f"jaxgng {args.command}: interrupted", file=sys.stderr)
+            return process.EXIT_INTERRUPTED
+        if not isinstance(error, Exception):  # SystemExit and the like
+            raise
+        return _report(args.command, error, debug)
+
+
+def _report(command: str, error: Exception, debug: bool) -> int:
+    """Print the one-line message of a failed command; returns its exit status."""
+    if isinstance(error, UserError):
+        print(f"jaxgng {command}: error: {error}", file=sys.stderr)
         return EXIT_FAILED
-    except KeyboardInterrupt:
-        print(f"jaxgng {args.command}: interrupted", file=sys.stderr)
-        return 130
-    except FileExistsError as error:  # an output appeared after the checks, while this ran
+    if isinstance(error, FileExistsError):  # an output appeared after the checks, while this ran
         where = error.filename or "an output"
         print(
-            f"jaxgng {args.command}: error: {where} was created by something else while this "
+            f"jaxgng {command}: error: {where} was created by something else while this "
             "command ran; it was left as it is: pass --force to overwrite it",
             file=sys.stderr,
         )
         return EXIT_FAILED
-    except (ValueError, TypeError, OSError, ImportError) as error:
-        if debug:
-            raise
-        print(f"jaxgng {args.command}: error: {error}", file=sys.stderr)
+    if debug:
+        raise error
+    if isinstance(error, (ValueError, TypeError, OSError, ImportError)):
+        print(f"jaxgng {command}: error: {error}", file=sys.stderr)
         return EXIT_FAILED
-    except Exception as error:  # never a traceback for a user; JAXGNG_DEBUG=1 shows it
-        if debug:
-            raise
-        print(
-            f"jaxgng {args.command}: internal error: {type(error).__name__}: {error} "
-            "(run with JAXGNG_DEBUG=1 for the traceback, and please report it)",
-            file=sys.stderr,
-        )
-        return EXIT_FAILED
+    # never a traceback for a user; JAXGNG_DEBUG=1 shows it
+    print(
+        f"jaxgng {command}: internal error: {type(error).__name__}: {error} "
+        "(run with JAXGNG_DEBUG=1 for the traceback, and please report it)",
+        file=sys.stderr,
+    )
+    return EXIT_FAILED
 
 
 if __name__ == "__main__":

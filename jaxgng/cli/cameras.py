@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -13,10 +14,14 @@ from jaxgng.cli.common import (
     EXIT_PARTIAL,
     Progress,
     UserError,
+    check_distinct,
+    check_interrupt,
     check_outputs,
+    check_writable,
     emit,
     existing_file,
     gng_config,
+    output_unit,
     pose_errors,
     read_points,
 )
@@ -109,13 +114,34 @@ def _check_units(clouds, views, args):
     return out
 
 
+CALIBRATION_FILES = ("extrinsics.json", "merged_cloud.ply", "merged_map.npz", "merged_map.ply")
+PICTURES = ("merged_cloud.png", "merged_map.png", "walkable.png", "calibration.png")
+
+
 def _calibration_outputs(outdir: Path, args):
     from jaxgng.io.exports import export_paths
 
-    names = ["extrinsics.json", "merged_cloud.ply", "merged_map.npz", "merged_map.ply"]
-    if not args.no_png:
-        names += ["merged_cloud.png", "merged_map.png", "walkable.png", "calibration.png"]
+    names = list(CALIBRATION_FILES) + ([] if args.no_png else list(PICTURES))
     return [outdir / name for name in names] + export_paths(outdir, args.export)
+
+
+def _earlier_outputs(outdir: Path) -> list[Path]:
+    """The files an earlier calibrate / demo wrote into ``outdir`` (found by its
+    extrinsics.json), by the names jaxgng gives them; a user's other files are never listed."""
+    import json
+
+    from jaxgng.io.exports import FORMATS, export_paths
+
+    known = {*CALIBRATION_FILES, *PICTURES, *(p.name for p in export_paths(outdir, FORMATS))}
+    try:
+        earlier = json.loads((outdir / "extrinsics.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return []  # no earlier run here (or not one jaxgng can read): nothing is removed
+    if not isinstance(earlier, dict) or "convention" not in earlier:
+        return []
+    listed = earlier.get("outputs")
+    names = known if not isinstance(listed, list) else known & {str(n) for n in listed}
+    return [outdir / name for name in sorted(names) if (outdir / name).is_file()]
 
 
 # The per-camera fields of ``MultiViewResult.cameras`` that extrinsics.json keeps.
@@ -132,13 +158,18 @@ CAMERA_REPORT = (
 
 
 def _prepare_outdir(outdir: Path, args):
+    """This run's outputs, checked before any work: -o a folder (or one to create, in a folder
+    that exists), every output absent or --force, and a folder this process can write into."""
     if outdir.exists() and not outdir.is_dir():
         raise UserError(f"-o {outdir} is a file; give a folder")
     outputs = _calibration_outputs(outdir, args)
     if outdir.is_dir():
         check_outputs(outputs, args.force)
-    elif not outdir.parent.is_dir() if str(outdir.parent) else False:
-        raise UserError(f"the folder above -o {outdir} does not exist; create it first")
+    else:
+        parent = outdir.parent if str(outdir.parent) else Path(".")
+        if not parent.is_dir():
+            raise UserError(f"the folder above -o {outdir} does not exist; create it first")
+        check_writable(parent, f"-o {outdir}")
     return outputs
 
 
@@ -169,7 +200,6 @@ def _write_calibration(
     from jaxgng.io.exports import camera_rig, write_exports
     from jaxgng.walkable import floor_frame
 
-    outdir.mkdir(parents=True, exist_ok=True)
     walk = None
     try:
         from jaxgng.walkable import walkable_area
@@ -244,52 +274,72 @@ def _write_calibration(
         **(extra or {}),
     }
     data.pop("up", None)
-    write_json(outdir / "extrinsics.json", data, overwrite=True)  # checked before the run
-    write_cloud(outdir / "merged_cloud.ply", result.merged_cloud, overwrite=True)
-    save_map(outdir / "merged_map.npz", (result.merged_nodes, result.merged_edges), overwrite=True)
-    export_graph_ply(
-        outdir / "merged_map.ply", result.merged_nodes, result.merged_edges, overwrite=True
-    )
-    if args.export and rig is not None and problem is None:
-        write_exports(rig, outdir, formats=args.export, overwrite=True)
-    if not args.no_png:
-        from jaxgng.render import render_calibration, render_clouds, render_map
+    check_interrupt()
+    created = not outdir.exists()
+    outdir.mkdir(exist_ok=True)
+    try:
+        # every output, or none (a failed write, Ctrl-C), and with --force none of an earlier
+        # run's that this one does not write: a folder of one run
+        with output_unit() as unit:
+            for stale in _earlier_outputs(outdir):
+                unit.remove(stale)
+            write_cloud(outdir / "merged_cloud.ply", result.merged_cloud, overwrite=True)
+            save_map(
+                outdir / "merged_map.npz",
+                (result.merged_nodes, result.merged_edges),
+                overwrite=True,
+            )
+            export_graph_ply(
+                outdir / "merged_map.ply", result.merged_nodes, result.merged_edges, overwrite=True
+            )
+            if args.export and rig is not None and problem is None:
+                write_exports(rig, outdir, formats=args.export, overwrite=True)
+            if not args.no_png:
+                from jaxgng.render import render_calibration, render_clouds, render_map
 
-        # drawn in the world frame (z up) when the floor was found, else along camera 0's -y
-        place = np.eye(4) if world is None else world
-        view = {} if world is None else {"up": (0.0, 0.0, 1.0)}
-        maps = [
-            _moved(result.maps[c][0], place @ pose)
-            for c, pose in enumerate(result.poses)
-            if pose is not None
-        ]
-        nodes = _moved(result.merged_nodes, place)
-        render_clouds(outdir / "merged_cloud.png", maps, title="calibrated views", **view)
-        render_map(
-            outdir / "merged_map.png",
-            nodes,
-            result.merged_edges,
-            title="merged topological map",
-            **view,
-        )
-        mask = walk.mask if walk is not None else np.zeros(len(result.merged_nodes), bool)
-        render_map(
-            outdir / "walkable.png",
-            nodes,
-            result.merged_edges,
-            highlight=mask,
-            title="walkable area",
-            **view,
-        )
-        render_calibration(
-            outdir / "calibration.png",
-            result,
-            clouds,
-            names=frames,
-            intrinsics=intrinsics,
-            world=world,
-            seed=args.seed,
-        )
+                # drawn in the world frame (z up) when the floor was found, else along camera 0's -y
+                place = np.eye(4) if world is None else world
+                view = {} if world is None else {"up": (0.0, 0.0, 1.0)}
+                maps = [
+                    _moved(result.maps[c][0], place @ pose)
+                    for c, pose in enumerate(result.poses)
+                    if pose is not None
+                ]
+                nodes = _moved(result.merged_nodes, place)
+                render_clouds(outdir / "merged_cloud.png", maps, title="calibrated views", **view)
+                render_map(
+                    outdir / "merged_map.png",
+                    nodes,
+                    result.merged_edges,
+                    title="merged topological map",
+                    **view,
+                )
+                mask = walk.mask if walk is not None else np.zeros(len(result.merged_nodes), bool)
+                render_map(
+                    outdir / "walkable.png",
+                    nodes,
+                    result.merged_edges,
+                    highlight=mask,
+                    title="walkable area",
+                    **view,
+                )
+                render_calibration(
+                    outdir / "calibration.png",
+                    result,
+                    clouds,
+                    names=frames,
+                    intrinsics=intrinsics,
+                    world=world,
+                    seed=args.seed,
+                )
+            # last, so that it lists every file of this run
+            data["outputs"] = [p.name for p in unit.paths] + ["extrinsics.json"]
+            write_json(outdir / "extrinsics.json", data, overwrite=True)  # checked before the run
+    except BaseException:
+        if created:  # the folder this run made, left empty
+            with contextlib.suppress(OSError):
+                outdir.rmdir()
+        raise
     return data, walk, problem
 
 
@@ -328,6 +378,15 @@ def command_calibrate(args) -> int:
         )
     outdir = Path(args.output)
     outputs = _prepare_outdir(outdir, args)
+    inputs = [] if args.rgbd else [("the view", v) for v in args.views]
+    if args.intrinsics and len(args.intrinsics.split(",")) != 4:
+        inputs.append(("the intrinsics file", args.intrinsics))
+    inputs.append(("the gravity file", args.gravity))
+    check_distinct(
+        inputs,
+        [("the output", p) for p in outputs],
+        fix="write the results into another folder (-o), or move the input out of it",
+    )
     # a view's frame is named after its file (a.ply: a) or folder (--rgbd cam0/: cam0)
     frames = _frames([Path(v).name if args.rgbd else Path(v).stem for v in args.views], args)
     intrinsics = None
@@ -390,8 +449,16 @@ def command_calibrate(args) -> int:
     if problem:
         raise UserError(problem)
     if missing:
+        hint = ""
+        if isinstance(args.reference, int) and sum(result.connected) == 1 and len(missing) > 1:
+            # the chosen reference overlaps nobody: the others may still overlap each other
+            hint = (
+                f"; view {args.views[args.reference]} (--reference {args.reference}) overlaps "
+                "none of them: leave --reference out (largest) to place the views in the "
+                "frame of the largest group that can be placed together"
+            )
         print(
-            f"jaxgng: {len(missing)} view(s) could not be connected: {', '.join(missing)}",
+            f"jaxgng: {len(missing)} view(s) could not be connected: {', '.join(missing)}{hint}",
             file=sys.stderr,
         )
         return EXIT_PARTIAL

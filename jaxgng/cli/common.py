@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +33,7 @@ class Progress:
         self.stage = None
 
     def __call__(self, event: dict):
+        check_interrupt()  # each step of a long fit or calibration: a Ctrl-C stops it here
         if not self.enabled:
             return
         stage = event.get("stage", "")
@@ -59,10 +62,19 @@ def fit_progress(bar: Progress, cfg):
     total = cfg.max_epochs * cfg.n_phases
 
     def report(event):
+        check_interrupt()
         step = (event.get("epoch", 0) - 1) * cfg.n_phases + event.get("phase", 0)
         bar({"stage": "fit", "done": max(0, step), "total": total})
 
     return report
+
+
+def check_interrupt():
+    """Raise ``KeyboardInterrupt`` when a Ctrl-C came, even one Python swallowed
+    (``jaxgng/cli/process.py``)."""
+    from jaxgng.cli import process
+
+    process.check()
 
 
 # --- helpers ----------------------------------------------------------------------------------
@@ -93,18 +105,106 @@ def check_outputs(paths, force: bool):
             raise UserError(f"output {path} is a folder; give a file name")
         if path.exists() and not force:
             raise UserError(f"output {path} exists; pass --force to overwrite it")
-        parent = path.parent if str(path.parent) else Path(".")
+        # an output that is a symbolic link is written through to the file it names
+        target = Path(os.path.realpath(path)) if path.is_symlink() else path
+        parent = target.parent if str(target.parent) else Path(".")
         if not parent.is_dir():
+            if target is not path:
+                raise UserError(
+                    f"output {path} is a link to {target}, whose folder does not exist; create "
+                    "it, or remove the link"
+                )
             raise UserError(f"the folder of output {path} does not exist; create it first")
-        if not os.access(parent, os.W_OK):
-            raise UserError(f"cannot write into {parent} (check its permissions)")
+        check_writable(parent, f"output {path}")
+
+
+def check_writable(folder: Path, what: str) -> None:
+    """Refuse a folder this process cannot create files in (permissions, a read-only disk):
+    a hidden file is made there and deleted at once, as the outputs' own temporaries will be."""
+    folder = Path(folder)
+    problem = None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        problem = "check its permissions"
+    else:
+        try:
+            handle, name = tempfile.mkstemp(prefix=".jaxgng-write-test.", dir=folder)
+        except OSError as error:
+            problem = error.strerror or str(error)
+        else:
+            os.close(handle)
+            with contextlib.suppress(OSError):
+                os.unlink(name)
+    if problem:
+        raise UserError(
+            f"cannot write into {folder} ({problem}), so {what} could not be written: choose "
+            "a folder you can write to"
+        )
+
+
+def check_distinct(inputs, outputs, fix: str = "give the output another name") -> None:
+    """Refuse, before any work and with --force or not, an output that is one of the inputs or
+    another output (the same path once links are resolved, or the same file under two names).
+
+    Args:
+      inputs: ``(what, path)`` pairs of the files the command reads, e.g.
+        ``[("the cloud", "in.ply")]``; a None path is skipped.
+      outputs: ``(option, path)`` pairs of the files it writes, e.g. ``[("--ply", "o.ply")]``.
+      fix: what the user should do when an output is an input.
+    """
+
+    def same(a: Path, b: Path) -> bool:
+        if os.path.realpath(a) == os.path.realpath(b):
+            return True
+        try:
+            return os.path.samefile(a, b)  # hard links: two names, one file
+        except OSError:  # one of them does not exist (yet)
+            return False
+
+    named = [(option, Path(path)) for option, path in outputs if path is not None]
+    for option, path in named:
+        for what, source in inputs:
+            if source is not None and same(path, Path(source)):
+                raise UserError(
+                    f"{option} {path} is {what} {source}: writing it would destroy an input "
+                    f"(--force or not); {fix}"
+                )
+    for i, (option, path) in enumerate(named):
+        for other, other_path in named[i + 1 :]:
+            if same(path, other_path):
+                raise UserError(
+                    f"{option} {path} and {other} {other_path} are the same file: give each "
+                    "output its own name"
+                )
+
+
+def output_unit():
+    """The ``OutputSet`` every command writes its outputs in: all moved into place at the end,
+    none when the command fails or is interrupted (a pending Ctrl-C is checked just before the
+    moves, and held back while they run)."""
+    from jaxgng.cli import process
+    from jaxgng.io.atomic import OutputSet
+
+    return OutputSet(before_commit=process.check, guard=process.deferred)
 
 
 def gng_config(args, max_nodes: int | None = None):
-    """The ``GNGConfig`` of ``--max-nodes``; else of ``max_nodes``; else the default config."""
+    """The ``GNGConfig`` of ``--max-nodes``; else of ``max_nodes`` (the capacity of fit's
+    ``--init`` map); else the default config."""
     from jaxgng.config import GNGConfig
 
     chosen = max_nodes if args.max_nodes is None else args.max_nodes
+    smallest = 2 * GNGConfig.n_starts  # a fit starts from this many nodes
+    if chosen is not None and chosen < smallest:
+        if args.max_nodes is None:
+            raise UserError(
+                f"--init {args.init}: the map has room for {chosen} nodes, fewer than the "
+                f"{smallest} a fit starts from, so jaxgng cannot continue it: fit the cloud "
+                "afresh (leave --init out), or continue a map saved by jaxgng fit"
+            )
+        raise UserError(
+            f"--max-nodes {chosen}: a map starts from {smallest} nodes, so it needs room for "
+            f"at least {smallest}: pass --max-nodes {smallest} or more"
+        )
     try:
         return GNGConfig() if chosen is None else GNGConfig(max_nodes=chosen)
     except (ValueError, TypeError) as error:

@@ -12,12 +12,15 @@ from jaxgng.cli.common import (
     EXIT_OK,
     Progress,
     UserError,
+    check_distinct,
+    check_interrupt,
     check_outputs,
     emit,
     existing_file,
     fit_progress,
     gng_config,
     nodes_of,
+    output_unit,
     read_map_or_cloud,
     read_points,
 )
@@ -41,6 +44,10 @@ def command_fit(args) -> int:
         raise UserError(
             f"--segments {args.segments}: give a cloud file name ({', '.join(CLOUD_SUFFIXES)})"
         )
+    check_distinct(
+        [("the cloud", source), ("the map to continue (--init)", args.init)],
+        [("-o", output), ("--png", args.png), ("--ply", args.ply), ("--segments", args.segments)],
+    )
     check_outputs(outputs, args.force)
     init = _map_to_continue(args.init) if args.init else None
     if init is not None and args.max_nodes not in (None, init.capacity):
@@ -69,6 +76,7 @@ def command_fit(args) -> int:
     )
     bar.close()
     seconds = time.perf_counter() - start
+    check_interrupt()
     nodes, edges = jaxgng.export_graph(state)
     owner, distance = jaxgng.assign(cloud, nodes)
     qe = float(np.mean(distance, dtype=np.float64))
@@ -76,24 +84,27 @@ def command_fit(args) -> int:
     meta = {"source": str(source), "seed": args.seed, "max_nodes": cfg.max_nodes}
     if args.init:
         meta["continued_from"] = str(args.init)
-    save_map(output, state, overwrite=args.force, meta=meta)
-    if args.ply:
-        export_graph_ply(args.ply, nodes, edges, overwrite=args.force)
-    if args.segments:
-        from jaxgng.io import write_cloud
+    check_interrupt()
+    with output_unit():  # every output, or none (a failed write, Ctrl-C)
+        save_map(output, state, overwrite=args.force, meta=meta)
+        if args.ply:
+            export_graph_ply(args.ply, nodes, edges, overwrite=args.force)
+        if args.segments:
+            from jaxgng.io import write_cloud
 
-        # each point takes the segment (connected component) of its nearest node
-        colours = jaxgng.segment_colors(labels)
-        write_cloud(args.segments, np.hstack([cloud[:, :3], colours[owner]]), overwrite=args.force)
-    if args.png:
-        from jaxgng.render import render_map
+            # each point takes the segment (connected component) of its nearest node
+            colours = jaxgng.segment_colors(labels)
+            points = np.hstack([cloud[:, :3], colours[owner]])
+            write_cloud(args.segments, points, overwrite=args.force)
+        if args.png:
+            from jaxgng.render import render_map
 
-        title = f"{source.name}: {len(nodes)} nodes"
-        drawn = nodes
-        if labels is not None:  # the nodes drawn in their segment's colour
-            drawn = np.hstack([nodes[:, :3], jaxgng.segment_colors(labels)])
-            title += f", {labels.max() + 1} segments"
-        render_map(args.png, drawn, edges, title=title)
+            title = f"{source.name}: {len(nodes)} nodes"
+            drawn = nodes
+            if labels is not None:  # the nodes drawn in their segment's colour
+                drawn = np.hstack([nodes[:, :3], jaxgng.segment_colors(labels)])
+                title += f", {labels.max() + 1} segments"
+            render_map(args.png, drawn, edges, title=title, overwrite=args.force)
     summary = {
         "command": "fit",
         "cloud": str(source),
