@@ -55,6 +55,17 @@ class GNGConfig:
         box (rounded up to whole blocks of ``nearest.NODE_BLOCK`` nodes) and proved exact,
         falling back to the full search where the proof fails (``nearest.two_nearest_block``);
         the maps are those of the full search. 0 always searches all nodes.
+      max_points: the most points a fit learns from. A cloud holding more valid points is
+        fitted on a uniform random sample of ``max_points`` of them (without replacement,
+        drawn on the host from the fit's key, kept in input order): the initialisation and
+        every epoch learn that sample (``fitting.sample_cloud``). A departure from the paper,
+        which learns every point: beyond about a million points a 2000-node map's
+        quantization error barely changes while the time grows with the cloud, so the time
+        stops growing there (docs/algorithm.md, "Large clouds", measured on 0.3M-10M points).
+        The default, ``1_310_720``, is a size bucket (``scale.bucket_length``): a sampled
+        cloud reuses the programs compiled for a cloud of 1.05M-1.31M points, and every cloud
+        up to it (a 7-Scenes frame, the fused RedKitchen cloud) is fitted as before, bit for
+        bit. ``None`` learns every point of any cloud, as the paper does.
     """
 
     max_nodes: int = 2000
@@ -76,6 +87,7 @@ class GNGConfig:
     max_epochs: int = 8
     chunk_size: int = 256
     candidates: int = 128
+    max_points: int | None = 1_310_720
 
     def __post_init__(self):
         ints = (
@@ -104,6 +116,16 @@ class GNGConfig:
             raise ValueError(
                 "GNGConfig.candidates must be an int >= 0 (0: the full search); got "
                 f"{self.candidates!r}"
+            )
+        if self.max_points is not None and (
+            not isinstance(self.max_points, int)
+            or isinstance(self.max_points, bool)
+            or self.max_points < self.min_points
+        ):
+            raise ValueError(
+                "GNGConfig.max_points must be None (learn every point) or an int >= "
+                f"n_starts * 2^n_phases = {self.min_points} (the fewest points a fit needs); "
+                f"got {self.max_points!r}"
             )
         if self.neighbour_rank < 1:
             raise ValueError("GNGConfig.neighbour_rank must be >= 1 (rank 0 is the start itself)")

@@ -42,12 +42,15 @@ class FitInfo:
       nodes: i32[] or i32[C]: final node count.
       reached_capacity: bool[] or bool[C]: whether the final count reached ``max_nodes``.
       n_points: valid points per cloud, after dropping non-finite rows.
+      n_learned: points each map learned from: ``n_points``, or ``GNGConfig.max_points`` for a
+        cloud that held more (``sample_cloud``); None where not recorded.
     """
 
     epochs: np.ndarray
     nodes: np.ndarray
     reached_capacity: np.ndarray
     n_points: np.ndarray
+    n_learned: np.ndarray | None = None
 
 
 # --- one cloud, pure and unbatched: the units that fit vmaps and jits ------------------------
@@ -251,6 +254,8 @@ def fit(
         mean rounded to whole metres, in float64, before the cast, and fitted there: the
         state keeps that ``origin`` and ``export_graph`` moves the nodes back, in float64
         (``jaxgng.origin``). Any other cloud is fitted where it is, as it always was.
+        A cloud of more than ``config.max_points`` valid points (1,310,720 by default) is
+        fitted on a random sample of that many of them (``sample_cloud``).
       seed: integer seed (default 0); or give ``key`` instead.
       key: a ``jax.random`` key.
       config: ``GNGConfig()`` by default (the paper's parameters).
@@ -282,6 +287,8 @@ def fit(
     _check_config(cfg)
     cloud = prepare_points(points, cfg)
     key = _resolve_key(seed, key)
+    n_points = len(cloud)
+    cloud = sample_cloud(cloud, key, cfg)
     length = bucket_length(len(cloud)) if bucket else len(cloud)
     if init is not None:
         init = check_init(init, cfg, cloud.shape[1])
@@ -320,7 +327,8 @@ def fit(
         epochs=np.asarray(epoch),
         nodes=nodes,
         reached_capacity=nodes >= cfg.max_nodes,
-        n_points=np.asarray(len(cloud)),
+        n_points=np.asarray(n_points),
+        n_learned=np.asarray(len(cloud)),
     )
     return state, info
 
@@ -384,6 +392,10 @@ def fit_batch(
         )
     clouds = [prepare_points(points[c][valid[c]], cfg, name=f"points[{c}]") for c in range(n_cams)]
     keys = _resolve_keys(seeds, keys, n_cams)
+    n_points = np.array([len(c) for c in clouds])
+    clouds = [sample_cloud(clouds[c], keys[c], cfg) for c in range(n_cams)]
+    if any(len(c) < n for c, n in zip(clouds, n_points)):
+        n_rows = max(len(c) for c in clouds)  # a sampled camera: pad to the longest sample
     if init is not None:
         init = check_init(init, cfg, clouds[0].shape[1], n_cams=n_cams)
     inits = [None if init is None else select(init, c) for c in range(n_cams)]
@@ -451,9 +463,39 @@ def fit_batch(
         epochs=epochs,
         nodes=nodes,
         reached_capacity=nodes >= cfg.max_nodes,
-        n_points=np.array([len(c) for c in clouds]),
+        n_points=n_points,
+        n_learned=np.array([len(c) for c in clouds]),
     )
     return state, info
+
+
+# fold_in data of the sample's key: a key of its own, so that no other draw of a fit changes
+_SAMPLE_SALT = 0x5A3D1E
+
+
+def sample_cloud(cloud: np.ndarray, key: jax.Array, cfg: GNGConfig) -> np.ndarray:
+    """The points a fit learns from: ``cloud``, or ``cfg.max_points`` of its rows at random.
+
+    A cloud of at most ``GNGConfig.max_points`` valid points comes back as it is (the same
+    array), so its fit is the paper's. A larger one gives a uniform random sample of
+    ``max_points`` rows without replacement, in input order, drawn with numpy from a key
+    folded out of the fit's ``key`` (the initialisation and the epochs draw from ``key``
+    as before): ``fit(cloud, key=k)`` is then ``fit(sample_cloud(cloud, k, cfg), key=k)``
+    with ``max_points=None``. This is a departure from the paper for large clouds
+    (docs/algorithm.md, "Large clouds").
+
+    Args:
+      cloud: f[D, F], checked (``prepare_points``).
+      key: the fit's ``jax.random`` key (one camera's).
+      cfg: the config; ``max_points=None`` never samples.
+    """
+    limit = cfg.max_points
+    if limit is None or len(cloud) <= limit:
+        return cloud
+    words = np.asarray(jax.random.key_data(jax.random.fold_in(key, _SAMPLE_SALT)))
+    rng = np.random.default_rng([int(w) for w in words.ravel()])
+    rows = np.sort(rng.choice(len(cloud), size=limit, replace=False, shuffle=False))
+    return cloud[rows]
 
 
 def pad_clouds(clouds, length: int | None = None) -> tuple[np.ndarray, np.ndarray]:
