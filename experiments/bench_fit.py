@@ -34,7 +34,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import peak_rss_gb, run_measured  # noqa: E402
 
-TARGETS = {"7scenes_redkitchen_fused_world": 2.0, "frame-000999": 0.7}
+# issue 30's targets (issue 11's were 2.0 and 0.7 s)
+TARGETS = {"7scenes_redkitchen_fused_world": 1.0, "frame-000999": 0.3}
 
 
 def _compile_counter():
