@@ -33,9 +33,11 @@ def _on_sigint(signum, frame):
 
 
 def _unraisable(hook):
-    def quiet(unraisable):  # an interrupt raised inside a gc callback: noted in the flag already
-        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+    def quiet(unraisable):
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):  # raised in a gc callback
             _state["interrupted"] = True
+            return
+        if _state["interrupted"]:  # the clean-up of what the interrupt cut (a half-written zip)
             return
         hook(unraisable)
 

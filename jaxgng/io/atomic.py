@@ -136,15 +136,18 @@ def _check_written(temporary: Path, path: Path) -> None:
                 raise ValueError(f"it does not parse as JSON ({error})") from None
     except ValueError as error:
         detail = str(error).replace(str(temporary), "the file")
-        free = shutil.disk_usage(path.parent).free
-        cause = (
-            _no_space(path.parent)
-            if free < (1 << 20)
-            else "check the disk it is on (and its permissions), then run again"
-        )
-        raise WriteFailed(
-            f"writing {path} failed, so it was not written: {detail}; {cause}"
-        ) from None
+        raise write_failed(path, detail) from None
+
+
+def write_failed(path: Path, detail: str) -> WriteFailed:
+    """The ``WriteFailed`` of ``path``: what went wrong (``detail``) and the likely cause."""
+    free = shutil.disk_usage(path.parent).free
+    cause = (
+        _no_space(path.parent)
+        if free < (1 << 20)
+        else "check the disk it is on (and its permissions), then run again"
+    )
+    return WriteFailed(f"writing {path} failed, so it was not written: {detail}; {cause}")
 
 
 def _through_links(path: Path) -> Path:

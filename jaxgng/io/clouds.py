@@ -10,7 +10,7 @@ import numpy as np
 
 from jaxgng._open3d import open3d
 from jaxgng.filecheck import check_cloud_file
-from jaxgng.io.atomic import _write_atomically
+from jaxgng.io.atomic import _write_atomically, write_failed
 from jaxgng.io.ply import read_ply_vertices
 from jaxgng.origin import is_far
 
@@ -84,8 +84,10 @@ def write_cloud(path, cloud, *, overwrite: bool = False) -> Path:
         pcd.colors = o3d.utility.Vector3dVector(cloud[:, 3:].astype(np.float64))
 
     def write(temporary: Path) -> None:
+        # (on a full disk Open3D's PLY and PCD writers return True: _write_atomically checks
+        # the file against its header before it is moved into place)
         if not o3d.io.write_point_cloud(str(temporary), pcd):
-            raise OSError(f"Open3D could not write {path}")
+            raise write_failed(path, "Open3D's writer reported an error")
 
     return _write_atomically(path, write, overwrite=overwrite)
 
