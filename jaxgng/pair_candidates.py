@@ -42,6 +42,14 @@ class VerificationConfig:
 
     Attributes:
       ransac_modes: distinct feature-RANSAC poses kept per direction of a pair.
+      ransac_iterations: the most feature-RANSAC draws per direction of a pair. Between maps
+        of two views 2-5 % of the feature matches are inliers, so the 0.999-confidence stop is
+        never reached and every run draws this many. 30,000 instead of RANSAC's usual
+        100,000 placed the same cameras on 15 ICL-NUIM and 8 7-Scenes trials of
+        ``experiments/exact_truth.py`` (errors within 0.06 deg / 0.07 cm of the 100,000
+        draws' on ICL-NUIM, 0.13 deg / 0.55 cm on 7-Scenes, whose truth is good to 8 cm) in
+        under a third of the RANSAC time; the plane sweep finds the poses a symmetric middle
+        hides from the features.
       sweep_modes: the best turns of the plane sweep (``global_registration.plane_sweep``) kept
         per pair (0 turns it off).
       refined: candidates per pair refined by ICP and kept (the best the loose check ranks).
@@ -61,6 +69,7 @@ class VerificationConfig:
     """
 
     ransac_modes: int = 8
+    ransac_iterations: int = 30_000
     sweep_modes: int = 6
     refined: int = 3
     loose_contradiction: float = 0.1
@@ -72,7 +81,7 @@ class VerificationConfig:
     visibility: VisibilityConfig = VisibilityConfig()  # noqa: RUF009 (frozen, hashable)
 
     def __post_init__(self):
-        for name in ("ransac_modes", "refined"):
+        for name in ("ransac_modes", "ransac_iterations", "refined"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"VerificationConfig.{name} must be an int >= 1; got {value!r}")
@@ -306,6 +315,7 @@ def _poses_to_check(a, b, s, t, seed, config, register_fn):
             distance=distance,
             k=config.ransac_modes,
             min_shift=5.0 * spacing,
+            max_iterations=config.ransac_iterations,
             seed=pair_seed(seed, [t if flip else s], [s if flip else t]),
         )
         if forward is None:

@@ -141,3 +141,20 @@ def test_a_register_fn_gives_the_candidates_and_the_lonely_camera_is_reported():
         angle, shift = pose_error(pose, np.linalg.inv(truths[ref]) @ truths[c])
         assert angle < 0.05 and shift < 0.005, (c, angle, shift)
     assert not any(row["sees_free_space"] for row in result.cameras)  # random points, no view
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("ransac_modes", 0),
+        ("ransac_iterations", 0),
+        ("ransac_iterations", 2.5),
+        ("refined", True),
+        ("sweep_modes", -1),
+        ("max_contradiction", 1.5),
+        ("distance", 0.0),
+    ],
+)
+def test_a_bad_verification_option_is_refused_naming_it(field, value):
+    with pytest.raises(ValueError, match=field):
+        VerificationConfig(**{field: value})
