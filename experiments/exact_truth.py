@@ -401,7 +401,9 @@ def main(argv=None) -> int:
         "--smoke"
         if args.smoke
         else f"--seeds {args.seeds} --sets {' '.join(args.sets)} --depth {' '.join(args.depth)}"
+        + ("" if args.methods == list(METHODS) else f" --methods {' '.join(args.methods)}")
     )
+    load = [_loadavg()]
     trials = []
     for seed in range(args.seeds):
         for depth in args.depth:
@@ -424,13 +426,50 @@ def main(argv=None) -> int:
                         flush=True,
                     )
                 rows = summarise(trials)
-                (args.out / "exact_truth.json").write_text(
-                    json.dumps({"command": command, "table": rows, "trials": trials}, indent=1)
+                load = [load[0], _loadavg()]
+                header = (
+                    f"{command}\n\n{time.strftime('%Y-%m-%d')}, {_commit()}, "
+                    f"load average (1, 5, 15 min) at the start {load[0]}, now {load[1]}"
                 )
-                (args.out / "exact_truth.md").write_text(f"{command}\n\n{markdown(rows)}\n")
+                (args.out / "exact_truth.json").write_text(
+                    json.dumps(
+                        {
+                            "command": command,
+                            "commit": _commit(),
+                            "load": load,
+                            "table": rows,
+                            "trials": trials,
+                        },
+                        indent=1,
+                    )
+                )
+                (args.out / "exact_truth.md").write_text(f"{header}\n\n{markdown(rows)}\n")
     print(markdown(summarise(trials)))
     print(f"wrote {args.out}/exact_truth.md, exact_truth.json")
     return 0
+
+
+def _loadavg() -> list:
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:  # not Linux
+        return []
+
+
+def _commit() -> str:
+    import subprocess
+
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=False,
+        )
+        return out.stdout.strip() or "unknown commit"
+    except OSError:
+        return "unknown commit"
 
 
 if __name__ == "__main__":
