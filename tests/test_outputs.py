@@ -405,6 +405,17 @@ def test_the_readmes_open3d_snippet_runs(tmp_path, room):
     assert done.stdout.split() == ["drawn", "LineSet", "PointCloud"], done.stdout
 
 
+def test_the_readmes_python_api_snippet_runs_and_places_every_camera(tmp_path):
+    (snippet,) = [block for block in _readme_python_blocks() if "demo_scene(" in block]
+    done = _run_snippet(snippet, tmp_path, timeout=400)
+    assert done.returncode == 0, done.stderr[-2000:]
+    first, last = done.stdout.strip().splitlines()[-2:]
+    nodes, error = first.split()
+    assert int(nodes) > 1000 and 0.0 < float(error) < 0.05, first
+    # the registration of camera 1 onto camera 0 succeeds, and every camera is placed
+    assert last == "True [True, True, True]", done.stdout
+
+
 # --- the small ones ---------------------------------------------------------------------------
 
 
