@@ -290,7 +290,7 @@ def _build_verified(
     if ref == "largest":
         ref = choose_reference(len(clouds), candidates, cfg)
     distance = cfg.distance * fine_voxel
-    placement = place_cameras(views, candidates, ref, cfg, distance)
+    placement = place_cameras(views, candidates, ref, cfg, distance, workers)
     seconds["placement"] = time.perf_counter() - tick
     report(progress, stage="joint", done=0, total=1)
     tick = time.perf_counter()

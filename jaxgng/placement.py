@@ -28,7 +28,9 @@ in the free space of the placed cameras) or ``"unconnected"`` (no pose overlaps 
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+from contextlib import nullcontext
 
 import numpy as np
 
@@ -132,16 +134,34 @@ class _Search:
 
     def pair(self, c, i, q, j) -> Agreement:
         """``c`` at pose ``i`` against ``q`` at pose ``j``, both directions."""
-        key = (c, i, q, j) if c < q else (q, j, c, i)
+        key = _pair_key(c, i, q, j)
         if key not in self.pair_cache:
-            a, ia, b, ib = key
-            relative = np.linalg.inv(self.poses[b][ib]) @ self.poses[a][ia]
-            forward = self.views[a].agreement(self.views[b], relative, self.distance, STRIDE)
-            backward = self.views[b].agreement(
-                self.views[a], np.linalg.inv(relative), self.distance, STRIDE
-            )
-            self.pair_cache[key] = forward + backward
+            self.pair_cache[key] = self._compare(key)
         return self.pair_cache[key]
+
+    def _compare(self, key) -> Agreement:
+        a, ia, b, ib = key
+        relative = np.linalg.inv(self.poses[b][ib]) @ self.poses[a][ia]
+        forward = self.views[a].agreement(self.views[b], relative, self.distance, STRIDE)
+        backward = self.views[b].agreement(
+            self.views[a], np.linalg.inv(relative), self.distance, STRIDE
+        )
+        return forward + backward
+
+    def prefetch(self, trials, pool) -> None:
+        """Compute the pair checks that ``against`` will need for ``(c, i, state)`` trials, on
+        ``pool``'s threads (the KD-tree queries let go of the GIL); the same values as one at a
+        time, so the search does not depend on the threads."""
+        keys = {}
+        for c, i, state in trials:
+            for q, j in state.items():
+                key = _pair_key(c, i, q, j)
+                if q != c and key not in self.pair_cache:
+                    keys[key] = None
+        if pool is None or len(keys) < 2:
+            return
+        for key, agreement in zip(keys, pool.map(self._compare, keys)):
+            self.pair_cache[key] = agreement
 
     def options(self, c, state) -> list[int]:
         """The distinct pose ids of camera ``c`` that pair candidates with placed cameras give."""
@@ -180,7 +200,9 @@ class _Search:
         return worst <= self.config.max_contradiction and best >= self.config.min_overlap
 
 
-def place_cameras(views, candidates, reference: int, config, distance: float) -> Placement:
+def place_cameras(
+    views, candidates, reference: int, config, distance: float, workers: int = 1
+) -> Placement:
     """Choose the cameras' poses as one consistent configuration (see the module docstring).
 
     Args:
@@ -189,16 +211,32 @@ def place_cameras(views, candidates, reference: int, config, distance: float) ->
       reference: the camera whose pose is the identity.
       config: a ``VerificationConfig``.
       distance: the match distance (metres) of the dense checks.
+      workers: threads for the dense checks; the result does not depend on it.
 
     Returns:
       A ``Placement``.
     """
+    with concurrent.futures.ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        return _place(views, candidates, reference, config, distance, pool)
+
+
+def _place(views, candidates, reference, config, distance, pool) -> Placement:
     n_cams = len(views)
     search = _Search(views, candidates, reference, config, distance)
     start = {reference: 0}
     layer = [(0, start)]
     ended = []  # (score, state): valid configurations that could not grow
     while layer:
+        search.prefetch(
+            [
+                (c, i, state)
+                for _, state in layer
+                for c in range(n_cams)
+                if c not in state
+                for i in search.options(c, state)
+            ],
+            pool,
+        )
         children = {}
         for score, state in layer:
             grown = False
@@ -250,6 +288,10 @@ def place_cameras(views, candidates, reference: int, config, distance: float) ->
     return Placement(
         poses=poses, status=status, reasons=reasons, scores=scores, configurations=len(ended)
     )
+
+
+def _pair_key(c, i, q, j) -> tuple:
+    return (c, i, q, j) if c < q else (q, j, c, i)
 
 
 def _ambiguous(search, chosen, ended) -> dict:

@@ -158,3 +158,22 @@ def test_a_register_fn_gives_the_candidates_and_the_lonely_camera_is_reported():
 def test_a_bad_verification_option_is_refused_naming_it(field, value):
     with pytest.raises(ValueError, match=field):
         VerificationConfig(**{field: value})
+
+
+def test_the_placement_does_not_depend_on_the_threads(room):
+    scene, result = room
+    runs = [
+        build_map(scene["clouds"], seed=0, maps=result.maps, workers=workers) for workers in (1, 3)
+    ]
+    for run in runs:
+        assert run.reference == result.reference
+        for got, want in zip(run.placement_poses, result.placement_poses):
+            assert (got is None) == (want is None)
+            if got is not None:
+                np.testing.assert_array_equal(got, want)
+        for got, want in zip(run.poses, result.poses):
+            np.testing.assert_array_equal(got, want)
+        assert [row["status"] for row in run.cameras] == [row["status"] for row in result.cameras]
+        assert [row["runner_up"] for row in run.cameras] == [
+            row["runner_up"] for row in result.cameras
+        ]
