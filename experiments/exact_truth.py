@@ -403,7 +403,7 @@ def main(argv=None) -> int:
         else f"--seeds {args.seeds} --sets {' '.join(args.sets)} --depth {' '.join(args.depth)}"
         + ("" if args.methods == list(METHODS) else f" --methods {' '.join(args.methods)}")
     )
-    load = [_loadavg()]
+    load, commit = [_loadavg()], _commit()
     trials = []
     for seed in range(args.seeds):
         for depth in args.depth:
@@ -428,14 +428,14 @@ def main(argv=None) -> int:
                 rows = summarise(trials)
                 load = [load[0], _loadavg()]
                 header = (
-                    f"{command}\n\n{time.strftime('%Y-%m-%d')}, {_commit()}, "
+                    f"{command}\n\n{time.strftime('%Y-%m-%d')}, {commit}, "
                     f"load average (1, 5, 15 min) at the start {load[0]}, now {load[1]}"
                 )
                 (args.out / "exact_truth.json").write_text(
                     json.dumps(
                         {
                             "command": command,
-                            "commit": _commit(),
+                            "commit": commit,
                             "load": load,
                             "table": rows,
                             "trials": trials,
