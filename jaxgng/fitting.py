@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
+import threading
 import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -230,6 +233,49 @@ def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
     return (points, valid, *_initialise_batch(points, valid, keys, cfg=cfg, mesh=mesh))
 
 
+def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report=None):
+    """One cloud's fit from its padded rows: the start (or ``init``), then epochs until full.
+
+    ``fit``'s loop, run by ``fit`` and, one camera per call, by ``fit_batch`` on CPU.
+
+    Args:
+      points: f32[D, F] the centred cloud padded to its length; valid: bool[D].
+      key: the fit's key. cfg: the config.
+      init: a checked, centred map to continue (then ``cloud``, its f32[D_i, F] points, is
+        what ``continuation.refresh`` judges it by); None for a fresh fit.
+      report: called as ``report(state, epoch=, phase=, stage=)`` after the start and after
+        every phase; None for no reports (and no host reads but the node count per epoch).
+
+    Returns:
+      ``(state, epochs)``: the map and the number of epochs run.
+    """
+    points, valid = jnp.asarray(points), jnp.asarray(valid)
+    if init is None:
+        points, valid, state, labels, per_region = _start_jit(points, valid, key, cfg=cfg)
+    else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
+        points, valid, labels, per_region = _order_jit(points, valid, n_regions=cfg.n_starts)
+        _prefetch_learning(_shuffle_jit, _phase_jit, points, key, cfg)
+        state = init  # refreshed once the first shuffle is dispatched
+    phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
+    if report is not None:
+        report(state, epoch=0, phase=0, stage="initialised")
+    epoch = 0
+    for epoch in range(1, cfg.max_epochs + 1):
+        number = epoch if init is None else continued_epoch(epoch, cfg)
+        rows = _shuffle_jit(labels, per_region, key, number, cfg=cfg)
+        if init is not None and epoch == 1:
+            # on the host while XLA sorts and shuffles the cloud (dispatch does not wait)
+            state, _ = refresh(init, cloud)
+        inputs = (points, rows, per_region, key, number)
+        for phase in phases:  # one program for every phase
+            state = _phase_jit(state, *inputs, phase, cfg=cfg)
+            if report is not None:
+                report(state, epoch=epoch, phase=phase, stage="phase")
+        if int(_node_counts(state)) >= cfg.max_nodes:
+            break
+    return state, epoch
+
+
 # --- the public entry points ------------------------------------------------------------------
 
 
@@ -294,29 +340,8 @@ def fit(
         init = check_init(init, cfg, cloud.shape[1])
     cloud, origin, init = _centre(cloud, init, "points")
     padded, mask = pad_clouds([cloud], length=length)
-    points_j, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
-
-    if init is None:
-        points_j, valid, state, labels, per_region = _start_jit(points_j, valid, key, cfg=cfg)
-    else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
-        points_j, valid, labels, per_region = _order_jit(points_j, valid, n_regions=cfg.n_starts)
-        _prefetch_learning(_shuffle_jit, _phase_jit, points_j, key, cfg)
-        state = init  # refreshed once the first shuffle is dispatched
-    phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
-    _report(progress, state, epoch=0, phase=0, stage="initialised")
-    epoch = 0
-    for epoch in range(1, cfg.max_epochs + 1):
-        number = epoch if init is None else continued_epoch(epoch, cfg)
-        rows = _shuffle_jit(labels, per_region, key, number, cfg=cfg)
-        if init is not None and epoch == 1:
-            # on the host while XLA sorts and shuffles the cloud (dispatch does not wait)
-            state, _ = refresh(init, cloud)
-        inputs = (points_j, rows, per_region, key, number)
-        for phase in phases:  # one program for every phase
-            state = _phase_jit(state, *inputs, phase, cfg=cfg)
-            _report(progress, state, epoch=epoch, phase=phase, stage="phase")
-        if int(_node_counts(state)) >= cfg.max_nodes:
-            break
+    report = None if progress is None else functools.partial(_report, progress)
+    state, epoch = _fit_cloud(padded[0], mask[0], key, cfg, init, cloud, report)
     nodes = _node_counts(state)
     _warn_short(nodes, cfg)
     if origin is not None:
@@ -405,53 +430,12 @@ def fit_batch(
         origins.append(origin)
     length = bucket_length(n_rows) if bucket else n_rows
     padded, masks = pad_clouds(clouds, length=length)
-    n_total = n_cams
-    if mesh is not None and n_cams % mesh.size:
-        # Top up to a multiple of the device count with copies of camera 0 (dropped below).
-        n_total = -(-n_cams // mesh.size) * mesh.size
-        extra = np.zeros(n_total - n_cams, np.int32)
-        padded = np.concatenate([padded, padded[extra]])
-        masks = np.concatenate([masks, masks[extra]])
-        keys = jnp.concatenate([keys, keys[extra]])
-
-    place = (
-        jnp.asarray
-        if mesh is None
-        else functools.partial(jax.device_put, device=camera_sharding(mesh))
-    )
-    points_j, valid_j, keys = place(padded), place(masks), place(keys)
-    if init is None:
-        points_j, valid_j, state, labels, per_region = _start_batch(
-            points_j, valid_j, keys, cfg=cfg, mesh=mesh
+    if mesh is None and jax.default_backend() == "cpu":
+        state, epochs = _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress)
+    else:
+        state, epochs = _fit_cameras_at_once(
+            padded, masks, keys, cfg, mesh, init is not None, inits, clouds, progress
         )
-    else:  # the old maps, learning by Hilbert-order regions
-        points_j, valid_j, labels, per_region = _order_batch(
-            points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
-        )
-        _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
-        # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its map)
-        refreshed = [refresh(inits[c], clouds[c])[0] for c in range(n_cams)]
-        refreshed += [refreshed[0]] * (n_total - n_cams)
-        state = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
-        state = state if mesh is None else jax.device_put(state, camera_sharding(mesh))
-    phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
-    _report(progress, state, epoch=0, phase=0, stage="initialised", n_cams=n_cams)
-    done = np.zeros(n_total, bool)
-    epochs = np.zeros(n_total, np.int32)
-    for epoch in range(1, cfg.max_epochs + 1):
-        number = epoch if init is None else continued_epoch(epoch, cfg)
-        rows = _shuffle_batch(labels, per_region, keys, number, cfg=cfg, mesh=mesh)
-        epochs[~done] = epoch
-        inputs = (points_j, rows, per_region, keys, number, place(done))
-        for phase in phases:  # one program for every phase
-            state = _phase_batch(state, *inputs, phase, cfg=cfg, mesh=mesh)
-            _report(progress, state, epoch=epoch, phase=phase, stage="phase", n_cams=n_cams)
-        done = done | (_node_counts(state) >= cfg.max_nodes)
-        if done.all():
-            break
-    if n_total != n_cams:
-        state = jax.tree_util.tree_map(lambda a: a[:n_cams], state)
-        epochs = epochs[:n_cams]
     nodes = _node_counts(state)
     _warn_short(nodes, cfg)
     if any(origin is not None for origin in origins):
@@ -467,6 +451,162 @@ def fit_batch(
         n_learned=np.array([len(c) for c in clouds]),
     )
     return state, info
+
+
+def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, clouds, progress):
+    """``fit_batch``'s cameras in the batched programs, over a mesh or on an accelerator.
+
+    Returns ``(state with a leading camera axis, i32[C] epochs)``.
+    """
+    n_cams = len(padded)
+    n_total = n_cams
+    if mesh is not None and n_cams % mesh.size:
+        # Top up to a multiple of the device count with copies of camera 0 (dropped below).
+        n_total = -(-n_cams // mesh.size) * mesh.size
+        extra = np.zeros(n_total - n_cams, np.int32)
+        padded = np.concatenate([padded, padded[extra]])
+        masks = np.concatenate([masks, masks[extra]])
+        keys = jnp.concatenate([keys, keys[extra]])
+
+    place = (
+        jnp.asarray
+        if mesh is None
+        else functools.partial(jax.device_put, device=camera_sharding(mesh))
+    )
+    points_j, valid_j, keys = place(padded), place(masks), place(keys)
+    if not continued:
+        points_j, valid_j, state, labels, per_region = _start_batch(
+            points_j, valid_j, keys, cfg=cfg, mesh=mesh
+        )
+    else:  # the old maps, learning by Hilbert-order regions
+        points_j, valid_j, labels, per_region = _order_batch(
+            points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
+        )
+        _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
+        # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its map)
+        refreshed = [refresh(inits[c], clouds[c])[0] for c in range(n_cams)]
+        refreshed += [refreshed[0]] * (n_total - n_cams)
+        state = jax.tree_util.tree_map(lambda *maps: jnp.stack(maps), *refreshed)
+        state = state if mesh is None else jax.device_put(state, camera_sharding(mesh))
+    phases = range(1, cfg.n_phases + 1) if not continued else continued_phases(cfg)
+    _report(progress, state, epoch=0, phase=0, stage="initialised", n_cams=n_cams)
+    done = np.zeros(n_total, bool)
+    epochs = np.zeros(n_total, np.int32)
+    for epoch in range(1, cfg.max_epochs + 1):
+        number = epoch if not continued else continued_epoch(epoch, cfg)
+        rows = _shuffle_batch(labels, per_region, keys, number, cfg=cfg, mesh=mesh)
+        epochs[~done] = epoch
+        inputs = (points_j, rows, per_region, keys, number, place(done))
+        for phase in phases:  # one program for every phase
+            state = _phase_batch(state, *inputs, phase, cfg=cfg, mesh=mesh)
+            _report(progress, state, epoch=epoch, phase=phase, stage="phase", n_cams=n_cams)
+        done = done | (_node_counts(state) >= cfg.max_nodes)
+        if done.all():
+            break
+    if n_total != n_cams:
+        state = jax.tree_util.tree_map(lambda a: a[:n_cams], state)
+        epochs = epochs[:n_cams]
+    return state, epochs
+
+
+def _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress):
+    """``fit_batch``'s cameras on CPU: each camera's ``fit`` (``_fit_cloud``), side by side.
+
+    Every camera runs the single-cloud programs of ``fit`` at the batch's padded length (one
+    set of programs for the batch, shared with ``fit`` of a cloud in that bucket), so its map
+    is ``fit``'s bit for bit, and it stops as soon as its own map is full. The cameras run on
+    one thread per core: XLA:CPU runs programs called from different threads at the same
+    time, while one thread's programs run one after another (and a batched ``lax.map`` runs
+    the cameras one after another inside a program). Progress events are those of the
+    batched programs: event k once every camera has reached it (or finished), from the
+    calling thread.
+
+    Returns ``(state with a leading camera axis, i32[C] epochs)``.
+    """
+    n_cams = len(padded)
+    # Ask for the four programs once, from this thread, before the cameras race to them.
+    points0, valid0, key0 = jnp.asarray(padded[0]), jnp.asarray(masks[0]), keys[0]
+    _order_jit.prefetch(points0, valid0, n_regions=cfg.n_starts)
+    if all(init is None for init in inits):
+        _initialise_jit.prefetch(points0, valid0, key0, cfg=cfg)
+    _prefetch_learning(_shuffle_jit, _phase_jit, points0, key0, cfg)
+    events = None if progress is None else _CameraEvents(progress, n_cams)
+
+    def one(c):
+        try:
+            report = None if events is None else functools.partial(events.add, c)
+            return _fit_cloud(padded[c], masks[c], keys[c], cfg, inits[c], clouds[c], report)
+        finally:
+            if events is not None:
+                events.finish(c)
+
+    workers = min(n_cams, _cores())
+    if workers == 1:
+        results = [one(c) for c in range(n_cams)]
+        if events is not None:
+            events.drain()
+    else:
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="jaxgng-camera")
+        try:
+            # the largest clouds first, so that the last camera to start is a small one
+            order = np.argsort(-masks.sum(axis=1), kind="stable")
+            futures = {int(c): pool.submit(one, int(c)) for c in order}
+            if events is not None:
+                events.drain()
+            results = [futures[c].result() for c in range(n_cams)]
+        finally:  # on an error or Ctrl-C no camera that has not started starts
+            pool.shutdown(wait=True, cancel_futures=True)
+    states, epochs = zip(*results)
+    # stacked on the host: no program to compile for it
+    state = jax.tree_util.tree_map(lambda *maps: jnp.asarray(np.stack(maps)), *states)
+    return state, np.asarray(epochs, np.int32)
+
+
+class _CameraEvents:
+    """Per-camera progress reports of ``_fit_each_camera``, passed on as batch events."""
+
+    def __init__(self, progress: Progress, n_cams: int):
+        self.progress = progress
+        self.events: list[list[dict]] = [[] for _ in range(n_cams)]
+        self.finished = [False] * n_cams
+        self.sent = 0
+        self.changed = threading.Condition()
+
+    def add(self, camera: int, state: GNGState, **event) -> None:
+        event["nodes"] = int(_node_counts(state))
+        with self.changed:
+            self.events[camera].append(event)
+            self.changed.notify()
+
+    def finish(self, camera: int) -> None:
+        with self.changed:
+            self.finished[camera] = True
+            self.changed.notify()
+
+    def drain(self) -> None:
+        """Send event after event as every camera reaches it, until every camera finished."""
+        while True:
+            with self.changed:
+                while True:
+                    k = self.sent
+                    ready = all(len(e) > k or f for e, f in zip(self.events, self.finished))
+                    if ready:
+                        break
+                    self.changed.wait()
+                if not any(len(e) > k for e in self.events):
+                    return  # every camera finished before event k
+                first = next(e[k] for e in self.events if len(e) > k)
+                # a camera that stopped earlier keeps its last count, as in the batched loop
+                nodes = [(e[k] if len(e) > k else e[-1])["nodes"] for e in self.events]
+                self.sent += 1
+            self.progress({**{n: v for n, v in first.items() if n != "nodes"}, "nodes": nodes})
+
+
+def _cores() -> int:
+    """CPU cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return os.cpu_count() or 1
 
 
 # fold_in data of the sample's key: a key of its own, so that no other draw of a fit changes

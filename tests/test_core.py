@@ -423,6 +423,41 @@ def test_fit_batch_equals_fitting_each_cloud_alone():
             np.testing.assert_array_equal(a, b)
 
 
+@pytest.mark.parametrize("threads", [2, 1])
+def test_fit_batch_progress_and_early_stops(monkeypatch, threads):
+    # Camera 1 (100 points) runs all max_epochs short of max_nodes; the others stop when full.
+    # On CPU each camera is fitted on its own thread (fitting._fit_each_camera); the events
+    # are the batched loop's: event k once every camera reached it, a stopped camera's last
+    # count repeated.
+    monkeypatch.setattr(jaxgng.fitting, "_cores", lambda: threads)
+    clouds = [cloud(5, n=3000), cloud(8, n=100), cloud(6, n=3600)]
+    padded, valid = jaxgng.pad_clouds(clouds)
+    events = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # camera 1 stops short of max_nodes
+        batch, info = jaxgng.fit_batch(
+            padded, valid, seeds=[3, 4, 5], config=SMALL, progress=events.append, return_info=True
+        )
+        alone = [[] for _ in clouds]
+        fits = [
+            jaxgng.fit(points, seed=3 + c, config=SMALL, progress=alone[c].append, return_info=True)
+            for c, points in enumerate(clouds)
+        ]
+    assert info.epochs.tolist() == [int(i.epochs) for _, i in fits]
+    assert info.epochs[1] == SMALL.max_epochs and info.epochs[0] < SMALL.max_epochs
+    want = []
+    for k in range(max(map(len, alone))):
+        first = next(a[k] for a in alone if len(a) > k)
+        nodes = [(a[k] if len(a) > k else a[-1])["nodes"] for a in alone]
+        want.append({**{n: v for n, v in first.items() if n != "nodes"}, "nodes": nodes})
+    assert events == want
+    for c, (state, _) in enumerate(fits):
+        for a, b in zip(
+            jax.tree_util.tree_leaves(jaxgng.select(batch, c)), jax.tree_util.tree_leaves(state)
+        ):
+            np.testing.assert_array_equal(a, b)
+
+
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_camera_map_does_not_depend_on_batch_mates():
     clouds = [cloud(8, n=3000), cloud(9, n=3400)]
