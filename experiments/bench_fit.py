@@ -15,6 +15,13 @@ phases). Open3D's voxel downsampling to the same point count gives the QE refere
 ``jaxgng fit`` on the command line for each cloud, twice, in new processes with an empty
 persistent compilation cache: the second run finds every program cached, and its peak RSS is
 the fit's own (the first run's includes XLA's compiler).
+
+Then ``build_map``'s fitting stage (``multiview._fit_maps``: ``fit_batch`` of the 1 cm voxel
+clouds) for the five noisy ICL-NUIM views of ``exact_truth.SETS["table-1"]`` (72k-130k points
+each), in a fresh subprocess: one compiling call, then ``--repeats`` timed calls (median wall
+and CPU seconds of the process, the load average), beside the same cameras through the batched
+programs (``fitting._fit_cameras_at_once``, a ``lax.map`` over the cameras on CPU, what
+``fit_batch`` ran on CPU before) and the sum of one ``fit`` per camera, each map checked equal.
 Prints a markdown table and writes JSON.
 """
 
@@ -36,6 +43,8 @@ from _results import peak_rss_gb, run_measured  # noqa: E402
 
 # issue 30's targets (issue 11's were 2.0 and 0.7 s)
 TARGETS = {"7scenes_redkitchen_fused_world": 1.0, "frame-000999": 0.3}
+BUILD_MAP_FIT_TARGET = 1.0 + 0.5  # issue 30: build_map of 5 cameras, its fitting stage
+BUILD_MAP_SET = "table-1"  # exact_truth.SETS: five ICL-NUIM views, noisy depth (seed 0)
 
 
 def _compile_counter():
@@ -169,6 +178,107 @@ def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
     }
 
 
+def bench_build_map_fit(repeats: int, smoke: bool) -> dict:
+    """``build_map``'s fitting stage of five views, against the batched programs and fits."""
+    import jax
+    import numpy as np
+
+    import jaxgng
+    from jaxgng import fitting, multiview
+    from jaxgng._clouds import voxel
+
+    if smoke:
+        from jaxgng.synthetic import room_cloud
+
+        clouds = [room_cloud(12_000 + 1500 * c, seed=c) for c in range(3)]
+        config, voxel_size, name = (
+            jaxgng.GNGConfig(max_nodes=256, n_starts=8, n_phases=4),
+            0.01,
+            "rooms (smoke)",
+        )
+    else:
+        import exact_truth
+
+        root = exact_truth.data_root()
+        frames = exact_truth.SETS[BUILD_MAP_SET]
+        clouds = [exact_truth.read_view(root, frame, True, 0) for frame in frames]
+        config, voxel_size = jaxgng.GNGConfig(), jaxgng.MapOptions().voxel_size
+        name = f"ICL-NUIM {BUILD_MAP_SET} {frames}, noisy"
+    dense = [voxel(cloud, voxel_size) for cloud in clouds]
+    # the batched programs on the same padded clouds and keys as _fit_maps gives fit_batch
+    prepared = [fitting.prepare_points(c, config) for c in dense]
+    padded, valid = jaxgng.pad_clouds(
+        prepared, length=jaxgng.bucket_length(max(map(len, prepared)))
+    )
+    keys = jax.random.split(jax.random.key(0), len(dense))
+    none = [None] * len(dense)
+
+    def stage():
+        return multiview._fit_maps(dense, clouds, config, 0)
+
+    def batched():
+        state, _ = fitting._fit_cameras_at_once(
+            padded, valid, keys, config, None, False, none, prepared, None
+        )
+        return [jaxgng.export_graph(jaxgng.select(state, c)) for c in range(len(dense))]
+
+    def alone():
+        return [
+            jaxgng.export_graph(jaxgng.fit(p, key=k, config=config)) for p, k in zip(prepared, keys)
+        ]
+
+    ways = {
+        "build_map fitting stage": stage,
+        "batched programs (lax.map)": batched,
+        "one fit per camera": alone,
+    }
+    maps = {label: way() for label, way in ways.items()}  # compiles (or reads) the programs
+    same = all(
+        np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+        for other in maps.values()
+        for a, b in zip(other, maps["build_map fitting stage"])
+    )
+    timings = {label: [] for label in ways}
+    for _ in range(repeats):
+        for label, way in ways.items():  # interleaved: the load drifts alike for all three
+            load = os.getloadavg()[0]
+            wall, cpu = time.perf_counter(), time.process_time()
+            way()
+            timings[label].append((time.perf_counter() - wall, time.process_time() - cpu, load))
+    runs = {
+        label: {
+            "wall_s": statistics.median(t[0] for t in rows),
+            "cpu_s": statistics.median(t[1] for t in rows),
+            "all": rows,
+        }
+        for label, rows in timings.items()
+    }
+    return {
+        "clouds": name,
+        "points": [int(len(c)) for c in dense],
+        "runs": runs,
+        "same_maps": bool(same),
+        "threads": fitting._cores(),
+        "target_s": BUILD_MAP_FIT_TARGET,
+    }
+
+
+def build_map_table(result: dict) -> str:
+    lines = [
+        f"build_map's fitting stage, {result['clouds']}: {len(result['points'])} voxel clouds of "
+        f"{', '.join(f'{n:,}' for n in result['points'])} points; maps equal: "
+        f"{result['same_maps']}; {result['threads']} camera threads; target "
+        f"{result['target_s']} s (warm)",
+        "",
+        "| how | wall s (median) | CPU s (median) | wall s (each @ load) |",
+        "|---|---|---|---|",
+    ]
+    for label, run in result["runs"].items():
+        each = ", ".join(f"{w:.2f} @ {load:.1f}" for w, _, load in run["all"])
+        lines.append(f"| {label} | {run['wall_s']:.2f} | {run['cpu_s']:.2f} | {each} |")
+    return "\n".join(lines)
+
+
 def bench_cli(path: str, out: Path) -> dict:
     """``jaxgng fit PATH -o map.npz`` twice in new processes sharing an empty cache.
 
@@ -225,9 +335,28 @@ def main():
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--one", help=argparse.SUPPRESS)  # internal: bench one cloud, print JSON
+    parser.add_argument("--build-map-only", action="store_true", help="only build_map's fits")
+    parser.add_argument("--build-map", action="store_true", help=argparse.SUPPRESS)  # internal
     args = parser.parse_args()
     if args.one is not None:
         print(json.dumps(bench_one(args.one or None, args.repeats, args.smoke)))
+        return
+    if args.build_map:
+        print(json.dumps(bench_build_map_fit(args.repeats, args.smoke)))
+        return
+    command = [sys.executable, __file__, "--build-map", "--repeats", str(args.repeats)]
+    command += ["--smoke"] if args.smoke else []
+    # the cache as it is: the stage is timed warm (its programs are compiled or read first)
+    done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False)
+    if done.returncode != 0:
+        sys.exit("benchmark of build_map's fitting stage failed (its error is above)")
+    build_map = json.loads(done.stdout.strip().splitlines()[-1])
+    print(build_map_table(build_map), flush=True)
+    if args.build_map_only:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "bench_build_map_fit.md").write_text(build_map_table(build_map) + "\n")
+        (args.out / "bench_build_map_fit.json").write_text(json.dumps(build_map, indent=1))
+        print(f"wrote {args.out / 'bench_build_map_fit.md'} and .json")
         return
     if args.smoke:
         paths = [""]
@@ -266,9 +395,11 @@ def main():
                 f"{run['second_wall_s']:.1f} s (peak RSS {run['second_peak_rss_gb']:.2f} GB) "
                 "the second time (wall, interpreter start included)."
             )
+    markdown += "\n\n" + build_map_table(build_map)
     print(markdown)
     (args.out / "bench_fit.md").write_text(markdown + "\n")
-    (args.out / "bench_fit.json").write_text(json.dumps(dict(fits=rows, cli=cli), indent=1))
+    record = dict(fits=rows, cli=cli, build_map_fit=build_map)
+    (args.out / "bench_fit.json").write_text(json.dumps(record, indent=1))
     print(f"wrote {args.out / 'bench_fit.md'} and .json")
 
 
