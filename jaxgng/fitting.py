@@ -168,11 +168,13 @@ def _prefetch_learning(shuffle, phase, points, keys, cfg: GNGConfig, **statics) 
 def _each_camera(fn, in_axes):
     """``fn`` over the leading camera axis of the arguments whose ``in_axes`` entry is 0.
 
-    On CPU a ``lax.map``: the cameras run one after the other inside one program, each with the
-    unbatched code of ``fit`` (XLA:CPU gains nothing from vectorising these loops across
-    cameras, and its batched scatters and gathers are slower: ``jax.vmap`` made one camera of a
-    batch cost 1.4-1.9x a ``fit``, see docs/scale.md). On accelerators a ``jax.vmap``, which
-    fills the wide hardware with every camera at once. Decided at trace time.
+    On CPU (over a mesh of CPU devices: without one, ``fit_batch`` runs ``fit``'s programs
+    per camera instead) a ``lax.map``: the cameras run one after the other inside one program,
+    each with the unbatched code of ``fit`` (XLA:CPU gains nothing from vectorising these
+    loops across cameras, and its batched scatters and gathers are slower: ``jax.vmap`` made
+    one camera of a batch cost 1.4-1.9x a ``fit``, see docs/scale.md). On accelerators a
+    ``jax.vmap``, which fills the wide hardware with every camera at once. Decided at trace
+    time.
     """
     if jax.default_backend() != "cpu":
         return jax.vmap(fn, in_axes=in_axes)
@@ -371,7 +373,12 @@ def fit_batch(
     mesh=None,
     init: GNGState | None = None,
 ) -> GNGState | tuple[GNGState, FitInfo]:
-    """Learn one map per camera in single compiled calls (``fit``'s phases over a camera axis).
+    """Learn one map per camera: ``fit`` of every camera, side by side.
+
+    On CPU (no ``mesh``) every camera runs ``fit``'s programs at the batch's padded length, one
+    camera per thread and one thread per core (``_fit_each_camera``): one set of programs for
+    the batch. With a ``mesh``, or on an accelerator, one compiled call per unit serves all
+    cameras (``fit``'s phases over a camera axis).
 
     Args:
       points: f32[C, D, F] clouds padded to a common length ``D``.
