@@ -327,6 +327,7 @@ def run(args):
             verified.reference,
         )
         runs[VERIFIED]["status"] = [row["status"] for row in verified.cameras]
+        runs[VERIFIED]["reasons"] = [row["reason"] for row in verified.cameras]
         # the new default (refine="joint") from the same registrations: cycles, then joint
         stages = {}
         start = time.perf_counter()

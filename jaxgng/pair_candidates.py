@@ -59,7 +59,11 @@ class VerificationConfig:
         first (then the others, each group by overlap): a symmetric flip overlaps more than
         the truth, but it contradicts.
       max_contradiction: a candidate, and a camera's placement against all placed cameras, may
-        contradict at most this fraction of the points the other cameras see.
+        contradict at most this fraction of the points the other cameras see. The exact
+        ICL-NUIM poses contradict 0-1.8 %, symmetric flips typically 5-40 % (the score and the
+        ambiguity test handle those nearer); on real Kinect depth the dense optimum itself
+        reaches 3.5 % (7-Scenes public set, a camera against its neighbour, started at the
+        ground truth), so 5 %: at 3 % that camera was left unplaced in 2 of 5 trials.
       min_overlap: a placement needs at least this overlap (both directions' matched points over
         the compared ones) with the placed cameras.
       ambiguity: a camera whose second-best distinct placement scores at least this fraction of
@@ -74,7 +78,7 @@ class VerificationConfig:
     refined: int = 3
     loose_contradiction: float = 0.1
     loose_clear: float = 0.03
-    max_contradiction: float = 0.03
+    max_contradiction: float = 0.05
     min_overlap: float = 0.05
     ambiguity: float = 0.8
     distance: float = 1.5
