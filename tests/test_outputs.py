@@ -321,7 +321,15 @@ def _fit_and_interrupt(room, out: Path, when):
     argv = [str(JAXGNG), "fit", str(room), "-o", str(out / "m.npz"), "--max-nodes", "150"]
     argv += ["--ply", str(out / "m.ply"), "--segments", str(out / "s.ply")]
     argv += ["--png", str(out / "m.png")]
-    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a user's terminal delivers SIGINT; a test run started in the background (``&``, nohup)
+    # ignores it, and jaxgng rightly keeps an ignored SIGINT ignored: give the child the default
+    process = subprocess.Popen(
+        argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )
     start = time.monotonic()
     if when == "writing":  # the first output's temporary file exists: the write phase began
         while not any(out.iterdir()) and process.poll() is None:
