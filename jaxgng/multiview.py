@@ -25,6 +25,7 @@ import concurrent.futures
 import os
 import pickle
 import time
+import warnings
 from collections.abc import Callable
 
 import jax
@@ -535,6 +536,7 @@ def _check_clouds(clouds):
     checked = []
     for c, cloud in enumerate(clouds):
         cloud = prepare_points(cloud, GNGConfig(n_starts=1, n_phases=1), name=f"clouds[{c}]")
+        _warn_if_not_metres(cloud, c)
         checked.append(cloud)
     widths = {cloud.shape[1] for cloud in checked}
     if len(widths) != 1:
@@ -543,6 +545,22 @@ def _check_clouds(clouds):
             f"{[cloud.shape[1] for cloud in checked]}"
         )
     return checked
+
+
+def _warn_if_not_metres(cloud, c) -> None:
+    """Every distance of a calibration is in metres: a cloud whose size says millimetres or
+    centimetres (``jaxgng.units.guess_units``) calibrates to garbage without an error."""
+    from jaxgng.units import cloud_extent, guess_units
+
+    unit = guess_units(cloud)
+    if unit != "m":
+        warnings.warn(
+            f"clouds[{c}] spans {cloud_extent(cloud):.0f} units, more than a room in metres; "
+            f"every distance of build_map is in metres: if the clouds are in {unit}, convert "
+            f"them first (jaxgng.units.to_metres(cloud, {unit!r}))",
+            UserWarning,
+            stacklevel=4,
+        )
 
 
 def _check_maps(maps, n_cams):

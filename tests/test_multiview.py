@@ -499,3 +499,24 @@ def test_reference_largest_places_the_others_when_camera_0_is_isolated():
         for c in range(1, 5):
             angle, shift = pose_error(result.poses[c], np.linalg.inv(truths[want]) @ truths[c])
             assert angle < 1e-4 and shift < 1e-4, (reference, c, angle, shift)
+
+
+def test_clouds_in_millimetres_are_named_with_the_conversion():
+    from jaxgng.synthetic import room_cloud
+
+    clouds = [room_cloud(3000, seed=c) for c in range(2)]
+    for cloud in clouds:
+        cloud[:, :3] *= 1000.0
+    with pytest.warns(UserWarning, match=r"clouds\[0\] spans .* in mm.*to_metres\(cloud, 'mm'\)"):
+        build_map(clouds, seed=0, representation="voxel", refine="greedy")
+
+
+def test_clouds_in_metres_give_no_unit_warning():
+    import warnings
+
+    from jaxgng.multiview import _warn_if_not_metres
+    from jaxgng.synthetic import room_cloud
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _warn_if_not_metres(room_cloud(3000, seed=0), 0)
