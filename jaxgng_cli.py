@@ -34,9 +34,12 @@ def main() -> int:
     process.install()
     warnings.showwarning = process.show_warning  # warnings of the imports too
     try:
-        from jaxgng.cli import main as run
-
-        process.check()  # a Ctrl-C that the imports swallowed
+        # a KeyboardInterrupt raised inside an extension module's initialisation (numpy's,
+        # jaxlib's) can crash the interpreter later (SIGSEGV at 0.2 s: 2 of 6 runs), so during
+        # the imports a Ctrl-C is only noted, and raised once they are done (1-2 s at most)
+        with process.deferred():
+            from jaxgng.cli import main as run
+        process.check()
     except BaseException:
         if not process.interrupted():
             raise

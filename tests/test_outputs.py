@@ -346,7 +346,7 @@ def _fit_and_interrupt(room, out: Path, when):
 
 
 @pytest.mark.xdist_group("room_fit_150")
-@pytest.mark.parametrize("when", [0.3, 0.9, "writing"])
+@pytest.mark.parametrize("when", [0.2, 0.3, 0.9, "writing"])
 def test_ctrl_c_stops_jaxgng_with_130_and_writes_nothing(room, tmp_path, when):
     code, stdout, stderr = _fit_and_interrupt(room, tmp_path / "out", when)
     assert code == 130, (code, stdout, stderr)
