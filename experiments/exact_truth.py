@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _poses import pose_errors  # noqa: E402
+from _poses import pose_errors, random_rigid  # noqa: E402
 
 SETS = {
     "table-1": (2460, 2560, 2660, 2760, 2860),
@@ -218,21 +218,6 @@ def read_7scenes(frames, seed):
         centres.append(move[:3, 3].copy())
         truth[frame] = read_pose(f"{stem}.pose.txt") @ np.linalg.inv(move)
     return clouds, centres, truth
-
-
-def random_rigid(rng, max_translation=1.0) -> np.ndarray:
-    """f64[4, 4]: a uniformly random rotation (a normalised Gaussian quaternion) and a shift
-    uniform in +-``max_translation`` per axis."""
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    move = np.eye(4)
-    move[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ]
-    move[:3, 3] = rng.uniform(-max_translation, max_translation, size=3)
-    return move
 
 
 def run_trial(name, frames, noisy, seed, methods, truth, root):

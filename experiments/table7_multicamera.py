@@ -43,7 +43,7 @@ from jaxgng.multiview import MapOptions, build_map, cycle_joint_poses, cycle_pos
 from jaxgng.posegraph import refine_dense
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _poses import add_error, pose_errors  # noqa: E402
+from _poses import add_error, pose_errors, random_rigid  # noqa: E402
 
 SET_7SCENES, SET_SLAMBOOK, SET_SYNTHETIC = "7scenes_redkitchen", "slambook", "synthetic"
 GREEDY = "GNG + RANSAC, greedy (paper; colour-gated score)"
@@ -74,21 +74,6 @@ class CachedRegister:
         with self.lock:
             self.results[key] = result
         return result
-
-
-def random_rigid(rng, max_translation=1.0):
-    # Translation uniform per axis (up to sqrt(3) m), unlike Table 6's draw of length <= 1 m;
-    # kept so the seeded trials reported in docs/multiview.md stay reproducible.
-    q = rng.normal(size=4)
-    w, x, y, z = q / np.linalg.norm(q)
-    transform = np.eye(4)
-    transform[:3, :3] = [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ]
-    transform[:3, 3] = rng.uniform(-max_translation, max_translation, 3)
-    return transform
 
 
 def moved(points, transform):
