@@ -1,5 +1,6 @@
 """Scale: the bucket rule, padding that never changes a map, no recompiles inside a bucket."""
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -49,19 +50,10 @@ def test_bucket_length_is_the_next_quarter_step_of_an_octave():
         bucket_length(3.5)
 
 
-@pytest.fixture(scope="module")
-def bucketed_fit():
-    """A cloud of 1100 points, fitted padded to its bucket (1280 rows), and what that compiled."""
+def test_padded_fit_equals_unpadded():
     points = sheet(0, 1100)
-    with count_compilations() as counter:
-        state = jaxgng.fit(points, seed=3, config=TINY)
-        state.weights.block_until_ready()
-    return points, state, counter.count
-
-
-def test_padded_fit_equals_unpadded(bucketed_fit):
-    points, padded, _ = bucketed_fit
     assert bucket_length(len(points)) == 1280
+    padded = jaxgng.fit(points, seed=3, config=TINY)
     exact = jaxgng.fit(points, seed=3, config=TINY, bucket=False)
     assert int(exact.n_active()) >= 3 * TINY.n_starts + 10  # it grew well past the 8 starts
     # Padding rows sit after the points in every batch and are never summed: bit for bit.
@@ -69,15 +61,36 @@ def test_padded_fit_equals_unpadded(bucketed_fit):
         np.testing.assert_array_equal(a, b)
 
 
-def test_fits_of_many_sizes_compile_once_per_bucket(bucketed_fit):
-    _, _, first = bucketed_fit
+# Counted in a new process: any test run before in this one may have built some of a fit's
+# programs (fit_batch runs each camera through fit's own programs, some programs depend on the
+# cloud's length only), and jaxgng's stored programs keep theirs for the process's life.
+COUNT_PER_BUCKET = """
+import json, sys
+import jaxgng
+from jaxgng.scale import count_compilations
+sys.path.insert(0, sys.argv[1])
+from test_scale import TINY, sheet
+
+counts = []
+for seed, n in [(3, 1100), (1030, 1030), (1200, 1200), (1279, 1279), (1281, 1281), (1500, 1500),
+                (1536, 1536)]:  # buckets 1280 (the first fit, then three), 1536 (three)
+    with count_compilations() as counter:
+        jaxgng.fit(sheet(seed, n), seed=0, config=TINY).weights.block_until_ready()
+    counts.append(counter.count)
+print(json.dumps(counts))
+"""
+
+
+def test_fits_of_many_sizes_compile_once_per_bucket():
+    run = subprocess.run(
+        [sys.executable, "-c", COUNT_PER_BUCKET, str(ROOT / "tests")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+    first, *counts = json.loads(run.stdout.strip().splitlines()[-1])
     assert first > 0  # the counter sees compilations
-    sizes = [1030, 1200, 1279, 1281, 1500, 1536]  # buckets 1280, 1280, 1280, 1536, 1536, 1536
-    counts = []
-    for n in sizes:
-        with count_compilations() as counter:
-            jaxgng.fit(sheet(n, n), seed=0, config=TINY).weights.block_until_ready()
-        counts.append(counter.count)
     assert counts[3] > 0, counts  # a new bucket compiles ...
     assert counts[3] <= first, counts  # ... no more than the first fit did
     assert counts[:3] + counts[4:] == [0] * 5, counts  # and nothing else does
