@@ -80,11 +80,11 @@ def main():
     import jaxgng
 
     if args.smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         cloud, name, n_nodes = room_cloud(50_000, seed=0), "room (smoke)", 300
     else:
-        from jaxgng.data import require_data_dir
+        from jaxgng._util.data import require_data_dir
         from jaxgng.io import read_cloud
 
         path = require_data_dir() / "clouds" / "7scenes_redkitchen_fused_world.ply"

@@ -30,14 +30,14 @@ from _results import run_measured  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SEQUENTIAL = (
-    "import sys, jaxgng.programs as p\n"
+    "import sys, jaxgng._compile.programs as p\n"
     "p.StoredProgram.prefetch = lambda self, *args, **kwargs: None\n"
     "from jaxgng.cli import main\n"
     "sys.exit(main(sys.argv[1:]))\n"
 )
 DEFAULT = "import sys\nfrom jaxgng.cli import main\nsys.exit(main(sys.argv[1:]))\n"
 TOGETHER = (
-    "import contextlib, sys, jaxgng.programs as p\n"
+    "import contextlib, sys, jaxgng._compile.programs as p\n"
     "p._COMPILING = contextlib.nullcontext()\n"
     "from jaxgng.cli import main\n"
     "sys.exit(main(sys.argv[1:]))\n"
@@ -87,7 +87,7 @@ def main() -> None:
     if args.smoke:
         sys.path.insert(0, str(ROOT))
         from jaxgng.io import write_cloud
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         cloud = args.out / "room.ply"
         write_cloud(cloud, room_cloud(4000, seed=0), overwrite=True)

@@ -66,9 +66,9 @@ def _fallback_share(points, state, config) -> float:
     import jax.numpy as jnp
 
     import jaxgng
-    from jaxgng import fitting
-    from jaxgng.batches import phase_span
-    from jaxgng.learning import SEARCH_CHUNK, learn_rows
+    from jaxgng.gng import fitting
+    from jaxgng.gng.batches import phase_span
+    from jaxgng.gng.learning import SEARCH_CHUNK, learn_rows
 
     padded, valid = jaxgng.pad_clouds([points], length=jaxgng.bucket_length(len(points)))
     points_j, valid_j = jnp.asarray(padded[0]), jnp.asarray(valid[0])
@@ -142,7 +142,7 @@ def bench_one(path: str | None, repeats: int, smoke: bool) -> dict:
     from jaxgng.baselines import voxel_to_count
 
     if smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         points, name = room_cloud(12_000, seed=0), "room (smoke)"
         base = jaxgng.GNGConfig(max_nodes=256, n_starts=8, n_phases=4)
@@ -184,11 +184,12 @@ def bench_build_map_fit(repeats: int, smoke: bool) -> dict:
     import numpy as np
 
     import jaxgng
-    from jaxgng import fitting, multiview
-    from jaxgng._clouds import voxel
+    from jaxgng._util.geometry import voxel
+    from jaxgng.calibration import build as multiview
+    from jaxgng.gng import fitting
 
     if smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         clouds = [room_cloud(12_000 + 1500 * c, seed=c) for c in range(3)]
         config, voxel_size, name = (
@@ -361,7 +362,7 @@ def main():
     if args.smoke:
         paths = [""]
     else:
-        from jaxgng.data import require_data_dir
+        from jaxgng._util.data import require_data_dir
 
         clouds = require_data_dir() / "clouds"
         paths = [

@@ -14,9 +14,9 @@ process's peak RSS at the end. ``x one camera`` is the batch time over the mean 
 one of its cameras alone: the bar is <= 4.5 at C = 4.
 
 Second part, registration at scale (``--parts register``): ``build_map`` on the first C of 8
-virtual cameras of the synthetic room (``jaxgng.synthetic.demo_scene``; maps fitted once, then
-reused), for C in ``--reg-cameras`` (2, 4, 8), with ``workers=1`` (one pair at a time), 2 threads
-and 2 processes, interleaved round by round (map-level ICP of the merges on, as in
+virtual cameras of the synthetic room (``jaxgng.scenes.synthetic.demo_scene``; maps fitted once,
+then reused), for C in ``--reg-cameras`` (2, 4, 8), with ``workers=1`` (one pair at a time), 2
+threads and 2 processes, interleaved round by round (map-level ICP of the merges on, as in
 ``build_map``'s default; it runs between the rounds and is not part of the registration stage).
 Per run: pair registrations (first round C(C-1), later rounds only the pairs of new groups), mean
 seconds per pair, their sum, the registration stage's wall time (a process pool's start-up
@@ -53,8 +53,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgng  # noqa: E402
-from jaxgng import fitting  # noqa: E402
-from jaxgng.scale import bucket_length, camera_mesh, camera_sharding, count_compilations  # noqa: E402
+from jaxgng._compile.buckets import bucket_length, count_compilations  # noqa: E402
+from jaxgng.gng import fitting  # noqa: E402
+from jaxgng.gng.cameras import camera_mesh, camera_sharding  # noqa: E402
 
 SMOKE_CONFIG = jaxgng.GNGConfig(
     max_nodes=48, n_starts=4, n_phases=2, learnings_per_phase=1, max_epochs=4, chunk_size=128
@@ -64,11 +65,11 @@ SMOKE_CONFIG = jaxgng.GNGConfig(
 def load_frames(n: int, smoke: bool) -> tuple[list[np.ndarray], list[str]]:
     """The first ``n`` RedKitchen frames (every 64th point in smoke mode; a generated room when
     the data folder is missing in smoke mode)."""
-    from jaxgng.data import data_dir, require_data_dir
+    from jaxgng._util.data import data_dir, require_data_dir
 
     found = data_dir()
     if found is None and smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         return [room_cloud(1100 + 50 * i, seed=i) for i in range(n)], [f"room{i}" for i in range(n)]
     from jaxgng.io import read_cloud
@@ -189,8 +190,8 @@ def free_core_check(tasks: int = 16, megabytes: int = 16) -> float:
 
 def bench_registration(args) -> dict:
     """All-pairs registration of build_map: pair counts, s/pair, wall with 1 and 2 workers."""
-    from jaxgng.multiview import build_map
-    from jaxgng.synthetic import demo_scene
+    from jaxgng.calibration.build import build_map
+    from jaxgng.scenes.synthetic import demo_scene
 
     sizes = [int(c) for c in args.reg_cameras.split(",")]
     repeats = args.reg_repeats

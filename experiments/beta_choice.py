@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 import jaxgng
-from jaxgng.data import require_data_dir
+from jaxgng._util.data import require_data_dir
 
 
 def main():
@@ -25,7 +25,7 @@ def main():
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         clouds = {"room": room_cloud(6000, seed=0)}
         base = jaxgng.GNGConfig(max_nodes=128, n_starts=8, n_phases=4)

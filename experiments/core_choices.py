@@ -32,7 +32,7 @@ import numpy as np
 from _results import load_records, markdown_table, save_records, write_text_atomic
 
 import jaxgng
-from jaxgng.data import require_data_dir
+from jaxgng._util.data import require_data_dir
 
 VARIANTS = {
     "paper": dict(node_error="squared", spare_new_nodes=False),
@@ -46,7 +46,7 @@ VARIANTS = {
 
 def clouds(smoke: bool) -> dict:
     if smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         return {"room": room_cloud(6000, seed=0)}
     from jaxgng.baselines import voxel_downsample

@@ -7,8 +7,8 @@ Sets (five frames each, ``SETS``): three around the coffee table at 1.6-2.3 m he
 30-45 degrees (a square table on a square rug: the middle of every view is 4-fold symmetric), one
 mixing those with views of the window and the sofa, the example set of the data README, and the
 issue's first set. Depth is the clean render, or the clean render through
-``jaxgng.depth_noise.add_kinect_noise`` (the published Kinect-like model; seed ``1000 * seed +
-frame / 20``). Each trial shuffles the camera order (``numpy.random.default_rng([seed, 5])``);
+``jaxgng.scenes.depth_noise.add_kinect_noise`` (the published Kinect-like model; seed ``1000 * seed
++ frame / 20``). Each trial shuffles the camera order (``numpy.random.default_rng([seed, 5])``);
 each cloud stays in its own camera frame (OpenCV axes, as ``read_rgbd_frame`` gives it).
 
 Methods, on the same clouds:
@@ -19,7 +19,8 @@ Methods, on the same clouds:
   shared/notes/open3d-multiway.md): 5 cm FPFH + RANSAC per pair, point-to-plane ICP at 5 and
   2 cm, a maximum spanning tree on ICP fitness, then ``global_optimization``; it places every
   camera, always;
-* ``floor``: the joint refinement started at the truth (``jaxgng.joint.joint_refine``): how far
+* ``floor``: the joint refinement started at the truth (``jaxgng.calibration.joint.joint_refine``):
+how far
   the dense optimum sits from the exact poses, the error no start can beat with that objective.
 
 Scored per non-reference camera against the truth in the method's reference camera's frame:
@@ -67,7 +68,7 @@ METHODS = ("default", "paper greedy", "Open3D multiway", "floor")
 
 
 def data_root() -> Path:
-    from jaxgng.data import require_data_dir
+    from jaxgng._util.data import require_data_dir
 
     return require_data_dir() / "iclnuim_livingroom1"
 
@@ -84,8 +85,8 @@ def read_trajectory(root: Path) -> dict:
 
 def read_view(root: Path, frame: int, noisy: bool, seed: int) -> np.ndarray:
     """f32[D, 6] cloud of one frame in its camera frame, clean or with Kinect-like noise."""
-    from jaxgng.depth_noise import add_kinect_noise
     from jaxgng.io import Intrinsics, read_color, read_depth, rgbd_to_cloud
+    from jaxgng.scenes.depth_noise import add_kinect_noise
 
     depth = read_depth(root / "depth" / f"{frame:05d}.png")
     if noisy:
@@ -96,8 +97,8 @@ def read_view(root: Path, frame: int, noisy: bool, seed: int) -> np.ndarray:
 
 def open3d_multiway(clouds) -> list:
     """Open3D's multiway registration recipe; per camera f64[4, 4] camera -> camera 0."""
-    from jaxgng._open3d import open3d
-    from jaxgng.clouds import to_point_cloud
+    from jaxgng._util.open3d import open3d
+    from jaxgng.registration.inputs import to_point_cloud
 
     o3d = open3d()
     reg = o3d.pipelines.registration
@@ -202,7 +203,7 @@ def read_7scenes(frames, seed):
     1 m per axis; ``numpy.random.default_rng([seed, 4, 7])``), their camera centres in the moved
     clouds' frames, and ``{frame: truth}`` with the truth moved to match (camera-to-world
     ``P G^-1``)."""
-    from jaxgng.data import require_data_dir
+    from jaxgng._util.data import require_data_dir
     from jaxgng.io import Intrinsics, read_pose, read_rgbd_frame
 
     root = require_data_dir() / "7scenes_redkitchen"
@@ -222,8 +223,8 @@ def read_7scenes(frames, seed):
 
 def run_trial(name, frames, noisy, seed, methods, truth, root):
     import jaxgng
-    from jaxgng._clouds import voxel
-    from jaxgng.joint import joint_refine
+    from jaxgng._util.geometry import voxel
+    from jaxgng.calibration.joint import joint_refine
 
     order = [int(i) for i in np.random.default_rng([seed, len(frames)]).permutation(len(frames))]
     shuffled = [frames[i] for i in order]

@@ -34,10 +34,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxgng
-from jaxgng.batches import phase_batch, shuffle_regions
-from jaxgng.initialise import initialise
-from jaxgng.learning import learn
-from jaxgng.scale import bucket_length, count_compilations
+from jaxgng._compile.buckets import bucket_length, count_compilations
+from jaxgng.gng.batches import phase_batch, shuffle_regions
+from jaxgng.gng.initialise import initialise
+from jaxgng.gng.learning import learn
 
 REFERENCE = Path(__file__).resolve().parent / "gpu_check_reference.json"
 SMOKE_CONFIG = jaxgng.GNGConfig(
@@ -49,11 +49,11 @@ MAP_RTOL = 0.02
 
 def load(smoke: bool):
     """(frame 999, 8 frames, the fused cloud, names), tiny subsamples in smoke mode."""
-    from jaxgng.data import data_dir, require_data_dir
+    from jaxgng._util.data import data_dir, require_data_dir
 
     found = data_dir()
     if found is None and smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         frames = [room_cloud(1100 + 40 * i, seed=i) for i in range(3)]
         return frames[0], frames, room_cloud(1200, seed=9), [f"room{i}" for i in range(3)]

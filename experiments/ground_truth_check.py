@@ -28,7 +28,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from jaxgng._clouds import voxel
+from jaxgng._util.geometry import voxel
 from jaxgng.registration import evaluate, refine_colored_icp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -136,7 +136,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.smoke:  # exact depth: the truth is the optimum, which the check must find
-        from jaxgng.synthetic import demo_scene
+        from jaxgng.scenes.synthetic import demo_scene
 
         scene = demo_scene(n_cameras=3, seed=0, noise=None)
         sets = [

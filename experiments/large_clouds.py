@@ -62,13 +62,13 @@ def bench_size(size: int, seeds: int, smoke: bool) -> dict:
     import jaxgng
 
     if smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         base = room_cloud(12_000, seed=0)
         cfg = jaxgng.GNGConfig(max_nodes=256, n_starts=8, n_phases=4)
         samples = SMOKE_SAMPLES
     else:
-        from jaxgng.data import require_data_dir
+        from jaxgng._util.data import require_data_dir
         from jaxgng.io import read_cloud
 
         base = read_cloud(require_data_dir() / "clouds" / "7scenes_redkitchen_fused_world.ply")

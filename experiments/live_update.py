@@ -40,8 +40,8 @@ QE_STREAM_TARGET = 1.05  # carried QE within 5 % of fresh at every frame
 
 def world_frames(every: int, count: int, voxel: float):
     """(name, f32[D, 6]) of every ``every``-th staged frame, in the world frame, voxelised."""
+    from jaxgng._util.data import require_data_dir
     from jaxgng.baselines.downsample import voxel_downsample
-    from jaxgng.data import require_data_dir
     from jaxgng.io import Intrinsics, read_pose, read_rgbd_frame
 
     root = require_data_dir() / "7scenes_redkitchen"
@@ -57,7 +57,7 @@ def world_frames(every: int, count: int, voxel: float):
 
 def smoke_frames(count: int):
     """A generated room seen by a camera sliding along it: small frames for the smoke test."""
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     room = room_cloud(40_000, seed=0)
     for k in range(count):

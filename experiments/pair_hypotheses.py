@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgng.multiview import build_map, pair_seed
+from jaxgng.calibration import build_map, pair_seed
 from jaxgng.registration import register, register_hypotheses
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -5,8 +5,8 @@
     python experiments/posegraph_variants.py --smoke --out /tmp/pgv   # 3 small synthetic maps
 
 For each set and seed this fits the maps once and runs the paper's greedy merging once
-(``jaxgng.greedy.GreedyMerger``, the object ``build_map`` uses), then optimises a pose graph
-over several choices of constraints, all from the same greedy start:
+(``jaxgng.calibration.greedy.GreedyMerger``, the object ``build_map`` uses), then optimises a pose
+graph over several choices of constraints, all from the same greedy start:
 
 - ``greedy``: no pose graph (the paper's strategy).
 - ``pose graph (library)``: ``refine="posegraph"``'s constraints, ``pose_graph_edges``: the merges
@@ -45,7 +45,7 @@ def trials(name: str, seeds: int, cameras: int = 4):
     ``table7_multicamera.score`` takes. The synthetic rooms are neither moved nor shuffled.
     """
     if name == table7.SET_SYNTHETIC:
-        from jaxgng.synthetic import demo_scene
+        from jaxgng.scenes.synthetic import demo_scene
 
         for seed in range(seeds):
             scene = demo_scene(n_cameras=cameras, seed=seed)
@@ -73,7 +73,7 @@ def trials(name: str, seeds: int, cameras: int = 4):
 
 def variant_edges(merger, fine):
     """Constraint lists ``(source, target, T, trusted, source_points, target_points)``."""
-    from jaxgng._clouds import spacing as _spacing
+    from jaxgng._util.geometry import spacing as _spacing
     from jaxgng.registration import evaluate
 
     nodes = merger.camera_maps
@@ -116,10 +116,10 @@ def variant_edges(merger, fine):
 
 
 def run(args):
-    import jaxgng.greedy as merging
-    import jaxgng.multiview as multiview
-    from jaxgng._clouds import voxel
-    from jaxgng.posegraph import optimise_pose_graph
+    import jaxgng.calibration.build as multiview
+    import jaxgng.calibration.greedy as merging
+    from jaxgng._util.geometry import voxel
+    from jaxgng.calibration.posegraph import optimise_pose_graph
 
     rows = []
     for name in args.sets:

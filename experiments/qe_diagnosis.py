@@ -29,11 +29,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import markdown_table, save_records, write_text_atomic  # noqa: E402
 
 import jaxgng  # noqa: E402
+from jaxgng._compile.buckets import bucket_length  # noqa: E402
 from jaxgng.baselines import StandardGNGConfig, voxel_downsample  # noqa: E402
 from jaxgng.baselines import standard as std  # noqa: E402
-from jaxgng.batches import phase_span  # noqa: E402
-from jaxgng.fitting import _phase_jit, _shuffle_jit, _start_jit, pad_clouds  # noqa: E402
-from jaxgng.scale import bucket_length  # noqa: E402
+from jaxgng.gng.batches import phase_span  # noqa: E402
+from jaxgng.gng.fitting import _phase_jit, _shuffle_jit, _start_jit, pad_clouds  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 FRAMES = ("frame-000000", "frame-000450", "frame-000950")
@@ -133,14 +133,14 @@ def main():
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         clouds = {"room": room_cloud(4000, seed=0)}
         std_cfg = StandardGNGConfig(max_nodes=100)
         fit_cfg = jaxgng.GNGConfig(max_nodes=100, n_starts=10, n_phases=4)
         args.slice = 500
     else:
-        from jaxgng.data import require_data_dir
+        from jaxgng._util.data import require_data_dir
         from jaxgng.io import read_cloud
 
         root = require_data_dir() / "clouds" / "7scenes_redkitchen"

@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxgng  # noqa: E402
-from jaxgng.synthetic import room_cloud  # noqa: E402
+from jaxgng.scenes.synthetic import room_cloud  # noqa: E402
 
 
 def main():

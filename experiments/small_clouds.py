@@ -20,7 +20,7 @@ import numpy as np
 from _results import markdown_table
 
 import jaxgng
-from jaxgng.data import require_data_dir
+from jaxgng._util.data import require_data_dir
 
 
 def main():
@@ -31,7 +31,7 @@ def main():
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     if args.smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         cloud = room_cloud(20000, seed=0)
         sizes, base, seeds = [2000, 20000], jaxgng.GNGConfig(max_nodes=200, n_starts=5), 1

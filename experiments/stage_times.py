@@ -23,7 +23,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 import jaxgng  # noqa: E402
-from jaxgng import fitting  # noqa: E402
+from jaxgng.gng import fitting  # noqa: E402
 
 
 def stages(points, cfg, seed) -> tuple[list[tuple[str, float]], jaxgng.GNGState]:
@@ -65,7 +65,7 @@ def main():
     parser.add_argument("--smoke", action="store_true")
     args = parser.parse_args()
     if args.smoke:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         points, name = room_cloud(12_000, seed=0), "room (smoke)"
         cfg = jaxgng.GNGConfig(max_nodes=256, n_starts=8, n_phases=4)

@@ -128,7 +128,7 @@ def methods(max_nodes, caps, smoke):
 def cloud_paths(args) -> dict:
     if args.smoke:
         return {"room": None}
-    from jaxgng.data import require_data_dir
+    from jaxgng._util.data import require_data_dir
 
     root = require_data_dir() / "clouds"
     paths = sorted((root / "7scenes_redkitchen").glob("frame-*.ply"))
@@ -139,7 +139,7 @@ def cloud_paths(args) -> dict:
 
 def read(path):
     if path is None:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         return room_cloud(4000, seed=0)
     from jaxgng.io import read_cloud

@@ -45,7 +45,7 @@ METHODS = ("Voxel", "Octree", "Fast MS-DBL-GNG")
 def cloud_paths(smoke: bool) -> dict:
     if smoke:
         return {"room": None}
-    from jaxgng.data import require_data_dir
+    from jaxgng._util.data import require_data_dir
 
     root = require_data_dir() / "clouds"
     paths = sorted((root / "7scenes_redkitchen").glob("frame-*.ply"))
@@ -56,7 +56,7 @@ def cloud_paths(smoke: bool) -> dict:
 
 def read(path):
     if path is None:
-        from jaxgng.synthetic import room_cloud
+        from jaxgng.scenes.synthetic import room_cloud
 
         return room_cloud(4000, seed=0)
     from jaxgng.io import read_cloud

@@ -30,9 +30,9 @@ import numpy as np  # noqa: E402
 
 import jaxgng  # noqa: E402
 from jaxgng import registration as reg  # noqa: E402
-from jaxgng.data import require_data_dir  # noqa: E402
+from jaxgng._util.data import require_data_dir  # noqa: E402
 from jaxgng.io import read_cloud, write_json  # noqa: E402
-from jaxgng.synthetic import room_cloud  # noqa: E402
+from jaxgng.scenes.synthetic import room_cloud  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _poses import add_error, pose_errors  # noqa: E402

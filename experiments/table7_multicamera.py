@@ -36,11 +36,11 @@ from pathlib import Path
 import numpy as np
 
 import jaxgng
-from jaxgng._clouds import voxel
-from jaxgng.greedy import DefaultRegister
-from jaxgng.joint import Overlap, joint_refine
-from jaxgng.multiview import MapOptions, build_map, cycle_joint_poses, cycle_pose_graph
-from jaxgng.posegraph import refine_dense
+from jaxgng._util.geometry import voxel
+from jaxgng.calibration.build import MapOptions, build_map, cycle_joint_poses, cycle_pose_graph
+from jaxgng.calibration.joint import Overlap, joint_refine
+from jaxgng.calibration.pairs import DefaultRegister
+from jaxgng.calibration.posegraph import refine_dense
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _poses import add_error, pose_errors, random_rigid  # noqa: E402
@@ -85,7 +85,7 @@ def moved(points, transform):
 def load_sets(args) -> list[dict]:
     """Each set: name, clouds (own camera frames), poses (camera-to-world), up (world)."""
     if args.smoke:
-        from jaxgng.synthetic import demo_scene
+        from jaxgng.scenes.synthetic import demo_scene
 
         scene = demo_scene(n_cameras=3, seed=0)
         return [
@@ -96,7 +96,7 @@ def load_sets(args) -> list[dict]:
                 "poses": scene["poses"],
             }
         ]
-    from jaxgng.data import require_data_dir
+    from jaxgng._util.data import require_data_dir
     from jaxgng.io import (
         SLAMBOOK_INTRINSICS,
         read_cloud,
@@ -156,9 +156,9 @@ class Alignment:
     """How well poses align the clouds themselves, without the ground truth: the fraction of
     each placed camera's points (a <= 20,000-point subsample of its 0.02 m cloud) with a point
     of another placed camera within ``distance``, averaged over the placed cameras
-    (``jaxgng.joint.Overlap``). The ground-truth poses get the same measure, so the table shows
-    when a method's poses fit the data better than the ground truth does (docs/multiview.md,
-    "How good the ground truth is")."""
+    (``jaxgng.calibration.joint.Overlap``). The ground-truth poses get the same measure, so the
+    table shows when a method's poses fit the data better than the ground truth does
+    (docs/multiview.md, "How good the ground truth is")."""
 
     def __init__(self, fine, distance=0.01, max_points=20000):
         self.overlap = Overlap(fine, distance=distance, max_points=max_points)
@@ -514,7 +514,7 @@ def main(argv=None):
     trials, pictures = run(args)
     text = write_tables(args, trials, final=True)
     print(text)
-    from jaxgng.render import render_clouds
+    from jaxgng.viz.render import render_clouds
 
     name, result = next(iter(pictures.items()))
     clouds = [

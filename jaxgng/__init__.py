@@ -4,11 +4,19 @@ The core (this namespace) imports without Open3D; registration and I/O load it o
 Every entry point that takes a cloud also takes an ``open3d.geometry.PointCloud``.
 """
 
-from jaxgng._open3d import to_open3d
-from jaxgng.assignment import assign
-from jaxgng.cache import enable_default as _enable_cache
-from jaxgng.config import GNGConfig
-from jaxgng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
+from jaxgng._compile.buckets import bucket_length, count_compilations
+from jaxgng._compile.cache import enable_default as _enable_cache
+from jaxgng._moved import install as _serve_old_paths
+from jaxgng.analysis.assign import assign, nearest_distances, quantization_error
+from jaxgng.analysis.segments import clusters, segment_colors
+from jaxgng.analysis.walkable import WalkableArea, floor_frame, walkable_area
+from jaxgng.calibration import MapOptions, MultiViewResult, build_map
+from jaxgng.gng.cameras import camera_mesh
+from jaxgng.gng.config import GNGConfig
+from jaxgng.gng.distributed import fit_batch_distributed, initialize_distributed
+from jaxgng.gng.fitting import FitInfo, fit, fit_batch, pad_clouds, prepare_points
+from jaxgng.gng.learning import Accumulators, grow, growth_count, learn, update
+from jaxgng.gng.state import GNGState, export_graph, select
 from jaxgng.io import (
     Intrinsics,
     load_map,
@@ -17,9 +25,6 @@ from jaxgng.io import (
     save_map,
     write_exports,
 )
-from jaxgng.learning import Accumulators, grow, growth_count, learn, update
-from jaxgng.multiview import MapOptions, MultiViewResult, build_map
-from jaxgng.nearest import nearest_distances, quantization_error
 from jaxgng.registration import (
     RegistrationConfig,
     RegistrationResult,
@@ -29,20 +34,12 @@ from jaxgng.registration import (
     register_hypotheses,
     register_voxel,
 )
-from jaxgng.scale import (
-    bucket_length,
-    camera_mesh,
-    count_compilations,
-    fit_batch_distributed,
-    initialize_distributed,
-)
-from jaxgng.segments import clusters, segment_colors
-from jaxgng.state import GNGState, export_graph, select
-from jaxgng.walkable import WalkableArea, floor_frame, walkable_area
+from jaxgng.viz.open3d_graph import to_open3d
 
 __version__ = "0.1.0"
 
-compilation_cache_dir = _enable_cache()  # None when off; see jaxgng/cache.py
+_serve_old_paths()  # jaxgng.multiview and the other paths before the packages (jaxgng/_moved.py)
+compilation_cache_dir = _enable_cache()  # None when off; see jaxgng/_compile/cache.py
 
 __all__ = [
     "Accumulators",

@@ -30,7 +30,7 @@ jax.config.update("jax_numpy_dtype_promotion", "strict")
 
 @pytest.fixture(scope="session")
 def data_dir():
-    from jaxgng.data import data_dir as find
+    from jaxgng._util.data import data_dir as find
 
     found = find()
     if found is None:

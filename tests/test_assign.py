@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng import assignment as assign_module
+from jaxgng.analysis import assign as assign_module
 
 
 def brute_force(points, nodes):
@@ -112,7 +112,7 @@ def test_assign_bad_input():
     with pytest.raises(ValueError, match="empty"):
         jaxgng.assign(points, np.zeros((0, 3), np.float32))
     with pytest.raises(TypeError, match="export_graph"):
-        jaxgng.assign(points, jaxgng.state.empty_state(8, 3))
+        jaxgng.assign(points, jaxgng.gng.state.empty_state(8, 3))
     with pytest.raises(TypeError, match="numpy or jax array"):
         jaxgng.assign("cloud.ply", nodes)
     index, distance = jaxgng.assign(np.zeros((0, 3), np.float32), nodes)
@@ -171,7 +171,7 @@ def test_clusters_and_colors_bad_input():
     with pytest.raises(ValueError, match="min_size"):
         jaxgng.clusters(nodes, [[0, 1]], min_size=0)
     with pytest.raises(TypeError, match="export_graph"):
-        jaxgng.clusters(jaxgng.state.empty_state(8, 3), [])
+        jaxgng.clusters(jaxgng.gng.state.empty_state(8, 3), [])
     colours = jaxgng.segment_colors(np.array([0, 1, -1, 0, 21]))
     assert colours.shape == (5, 3) and ((0 <= colours) & (colours <= 1)).all()
     np.testing.assert_array_equal(colours[0], colours[3])

@@ -26,7 +26,7 @@ from jaxgng.baselines import (
 from jaxgng.baselines import fcm_bl as fcm_module
 from jaxgng.baselines.ms_bl import BatchCarry, learn_batch_jit
 from jaxgng.baselines.standard import _epoch, initial_carry
-from jaxgng.synthetic import room_cloud
+from jaxgng.scenes.synthetic import room_cloud
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -45,7 +45,7 @@ DEMO_FILES = {
 
 @pytest.fixture(scope="module")
 def scene():
-    from jaxgng.synthetic import demo_scene
+    from jaxgng.scenes.synthetic import demo_scene
 
     return demo_scene(n_cameras=4, seed=0)
 
@@ -115,7 +115,7 @@ def test_calibrate_clouds_recovers_the_cameras(tmp_path, capsys, scene):
 
 def test_fit_then_register_the_saved_map(tmp_path, capsys):
     from jaxgng.io import write_cloud
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     cloud = write_cloud(tmp_path / "room.ply", room_cloud(5000, seed=1))
     out, png = tmp_path / "room.npz", tmp_path / "room.png"
@@ -205,9 +205,9 @@ def test_user_mistakes_get_a_message_and_an_exit_code(tmp_path, capsys, argv, co
 
 
 def test_fit_drops_nan_rows_once_and_every_step_uses_the_rest(tmp_path, capsys):
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
     from jaxgng.io import load_map
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     cloud = room_cloud(5000, seed=1).astype(np.float64)  # the size bucket fitted above
     cloud[[5, 77, 1000, 2500, 4999], [0, 1, 2, 0, 1]] = [np.nan, np.inf, np.nan, -np.inf, np.nan]
@@ -228,7 +228,7 @@ def test_fit_drops_nan_rows_once_and_every_step_uses_the_rest(tmp_path, capsys):
 def test_register_refuses_mixed_colour_inputs_before_fitting(tmp_path, capsys, monkeypatch):
     import jaxgng
     from jaxgng.io import write_cloud
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     def no_fit(*args, **kwargs):
         raise AssertionError("fitted before refusing")
@@ -243,10 +243,10 @@ def test_register_refuses_mixed_colour_inputs_before_fitting(tmp_path, capsys, m
 
 def test_the_loser_of_a_race_for_an_output_is_told_about_force(tmp_path, capsys, monkeypatch):
     import jaxgng
-    from jaxgng.fitting import FitInfo
+    from jaxgng.gng.fitting import FitInfo
+    from jaxgng.gng.state import GNGState
     from jaxgng.io import write_cloud
-    from jaxgng.state import GNGState
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     out = tmp_path / "m.npz"
 
@@ -297,7 +297,7 @@ def test_python_dash_m_jaxgng_runs_as_a_program(tmp_path):
 def test_fit_continues_a_saved_map(tmp_path, capsys):
     import jaxgng
     from jaxgng.io import load_map, write_cloud
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     room = room_cloud(16000, seed=1)  # x spans 0 .. 4 m
     first = write_cloud(tmp_path / "first.ply", room[room[:, 0] < 2.5])
@@ -349,8 +349,8 @@ def truth_result(clouds, poses, spacing=0.08):
     """What build_map would return for these poses: maps of voxel nodes with near-node edges."""
     from scipy.spatial import cKDTree
 
-    from jaxgng._clouds import voxel
-    from jaxgng.merged import MultiViewResult, merge_outputs
+    from jaxgng._util.geometry import voxel
+    from jaxgng.calibration.result import MultiViewResult, merge_outputs
 
     maps = []
     for cloud in clouds:
@@ -385,13 +385,13 @@ def test_demo_writes_the_exports_and_the_picture_in_a_floor_frame(
 ):
     import yaml
 
-    import jaxgng.multiview
-    import jaxgng.synthetic
+    import jaxgng.calibration.build
+    import jaxgng.scenes.synthetic
 
     truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"]]
-    monkeypatch.setattr(jaxgng.synthetic, "demo_scene", lambda **kwargs: scene)
+    monkeypatch.setattr(jaxgng.scenes.synthetic, "demo_scene", lambda **kwargs: scene)
     monkeypatch.setattr(
-        jaxgng.multiview, "build_map", lambda clouds, **kwargs: truth_result(clouds, truth)
+        jaxgng.calibration.build, "build_map", lambda clouds, **kwargs: truth_result(clouds, truth)
     )
     out = tmp_path / "demo"
     code, stdout, stderr = run(
@@ -431,14 +431,14 @@ def test_demo_writes_the_exports_and_the_picture_in_a_floor_frame(
 
 
 def test_calibrate_refuses_a_cloud_in_millimetres_before_any_fit(tmp_path, capsys, monkeypatch):
-    import jaxgng.multiview
+    import jaxgng.calibration.build
     from jaxgng.io import write_cloud
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     def no_fit(*args, **kwargs):
         raise AssertionError("fitted before refusing")
 
-    monkeypatch.setattr(jaxgng.multiview, "build_map", no_fit)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", no_fit)
     room = room_cloud(4000, seed=2)
     millimetres = room.copy()
     millimetres[:, :3] *= 1000
@@ -454,7 +454,7 @@ def test_calibrate_refuses_a_cloud_in_millimetres_before_any_fit(tmp_path, capsy
         seen.extend(clouds)
         return truth_result(clouds, [np.eye(4), np.eye(4)])
 
-    monkeypatch.setattr(jaxgng.multiview, "build_map", fake_build_map)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", fake_build_map)
     code, _, stderr = run(
         capsys, "calibrate", *views, "-o", out, "--units", "mm", "--no-png", "--export", "ros2"
     )
@@ -462,7 +462,7 @@ def test_calibrate_refuses_a_cloud_in_millimetres_before_any_fit(tmp_path, capsy
     np.testing.assert_allclose(seen[0][:, :3], room[:, :3], rtol=1e-5, atol=1e-6)  # metres
     assert (out / "tf_static.yaml").is_file() and not (out / "cameras.urdf").exists()
     # --units m takes them as they are; converting metres again is refused
-    monkeypatch.setattr(jaxgng.multiview, "build_map", no_fit)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", no_fit)
     metres = [write_cloud(tmp_path / f"m{c}.ply", room) for c in range(2)]
     code, _, stderr = run(capsys, "calibrate", *metres, "-o", tmp_path / "o2", "--units", "mm")
     assert code == 1 and "in metres already" in stderr, stderr
@@ -471,8 +471,8 @@ def test_calibrate_refuses_a_cloud_in_millimetres_before_any_fit(tmp_path, capsy
 def test_calibrate_refuses_depth_images_read_with_the_wrong_depth_scale(
     tmp_path, capsys, monkeypatch, scene
 ):
-    import jaxgng.multiview
-    from jaxgng._open3d import open3d
+    import jaxgng.calibration.build
+    from jaxgng._util.open3d import open3d
 
     o3d = open3d()
     folders = []
@@ -487,7 +487,7 @@ def test_calibrate_refuses_depth_images_read_with_the_wrong_depth_scale(
     def no_fit(*args, **kwargs):
         raise AssertionError("fitted before refusing")
 
-    monkeypatch.setattr(jaxgng.multiview, "build_map", no_fit)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", no_fit)
     camera = "262.5,262.5,159.5,119.5"
     out = tmp_path / "out"
     argv = ["calibrate", *folders, "-o", out, "--rgbd", "--intrinsics", camera]
@@ -497,7 +497,7 @@ def test_calibrate_refuses_depth_images_read_with_the_wrong_depth_scale(
 
     truth = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"][:2]]
     monkeypatch.setattr(
-        jaxgng.multiview, "build_map", lambda clouds, **kwargs: truth_result(clouds, truth)
+        jaxgng.calibration.build, "build_map", lambda clouds, **kwargs: truth_result(clouds, truth)
     )
     code, _, stderr = run(capsys, *argv, "--no-png", "--export", "opencv,open3d")
     assert code == 0, stderr
@@ -511,9 +511,9 @@ def test_calibrate_refuses_depth_images_read_with_the_wrong_depth_scale(
 
 
 def test_world_floor_without_a_floor_writes_no_exports_and_says_why(tmp_path, capsys, monkeypatch):
-    import jaxgng.multiview
+    import jaxgng.calibration.build
     from jaxgng.io import write_cloud
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     room = room_cloud(4000, seed=2)
     views = [write_cloud(tmp_path / f"v{c}.ply", room) for c in range(2)]
@@ -522,7 +522,7 @@ def test_world_floor_without_a_floor_writes_no_exports_and_says_why(tmp_path, ca
         # a map of 2 nodes: too small for a walkable area
         return truth_result([cloud[:1] for cloud in clouds], [np.eye(4), np.eye(4)])
 
-    monkeypatch.setattr(jaxgng.multiview, "build_map", no_floor)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", no_floor)
     out = tmp_path / "out"
     code, _, stderr = run(capsys, "calibrate", *views, "-o", out, "--world", "floor", "--no-png")
     assert code == 1 and "--world floor: no floor was found" in stderr, stderr

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng.continuation import SAMPLE_PER_NODE, SEED_SPACINGS, continued_phases, refresh
+from jaxgng.gng.continuation import SAMPLE_PER_NODE, SEED_SPACINGS, continued_phases, refresh
 
 SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
 
@@ -100,7 +100,7 @@ def test_bad_init_names_the_fix(maps):
         jaxgng.fit_batch(padded, valid, config=SMALL, init=batched)
     with pytest.raises(ValueError, match="batch of 3 maps"):
         jaxgng.fit_batch(padded, valid, config=SMALL, init=first)
-    empty = jaxgng.state.empty_state(64, 6)
+    empty = jaxgng.gng.state.empty_state(64, 6)
     with pytest.raises(ValueError, match="at least two"):
         jaxgng.fit(new, config=SMALL, init=empty)
     broken = dataclasses.replace(first, weights=first.weights.at[0, 0].set(np.nan))

@@ -12,7 +12,7 @@ import pytest
 from reference import grow_reference, learn_reference, update_reference
 
 import jaxgng
-from jaxgng.batches import (
+from jaxgng.gng.batches import (
     phase_batch,
     phase_groups,
     phase_rows,
@@ -20,8 +20,8 @@ from jaxgng.batches import (
     shuffle_regions,
     sort_by_key,
 )
-from jaxgng.initialise import initialise, smallest_k_mask
-from jaxgng.learning import grow, growth_count, learn, update
+from jaxgng.gng.initialise import initialise, smallest_k_mask
+from jaxgng.gng.learning import grow, growth_count, learn, update
 
 SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
 
@@ -205,7 +205,7 @@ def test_smallest_k_mask_on_smooth_and_clumped_distances(seed):
 
 def test_smallest_k_masks_share_one_histogram_and_match_a_sort():
     """Several k over one array (equal high-bit bins included) each get the stable sort's k."""
-    from jaxgng.initialise import smallest_k_masks
+    from jaxgng.gng.initialise import smallest_k_masks
 
     rng = np.random.default_rng(5)
     dist = np.concatenate([rng.exponential(size=30_000), np.full(500, 0.25)]).astype(np.float32)
@@ -250,8 +250,8 @@ def test_initialise_regions_and_pairs():
 def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed, two_stages, monkeypatch):
     """The large-cloud initialisation gathers the remaining rows half-way (and, if asked, a
     second time): same map, same regions."""
-    from jaxgng import initialise as initialise_module
-    from jaxgng.initialise import _left_bound, start_stages
+    from jaxgng.gng import initialise as initialise_module
+    from jaxgng.gng.initialise import _left_bound, start_stages
 
     if two_stages:  # a compaction of compacted rows, which fit no longer runs but the code allows
         monkeypatch.setattr(initialise_module, "start_stages", lambda n_starts: [4, 9])
@@ -393,7 +393,7 @@ def test_second_fit_of_same_size_compiles_nothing():
 
 
 def test_phase_traces_once():
-    from jaxgng import fitting as fit_module
+    from jaxgng.gng import fitting as fit_module
 
     # One program for every phase of every epoch: phase and epoch are traced.
     traced = chex.assert_max_traces(fit_module._phase, n=1)
@@ -429,7 +429,7 @@ def test_fit_batch_progress_and_early_stops(monkeypatch, threads):
     # On CPU each camera is fitted on its own thread (fitting._fit_each_camera); the events
     # are the batched loop's: event k once every camera reached it, a stopped camera's last
     # count repeated.
-    monkeypatch.setattr(jaxgng.fitting, "_cores", lambda: threads)
+    monkeypatch.setattr(jaxgng.gng.fitting, "_cores", lambda: threads)
     clouds = [cloud(5, n=3000), cloud(8, n=100), cloud(6, n=3600)]
     padded, valid = jaxgng.pad_clouds(clouds)
     events = []
@@ -591,8 +591,8 @@ def test_fit_real_frame(data_dir):
 
 def test_slot_bounds_hold_during_a_fit():
     """Every node lies below the static slot bound its next winner search relies on."""
-    from jaxgng import fitting
-    from jaxgng.learning import slot_bounds
+    from jaxgng.gng import fitting
+    from jaxgng.gng.learning import slot_bounds
 
     cfg = jaxgng.GNGConfig(max_nodes=400, n_starts=10, n_phases=4, chunk_size=256)
     bounds = slot_bounds(cfg, block=1)  # the exact bounds, before rounding up to blocks

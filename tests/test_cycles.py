@@ -1,12 +1,13 @@
-"""Cycle consistency (jaxgng.cycles): a flipped pair with the higher fitness loses the cycle."""
+"""Cycle consistency (jaxgng.calibration.cycles): a flipped pair with the higher fitness loses the
+cycle."""
 
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
-from jaxgng.cycles import Hypothesis, agreeing_cameras, choose_poses
-from jaxgng.multiview import build_map
+from jaxgng.calibration.build import build_map
+from jaxgng.calibration.cycles import Hypothesis, agreeing_cameras, choose_poses
 
 
 def rotation_about(axis, degrees):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from jaxgng.depth_noise import KinectNoise, add_kinect_noise
+from jaxgng.scenes.depth_noise import KinectNoise, add_kinect_noise
 
 
 def _normal_cdf(x):

@@ -21,7 +21,11 @@ WORKER = textwrap.dedent(
 
     import numpy as np
 
-    from jaxgng.scale import fit_batch_distributed, initialize_distributed, process_cameras
+    from jaxgng.gng.distributed import (
+        fit_batch_distributed,
+        initialize_distributed,
+        process_cameras,
+    )
 
     port, rank, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
     index, count = initialize_distributed(f"127.0.0.1:{port}", 2, rank, timeout_s=120)

@@ -114,7 +114,7 @@ def test_stage_times_smoke(tmp_path):
     assert list(stages)[:2] == ["initialise", "epoch 1 shuffle"] and "epoch 1 phase 4" in stages
     # the stages are the whole fit, and the map beats 256 random points of the same cloud
     import jaxgng
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     assert abs(sum(stages.values()) - record["fit_s"][0]) < 1e-6
     cloud = room_cloud(12_000, seed=0)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from jaxgng.calibration.result import MultiViewResult
 from jaxgng.io import Intrinsics
 from jaxgng.io.exports import (
     FILES,
@@ -22,7 +23,6 @@ from jaxgng.io.exports import (
     rpy_to_rotation,
     write_exports,
 )
-from jaxgng.merged import MultiViewResult
 
 yaml = pytest.importorskip("yaml")
 
@@ -327,7 +327,7 @@ def test_kalibr_chain_gives_the_relative_poses(result, tmp_path):
 
 
 def test_open3d_reads_the_trajectory_json_and_log(result, tmp_path):
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
 
     o3d = open3d()
     write_exports(result, tmp_path, formats="open3d", names=NAMES, intrinsics=CAMERA)
@@ -359,8 +359,8 @@ def test_open3d_reads_the_trajectory_json_and_log(result, tmp_path):
 def test_open3d_tsdf_integrates_the_calibrated_cameras(tmp_path):
     from scipy.spatial import cKDTree
 
-    from jaxgng._open3d import open3d
-    from jaxgng.synthetic import demo_scene
+    from jaxgng._util.open3d import open3d
+    from jaxgng.scenes.synthetic import demo_scene
 
     o3d = open3d()
     scene = demo_scene(n_cameras=2, seed=0)
@@ -483,7 +483,7 @@ def test_exports_refuse_to_overwrite_and_leave_no_temporaries(result, tmp_path):
 
 
 def test_only_the_reference_placed_writes_empty_but_valid_files(tmp_path):
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
 
     result = fake_result([np.eye(4), None], [{"status": "reference"}, {"status": "unconnected"}])
     write_exports(result, tmp_path)

@@ -53,7 +53,7 @@ def fit_quietly(*args, **kwargs):
 
 
 def test_a_cloud_near_the_origin_is_fitted_where_it_is(at_origin):
-    from jaxgng.origin import NEAR, choose_origin
+    from jaxgng._util.origin import NEAR, choose_origin
 
     cloud, state, nodes, _ = at_origin
     assert state.origin is None and nodes.dtype == np.float32  # as jaxgng always did
@@ -168,7 +168,7 @@ def test_far_double_clouds_are_read_without_rounding(tmp_path):
 
 
 def test_an_open3d_cloud_far_from_the_origin_keeps_its_detail(at_origin):
-    from jaxgng._open3d import as_points, open3d
+    from jaxgng._util.open3d import as_points, open3d
 
     o3d = open3d()
     cloud = moved(at_origin[0], OFFSETS["1e6"])

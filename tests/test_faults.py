@@ -12,8 +12,9 @@ import zlib
 import numpy as np
 import pytest
 
-from jaxgng._open3d import open3d
+from jaxgng._util.open3d import open3d
 from jaxgng.cli import main
+from jaxgng.gng.state import GNGState
 from jaxgng.io import (
     Intrinsics,
     load_map,
@@ -26,7 +27,6 @@ from jaxgng.io import (
     read_slambook_poses,
     save_map,
 )
-from jaxgng.state import GNGState
 
 CLOUD_KINDS = {
     "binary.ply": {},
@@ -176,7 +176,7 @@ def test_every_command_gets_the_finite_rows_and_says_how_many_it_dropped(
     tmp_path, capsys, monkeypatch, suffix
 ):
     import jaxgng
-    import jaxgng.multiview
+    import jaxgng.calibration.build
 
     seen = []
 
@@ -185,7 +185,7 @@ def test_every_command_gets_the_finite_rows_and_says_how_many_it_dropped(
         raise AssertionError("recorded")
 
     monkeypatch.setattr(jaxgng, "fit", record)
-    monkeypatch.setattr(jaxgng.multiview, "build_map", record)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", record)
     xyz, rgb = cloud_points()
     xyz[[3, 50]] = [np.nan, 0, 0], [0, np.inf, 0]
     holes = write_open3d_cloud(tmp_path / f"holes{suffix}", xyz, rgb)
@@ -234,10 +234,10 @@ def fit_must_not_run(*args, **kwargs):
 def no_work(monkeypatch):
     """Any fit (one map, or calibrate's build_map) fails the test: refusals come before it."""
     import jaxgng
-    import jaxgng.multiview
+    import jaxgng.calibration.build
 
     monkeypatch.setattr(jaxgng, "fit", fit_must_not_run)
-    monkeypatch.setattr(jaxgng.multiview, "build_map", fit_must_not_run)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", fit_must_not_run)
 
 
 # --------------------------------------------------------------------------------------------

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng.batches import shuffle_regions
-from jaxgng.curves import hilbert_codes, spatial_order
-from jaxgng.initialise import initialise, pick_candidate, smallest_k_mask
-from jaxgng.learning import SEARCH_CHUNK, learn, update
-from jaxgng.nearest import node_blocks, two_nearest, two_nearest_block, two_nearest_indexed
+from jaxgng._util.curves import hilbert_codes, spatial_order
+from jaxgng.gng.batches import shuffle_regions
+from jaxgng.gng.initialise import initialise, pick_candidate, smallest_k_mask
+from jaxgng.gng.learning import SEARCH_CHUNK, learn, update
+from jaxgng.gng.winners import node_blocks, two_nearest, two_nearest_block, two_nearest_indexed
 
 
 def sheet(seed, n):
@@ -277,7 +277,7 @@ def test_small_cloud_reaches_max_nodes():
 
 
 def test_a_batch_too_small_for_the_map_is_not_learned():
-    from jaxgng import fitting
+    from jaxgng.gng import fitting
 
     points = jnp.asarray(sheet(4, 3200))
     # 10 initial nodes; phase 1 holds 5 * 10 = 50 points, fewer than 6 per node.
@@ -327,7 +327,7 @@ def test_shuffle_of_a_padded_cloud_equals_the_cloud_alone(partitionable):
 
 
 def test_region_permutation_is_a_permutation_and_depends_on_the_key():
-    from jaxgng.batches import region_permutation
+    from jaxgng.gng.batches import region_permutation
 
     for n in (1, 2, 3, 255, 256, 257, 5000):
         values = jnp.arange(n, dtype=jnp.uint32)
@@ -387,7 +387,9 @@ def test_a_second_process_compiles_nothing(tmp_path):
 def program_store(tmp_path, monkeypatch):
     """Programs stored in ``tmp_path``, none loaded in memory; ``use(folder or None)`` moves
     the store (None: plain jit) and forgets what was loaded."""
-    from jaxgng import assignment, fitting, programs
+    from jaxgng._compile import programs
+    from jaxgng.analysis import assign as assignment
+    from jaxgng.gng import fitting
 
     stored = [
         value
@@ -440,7 +442,7 @@ def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_stor
 def test_prefetched_programs_are_prepared_once_and_give_the_jit_result(tmp_path, monkeypatch):
     from concurrent.futures import Future
 
-    from jaxgng import programs
+    from jaxgng._compile import programs
 
     def scaled(x, offset, power: int):
         return (x**power).sum() + offset
@@ -480,7 +482,7 @@ def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_pa
     import threading
     import time
 
-    from jaxgng import programs
+    from jaxgng._compile import programs
 
     def scaled(x, offset, power: int):
         return (x**power).sum() + offset

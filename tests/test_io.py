@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxgng.gng.state import GNGState
 from jaxgng.io import (
     SLAMBOOK_INTRINSICS,
     Intrinsics,
@@ -27,7 +28,6 @@ from jaxgng.io import (
     write_cloud,
     write_json,
 )
-from jaxgng.state import GNGState
 
 K = Intrinsics(fx=500.0, fy=400.0, cx=2.0, cy=1.5, width=5, height=4)
 
@@ -196,7 +196,7 @@ def test_slambook_pgm_is_big_endian(data_dir):
 
 def test_slambook_views_back_project_and_overlap(data_dir):
     """Views 4 and 5 (overlap 0.53 at 2 cm per the README) meet under the slambook poses."""
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
 
     folder = data_dir / "slambook_joinmap"
     poses = read_slambook_poses(folder / "pose.txt")
@@ -390,7 +390,7 @@ def test_save_load_round_trip_is_bit_identical(tmp_path, features):
 
 
 def test_save_nodes_and_edges(tmp_path):
-    from jaxgng.state import export_graph
+    from jaxgng.gng.state import export_graph
 
     nodes = np.random.default_rng(1).uniform(size=(5, 6)).astype(np.float32)
     edges = np.array([[0, 1], [3, 1], [2, 4]], np.int32)
@@ -620,7 +620,7 @@ def test_the_loser_of_a_race_for_a_path_learns_which_file(tmp_path, monkeypatch)
 
 
 def test_export_graph_ply_reads_back_in_open3d(tmp_path):
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
 
     nodes = np.random.default_rng(2).uniform(size=(6, 6)).astype(np.float32)
     edges = np.array([[0, 1], [1, 2], [4, 5]], np.int32)
@@ -728,7 +728,7 @@ def _write_ply(path, form, properties, rows, extra_element=False):
 
 def test_ply_vertices_read_without_open3d_equal_open3d(tmp_path, data_dir):
     """The numpy PLY reader gives Open3D's clouds bit for bit, and leaves other PLYs to it."""
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
     from jaxgng.io.ply import read_ply_vertices
 
     def by_open3d(path, colors=True):

@@ -1,11 +1,12 @@
-"""Joint dense refinement (jaxgng.joint) against the synthetic room's exact camera poses."""
+"""Joint dense refinement (jaxgng.calibration.joint) against the synthetic room's exact camera
+poses."""
 
 import numpy as np
 import pytest
 
-from jaxgng._clouds import voxel
-from jaxgng.joint import JointConfig, Overlap, joint_refine, measure_overlap
-from jaxgng.synthetic import demo_scene
+from jaxgng._util.geometry import voxel
+from jaxgng.calibration.joint import JointConfig, Overlap, joint_refine, measure_overlap
+from jaxgng.scenes.synthetic import demo_scene
 
 
 def pose_error(pose, truth):
@@ -115,7 +116,7 @@ def test_joint_refinement_converges_from_several_degrees_off(room):
 
 
 def test_extrapolated_steps_follow_a_shrinking_direction_only():
-    from jaxgng.joint import _steps_to_try
+    from jaxgng.calibration.joint import _steps_to_try
 
     step = np.array([1.0, 0, 0, 2.0, 0, 0]) * 1e-3
     assert len(_steps_to_try(step, None)) == 1

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng.fitting import sample_cloud
-from jaxgng.synthetic import room_cloud
+from jaxgng.gng.fitting import sample_cloud
+from jaxgng.scenes.synthetic import room_cloud
 
 SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
 FIELDS = ("weights", "error", "active", "edges", "fresh")

@@ -8,9 +8,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from jaxgng.greedy import colour_fitness, pair_seed
-from jaxgng.multiview import build_map
-from jaxgng.posegraph import optimise_pose_graph
+from jaxgng.calibration.build import build_map
+from jaxgng.calibration.pairs import colour_fitness, pair_seed
+from jaxgng.calibration.posegraph import optimise_pose_graph
 
 # The synthetic-room tests fit the 4-camera demo scene, as the CLI's calibrate test does: one
 # xdist worker runs them all, so the fit compiles once per run (tests/conftest.py).
@@ -199,7 +199,7 @@ def test_pose_graph_spreads_a_loop_error_and_keeps_the_reference():
 
 
 def test_pose_graph_constraints_are_the_merges_and_other_registrations_both_ways(monkeypatch):
-    import jaxgng.multiview as multiview
+    import jaxgng.calibration.build as multiview
 
     seen = {}
     real = multiview.optimise_pose_graph
@@ -319,7 +319,7 @@ def test_build_map_rejects_bad_input(clouds, kwargs, error, match):
 
 
 def test_map_options_presets_and_overrides():
-    from jaxgng.multiview import MapOptions
+    from jaxgng.calibration.build import MapOptions
 
     assert MapOptions().refine == "verified" and MapOptions().reference == "largest"
     assert MapOptions.paper().refine == "greedy" and MapOptions.paper().method == "ransac"
@@ -338,7 +338,7 @@ def test_map_options_presets_and_overrides():
 
 @pytest.fixture(scope="module")
 def room():
-    from jaxgng.synthetic import demo_scene
+    from jaxgng.scenes.synthetic import demo_scene
 
     scene = demo_scene(n_cameras=4, seed=0)
     result = build_map(scene["clouds"], seed=0, refine="posegraph", workers=2)  # 2 threads
@@ -502,7 +502,7 @@ def test_reference_largest_places_the_others_when_camera_0_is_isolated():
 
 
 def test_clouds_in_millimetres_are_named_with_the_conversion():
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     clouds = [room_cloud(3000, seed=c) for c in range(2)]
     for cloud in clouds:
@@ -514,8 +514,8 @@ def test_clouds_in_millimetres_are_named_with_the_conversion():
 def test_clouds_in_metres_give_no_unit_warning():
     import warnings
 
-    from jaxgng.multiview import _warn_if_not_metres
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.calibration.build import _warn_if_not_metres
+    from jaxgng.scenes.synthetic import room_cloud
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng._open3d import open3d
+from jaxgng._util.open3d import open3d
 from jaxgng.cli import main
 
 SMALL = jaxgng.GNGConfig(max_nodes=64, n_starts=4, n_phases=3, chunk_size=128)
@@ -72,7 +72,7 @@ def test_point_cloud_in_gives_the_result_of_arrays():
     want_padded, want_valid = jaxgng.pad_clouds([array, array[:2000]])
     np.testing.assert_array_equal(padded, want_padded)
     np.testing.assert_array_equal(valid, want_valid)
-    from jaxgng.multiview import _check_clouds
+    from jaxgng.calibration.build import _check_clouds
     from jaxgng.registration import check_cloud
 
     np.testing.assert_array_equal(check_cloud(cloud), check_cloud(array))
@@ -137,7 +137,7 @@ def test_to_open3d_colours_nodes_and_edges():
 
 def test_fit_writes_segments_and_keeps_existing_files(tmp_path, capsys):
     from jaxgng.io import read_cloud, write_cloud
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     source = write_cloud(tmp_path / "room.ply", room_cloud(5000, seed=1))
     out, seg, png = tmp_path / "room.npz", tmp_path / "seg.ply", tmp_path / "room.png"

@@ -42,7 +42,7 @@ def files(folder):
 
 @pytest.fixture(scope="module")
 def room(tmp_path_factory):
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     folder = tmp_path_factory.mktemp("room")
     return write_cloud(folder / "room.ply", room_cloud(5000, seed=1))
@@ -67,7 +67,7 @@ def full_disk(tmp_path, monkeypatch):
         yield folder
         subprocess.run(["umount", "-l", str(folder)], check=False)
         return
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
 
     o3d = open3d()
     real = o3d.io.write_point_cloud
@@ -165,13 +165,13 @@ def test_fit_onto_a_full_disk_exits_non_zero_and_writes_nothing(room, tmp_path, 
 @pytest.fixture
 def no_work(monkeypatch):
     import jaxgng
-    import jaxgng.multiview
+    import jaxgng.calibration.build
 
     def must_not_run(*args, **kwargs):
         raise AssertionError("the work ran although the outputs were refused")
 
     monkeypatch.setattr(jaxgng, "fit", must_not_run)
-    monkeypatch.setattr(jaxgng.multiview, "build_map", must_not_run)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", must_not_run)
 
 
 def test_an_output_that_is_an_input_or_another_output_is_refused_before_any_work(
@@ -226,14 +226,14 @@ def test_an_output_set_moves_all_or_none(tmp_path):
 
 
 def _calibrate_on_truth(monkeypatch, tmp_path):
-    import jaxgng.multiview
-    from jaxgng.synthetic import demo_scene
+    import jaxgng.calibration.build
+    from jaxgng.scenes.synthetic import demo_scene
 
     scene = demo_scene(n_cameras=2, seed=0)
     poses = [np.linalg.inv(scene["poses"][0]) @ p for p in scene["poses"]]
     views = [write_cloud(tmp_path / f"v{c}.ply", cloud) for c, cloud in enumerate(scene["clouds"])]
     monkeypatch.setattr(
-        jaxgng.multiview, "build_map", lambda clouds, **kwargs: truth_result(clouds, poses)
+        jaxgng.calibration.build, "build_map", lambda clouds, **kwargs: truth_result(clouds, poses)
     )
     return views
 
@@ -241,7 +241,7 @@ def _calibrate_on_truth(monkeypatch, tmp_path):
 def test_calibrate_force_leaves_one_consistent_run_and_an_interrupt_leaves_the_last(
     tmp_path, capsys, monkeypatch
 ):
-    import jaxgng.render
+    import jaxgng.viz.render
 
     views = _calibrate_on_truth(monkeypatch, tmp_path)
     out = tmp_path / "out"
@@ -259,7 +259,7 @@ def test_calibrate_force_leaves_one_consistent_run_and_an_interrupt_leaves_the_l
         raise KeyboardInterrupt
 
     with monkeypatch.context() as patch:
-        patch.setattr(jaxgng.render, "render_calibration", interrupted)
+        patch.setattr(jaxgng.viz.render, "render_calibration", interrupted)
         code, _, stderr = run(capsys, "calibrate", *views, "-o", out, "--force", "--seed", "1")
     assert code == 130 and stderr.strip().endswith("interrupted"), stderr
     assert {name: (out / name).read_bytes() for name in files(out)} == first
@@ -277,14 +277,14 @@ def test_calibrate_force_leaves_one_consistent_run_and_an_interrupt_leaves_the_l
 
 
 def test_calibrate_into_a_new_folder_that_fails_leaves_no_folder(tmp_path, capsys, monkeypatch):
-    import jaxgng.render
+    import jaxgng.viz.render
 
     views = _calibrate_on_truth(monkeypatch, tmp_path)
 
     def broken(*args, **kwargs):
         raise OSError("the picture could not be drawn")
 
-    monkeypatch.setattr(jaxgng.render, "render_map", broken)
+    monkeypatch.setattr(jaxgng.viz.render, "render_map", broken)
     code, _, stderr = run(capsys, "calibrate", *views, "-o", tmp_path / "new")
     assert code == 1 and "could not be drawn" in stderr
     assert not (tmp_path / "new").exists()
@@ -332,7 +332,11 @@ def _fit_and_interrupt(room, out: Path, when):
     )
     start = time.monotonic()
     if when == "writing":  # the first output's temporary file exists: the write phase began
-        while not any(out.iterdir()) and process.poll() is None:
+        # (not the folder's write test, made and deleted at the start, itself held from Ctrl-C)
+        def writing():
+            return any(not p.name.startswith(".jaxgng-write-test.") for p in out.iterdir())
+
+        while not writing() and process.poll() is None:
             time.sleep(0.002)
     else:
         time.sleep(max(0.0, when - (time.monotonic() - start)))
@@ -446,8 +450,8 @@ def test_warnings_are_one_line_and_a_lonely_reference_suggests_largest(
 ):
     import warnings
 
-    import jaxgng.multiview
-    from jaxgng.synthetic import room_cloud
+    import jaxgng.calibration.build
+    from jaxgng.scenes.synthetic import room_cloud
 
     views = [write_cloud(tmp_path / f"v{c}.ply", room_cloud(3000, seed=c)) for c in range(3)]
 
@@ -455,7 +459,7 @@ def test_warnings_are_one_line_and_a_lonely_reference_suggests_largest(
         warnings.warn("a note\n  over two lines", UserWarning, stacklevel=1)
         return truth_result(clouds, [np.eye(4), None, None])
 
-    monkeypatch.setattr(jaxgng.multiview, "build_map", lonely)
+    monkeypatch.setattr(jaxgng.calibration.build, "build_map", lonely)
     out = tmp_path / "out"
     code, _, stderr = run(capsys, "calibrate", *views, "-o", out, "--no-png", "--reference", "0")
     assert code == 3, stderr

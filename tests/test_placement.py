@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from jaxgng._clouds import voxel
-from jaxgng.multiview import MapOptions, build_map
-from jaxgng.pair_candidates import VerificationConfig
-from jaxgng.refinement import evaluate
-from jaxgng.synthetic import SYMMETRIC_CENTRE, symmetric_scene
+from jaxgng._util.geometry import voxel
+from jaxgng.calibration.build import MapOptions, build_map
+from jaxgng.calibration.candidates import VerificationConfig
+from jaxgng.registration.local_stage import evaluate
+from jaxgng.scenes.synthetic import SYMMETRIC_CENTRE, symmetric_scene
 
 pytestmark = pytest.mark.xdist_group("symmetric_scene")
 
@@ -95,7 +95,7 @@ def test_a_view_of_a_room_symmetric_all_through_is_ambiguous_not_placed():
     # two cameras above a square table in a room with nothing else: turned by 90 degrees about
     # the table's axis, the second camera sees exactly what it sees now, so four poses fit alike
     from jaxgng.io import rgbd_to_cloud
-    from jaxgng.synthetic import DEMO_INTRINSICS, render_rgbd, symmetric_room_mesh
+    from jaxgng.scenes.synthetic import DEMO_INTRINSICS, render_rgbd, symmetric_room_mesh
 
     mesh = symmetric_room_mesh(periphery=False)
     cx, cy = SYMMETRIC_CENTRE

@@ -1,9 +1,9 @@
-"""The plane-kept pose searches of jaxgng.global_registration against known poses."""
+"""The plane-kept pose searches of jaxgng.registration.global_stage against known poses."""
 
 import numpy as np
 import pytest
 
-from jaxgng.global_registration import (
+from jaxgng.registration.global_stage import (
     dominant_normal,
     ground_height,
     plane_sweep,

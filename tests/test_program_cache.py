@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgng import cache, programs
+from jaxgng._compile import cache, programs
 
 
 @pytest.fixture

@@ -12,7 +12,7 @@ import jaxgng
 from jaxgng import registration as reg
 from jaxgng.io import read_cloud
 from jaxgng.registration import RegistrationResult, estimate_normals_and_features, register
-from jaxgng.synthetic import room_cloud
+from jaxgng.scenes.synthetic import room_cloud
 
 ROOT = Path(__file__).resolve().parent.parent
 ROOM_CENTRE = np.array([2.0, 1.5, 1.2])  # a sensor position inside the synthetic room
@@ -279,7 +279,7 @@ def test_bad_options_raise_clear_errors():
         reg.refine_colored_icp(points, points, np.eye(4), distance=0.1, refinement="colour")
     with pytest.raises(ValueError, match="voxel_size"):
         reg.voxel_downsample(points, 0.0)
-    from jaxgng._open3d import open3d
+    from jaxgng._util.open3d import open3d
 
     o3d = open3d()  # an Open3D cloud is taken; without colours it pairs with xyz only
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[:, :3].astype(np.float64)))
@@ -615,7 +615,7 @@ def test_bad_config_arguments_raise_clear_errors():
 
 def test_build_map_places_xyz_only_cameras(room_maps):
     """build_map on colourless clouds and maps (given, so nothing is fitted here)."""
-    from jaxgng.multiview import build_map
+    from jaxgng.calibration.build import build_map
 
     truth = rigid(40.0, [0, 0, 1], [0.3, -0.2, 0.1])  # camera 1 -> camera 0
     inverse = np.linalg.inv(truth)

@@ -1,10 +1,10 @@
-"""jaxgng.render: PNGs of the right size, the colours asked for, clear errors."""
+"""jaxgng.viz.render: PNGs of the right size, the colours asked for, clear errors."""
 
 import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from jaxgng.render import render_clouds, render_map
+from jaxgng.viz.render import render_clouds, render_map
 
 
 def grid_graph(n=8, colour=(1.0, 0.0, 0.0)):

@@ -11,14 +11,9 @@ import numpy as np
 import pytest
 
 import jaxgng
-from jaxgng.scale import (
-    bucket_length,
-    camera_mesh,
-    check_mesh,
-    count_compilations,
-    initialize_distributed,
-    process_cameras,
-)
+from jaxgng._compile.buckets import bucket_length, count_compilations
+from jaxgng.gng.cameras import camera_mesh, check_mesh
+from jaxgng.gng.distributed import initialize_distributed, process_cameras
 
 ROOT = Path(__file__).resolve().parent.parent
 # Small enough to compile in seconds, large enough to grow a map over several epochs.
@@ -67,7 +62,7 @@ def test_padded_fit_equals_unpadded():
 COUNT_PER_BUCKET = """
 import json, sys
 import jaxgng
-from jaxgng.scale import count_compilations
+from jaxgng._compile.buckets import count_compilations
 sys.path.insert(0, sys.argv[1])
 from test_scale import TINY, sheet
 

@@ -19,8 +19,8 @@ CHECK = textwrap.dedent(
     jax.config.update("jax_numpy_dtype_promotion", "strict")
 
     import jaxgng
-    from jaxgng import fitting
-    from jaxgng.scale import camera_mesh, camera_sharding
+    from jaxgng.gng import fitting
+    from jaxgng.gng.cameras import camera_mesh, camera_sharding
 
     assert jax.device_count() == 4, jax.devices()
     tiny = jaxgng.GNGConfig(

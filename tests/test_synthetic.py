@@ -1,11 +1,12 @@
-"""jaxgng.synthetic: the room mesh, ray-cast RGB-D frames against analytic answers, the demo."""
+"""jaxgng.scenes.synthetic: the room mesh, ray-cast RGB-D frames against analytic answers, the
+demo."""
 
 import numpy as np
 import pytest
 
-from jaxgng._open3d import open3d
+from jaxgng._util.open3d import open3d
 from jaxgng.io import Intrinsics, rgbd_to_cloud
-from jaxgng.synthetic import (
+from jaxgng.scenes.synthetic import (
     DEMO_INTRINSICS,
     FLOOR_AREA,
     NO_NOISE,

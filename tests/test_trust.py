@@ -8,12 +8,12 @@ import pytest
 from matplotlib.image import imread
 from scipy.spatial import cKDTree
 
-from jaxgng._clouds import voxel
-from jaxgng.merged import MultiViewResult, merge_outputs
-from jaxgng.render import VERDICT_COLOURS, render_calibration
-from jaxgng.residuals import calibration_residuals
-from jaxgng.units import cloud_extent, guess_units, to_metres
-from jaxgng.walkable import floor_frame, walkable_area
+from jaxgng._util.geometry import voxel
+from jaxgng.analysis.walkable import floor_frame, walkable_area
+from jaxgng.calibration.residuals import calibration_residuals
+from jaxgng.calibration.result import MultiViewResult, merge_outputs
+from jaxgng.io.units import cloud_extent, guess_units, to_metres
+from jaxgng.viz.render import VERDICT_COLOURS, render_calibration
 
 
 def truth_result(scene, poses=None, cameras=None, spacing=0.08):
@@ -51,7 +51,7 @@ def truth_result(scene, poses=None, cameras=None, spacing=0.08):
 
 @pytest.fixture(scope="module")
 def scene():
-    from jaxgng.synthetic import demo_scene
+    from jaxgng.scenes.synthetic import demo_scene
 
     return demo_scene(n_cameras=4, seed=0)
 
@@ -103,7 +103,7 @@ def test_world_frame_of_the_synthetic_room_has_the_floor_at_zero_and_z_up(scene,
     angle = np.degrees(np.arccos(np.clip(world[2, :3] @ true_up, -1, 1)))
     assert angle < 1.0, angle
     # the floor (true z = 0) at z = 0 within 1 cm, all over the room's free floor
-    from jaxgng.synthetic import free_floor_mask
+    from jaxgng.scenes.synthetic import free_floor_mask
 
     rng = np.random.default_rng(0)
     xy = rng.uniform((0.2, 0.2), (4.8, 3.8), (2000, 2))
@@ -190,7 +190,7 @@ def test_render_calibration_draws_headless(scene, tmp_path):
 
 
 def test_units_are_told_from_the_extent():
-    from jaxgng.synthetic import room_cloud
+    from jaxgng.scenes.synthetic import room_cloud
 
     room = room_cloud(3000, seed=0)  # 5 x 4 x 2.6 m
     assert 3.5 < cloud_extent(room) <= 5.0  # the 1st-99th percentile of x

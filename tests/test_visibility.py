@@ -1,9 +1,10 @@
-"""Dense agreement with free space (jaxgng.visibility) against plain geometric references."""
+"""Dense agreement with free space (jaxgng.calibration.visibility) against plain geometric
+references."""
 
 import numpy as np
 import pytest
 
-from jaxgng.visibility import (
+from jaxgng.calibration.visibility import (
     MIN_SEEN,
     Agreement,
     CameraView,

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from jaxgng.walkable import estimate_up, walkable_area
+from jaxgng.analysis.walkable import estimate_up, walkable_area
 
 FLOOR = (4.0, 3.0)
 BOX = (3.0, 2.2, 3.5, 2.7)  # the box's footprint (x0, y0, x1, y1) is not floor

@@ -9,8 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgng.fitting import prepare_points
-from jaxgng.state import GNGState
+from jaxgng.gng.fitting import prepare_points
+from jaxgng.gng.state import GNGState
 
 NO_EDGE = -1  # entry of an edge-age matrix where there is no edge
 
@@ -146,7 +146,7 @@ def check_capacity(max_nodes: int) -> None:
     if max_nodes < 3:
         raise ValueError(f"max_nodes must be at least 3; got {max_nodes}")
     if max_nodes > 2048:
-        # The winner search (jaxgng.nearest.two_nearest) packs the index in 11 bits.
+        # The winner search (jaxgng.gng.winners.two_nearest) packs the index in 11 bits.
         raise ValueError(f"max_nodes must be at most 2048; got {max_nodes}")
 
 

@@ -2,7 +2,7 @@
 
 Table 2's row: distributed initialisation with more than two nodes, multiple nodes per epoch,
 all data per epoch, matrix calculation. Each epoch learns the whole cloud as one batch
-(``jaxgng.learning.learn``, chunked so memory stays bounded), updates the network once and grows
+(``jaxgng.gng.learning.learn``, chunked so memory stays bounded), updates the network once and grows
 it by the 85th-percentile rule; there is no multi-scale schedule and no region-balanced sampling
 (what Fast MS-DBL-GNG adds on top).
 """
@@ -15,9 +15,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxgng.baselines._common import Clock, check_points, check_time_limit, finish, resolve_key
-from jaxgng.config import GNGConfig
-from jaxgng.initialise import initialise
-from jaxgng.learning import grow, learn, update
+from jaxgng.gng.config import GNGConfig
+from jaxgng.gng.initialise import initialise
+from jaxgng.gng.learning import grow, learn, update
 
 
 @functools.partial(jax.jit, static_argnames="cfg")

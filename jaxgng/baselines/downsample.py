@@ -1,6 +1,6 @@
 """Voxel and octree downsampling (Open3D) with the parameter searched to give a point count.
 
-Open3D is loaded on first use only (``jaxgng._open3d.open3d``).
+Open3D is loaded on first use only (``jaxgng._util.open3d.open3d``).
 """
 
 from __future__ import annotations
@@ -10,7 +10,9 @@ import time
 
 import numpy as np
 
-from jaxgng.fitting import prepare_points
+from jaxgng._util.geometry import voxel_means
+from jaxgng._util.open3d import open3d, point_array, to_point_cloud
+from jaxgng.gng.fitting import prepare_points
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,24 +34,6 @@ class Downsampled:
     tries: int
 
 
-def _cloud(points):
-    from jaxgng._open3d import open3d
-
-    o3d = open3d()
-    pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(points[:, :3].astype(np.float64))
-    if points.shape[1] == 6:
-        pcd.colors = o3d.utility.Vector3dVector(points[:, 3:].astype(np.float64))
-    return pcd
-
-
-def _as_array(pcd, n_features):
-    xyz = np.asarray(pcd.points, dtype=np.float32)
-    if n_features == 6:
-        return np.concatenate([xyz, np.asarray(pcd.colors, dtype=np.float32)], axis=1)
-    return xyz
-
-
 def _check(points, target, tolerance):
     cloud = prepare_points(points, _NoMinimum(), name="points")
     if not isinstance(target, (int, np.integer)) or isinstance(target, bool) or target < 1:
@@ -68,14 +52,7 @@ class _NoMinimum:
 
 def voxel_downsample(points, voxel_size: float) -> np.ndarray:
     """f32[n, F]: Open3D ``voxel_down_sample`` (the mean of the points in each voxel)."""
-    cloud = prepare_points(points, _NoMinimum(), name="points")
-    if not (
-        isinstance(voxel_size, (int, float, np.floating))
-        and np.isfinite(voxel_size)
-        and voxel_size > 0
-    ):
-        raise ValueError(f"voxel_size must be a positive number of metres; got {voxel_size!r}")
-    return _as_array(_cloud(cloud).voxel_down_sample(float(voxel_size)), cloud.shape[1])
+    return voxel_means(prepare_points(points, _NoMinimum(), name="points"), voxel_size)
 
 
 def voxel_to_count(points, target: int = 2000, *, tolerance: float = 0.02, max_tries: int = 60):
@@ -88,7 +65,7 @@ def voxel_to_count(points, target: int = 2000, *, tolerance: float = 0.02, max_t
       A ``Downsampled``; ValueError if no size in ``max_tries`` lands in the band.
     """
     cloud = _check(points, target, tolerance)
-    pcd = _cloud(cloud)
+    pcd = to_point_cloud(cloud)
     start = time.perf_counter()
     diagonal = float(np.linalg.norm(np.ptp(cloud[:, :3], axis=0))) or 1.0
     low, high = np.log(diagonal * 1e-4), np.log(diagonal)
@@ -112,7 +89,7 @@ def voxel_to_count(points, target: int = 2000, *, tolerance: float = 0.02, max_t
     start = time.perf_counter()
     kept = pcd.voxel_down_sample(best)
     seconds = time.perf_counter() - start
-    return Downsampled(_as_array(kept, cloud.shape[1]), best, seconds, search, tries)
+    return Downsampled(point_array(kept, cloud.shape[1]), best, seconds, search, tries)
 
 
 def octree_downsample(points, depth: int, size_expand: float) -> np.ndarray:
@@ -125,12 +102,10 @@ def octree_downsample(points, depth: int, size_expand: float) -> np.ndarray:
         fraction), which shifts and scales the leaf grid continuously at a fixed depth.
     """
     cloud = prepare_points(points, _NoMinimum(), name="points")
-    return _octree_means(cloud, _cloud(cloud), depth, size_expand)
+    return _octree_means(cloud, to_point_cloud(cloud), depth, size_expand)
 
 
 def _octree_means(cloud, pcd, depth, size_expand):
-    from jaxgng._open3d import open3d
-
     o3d = open3d()
     octree = o3d.geometry.Octree(max_depth=int(depth))
     octree.convert_from_point_cloud(pcd, size_expand=float(size_expand))
@@ -157,7 +132,7 @@ def octree_to_count(
       A ``Downsampled`` with ``parameter = (depth, size_expand)``.
     """
     cloud = _check(points, target, tolerance)
-    pcd = _cloud(cloud)
+    pcd = to_point_cloud(cloud)
     start = time.perf_counter()
     count = 0
 

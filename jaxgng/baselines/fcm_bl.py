@@ -39,7 +39,7 @@ from jaxgng.baselines._common import (
     resolve_key,
 )
 from jaxgng.baselines.ms_bl import check_config, pad_batch
-from jaxgng.nearest import squared_distances
+from jaxgng.gng.winners import squared_distances
 
 
 @dataclasses.dataclass(frozen=True)

@@ -34,7 +34,7 @@ from jaxgng.baselines._common import (
     random_rows,
     resolve_key,
 )
-from jaxgng.nearest import squared_distances, two_nearest
+from jaxgng.gng.winners import squared_distances, two_nearest
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,6 +19,7 @@ import sys
 
 import numpy as np
 
+from jaxgng.calibration import REFINES, MapOptions
 from jaxgng.cli import process
 from jaxgng.cli.cameras import command_calibrate, command_demo
 from jaxgng.cli.common import (
@@ -29,7 +30,6 @@ from jaxgng.cli.common import (
     UserError,
 )
 from jaxgng.cli.maps import command_fit, command_register
-from jaxgng.multiview import REFINES, MapOptions
 from jaxgng.registration import REFINEMENT, REFINEMENTS
 
 

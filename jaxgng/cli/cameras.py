@@ -78,7 +78,7 @@ def _read_rgbd_views(args):
 def _check_units(clouds, views, args):
     """The clouds in metres: ``--units auto`` refuses one whose size says it is not; cm or mm
     convert (and refuse a result too small to be a scene); m takes them as they are."""
-    from jaxgng.units import METRES_FROM, UNITS, cloud_extent, guess_units, to_metres
+    from jaxgng.io.units import METRES_FROM, UNITS, cloud_extent, guess_units, to_metres
 
     words = {"cm": "centimetres", "mm": "millimetres"}
     out = []
@@ -196,13 +196,13 @@ def _write_calibration(
 ):
     """Write every output of a calibration; returns ``(extrinsics dict, walkable area or None,
     an error message or None)`` (``--world floor`` with no floor found: no exports written)."""
+    from jaxgng.analysis.walkable import floor_frame
     from jaxgng.io import export_graph_ply, save_map, write_cloud, write_json
     from jaxgng.io.exports import camera_rig, write_exports
-    from jaxgng.walkable import floor_frame
 
     walk = None
     try:
-        from jaxgng.walkable import walkable_area
+        from jaxgng.analysis.walkable import walkable_area
 
         up = extra.get("up") if extra else None
         if len(result.merged_nodes) >= 4:
@@ -295,7 +295,7 @@ def _write_calibration(
             if args.export and rig is not None and problem is None:
                 write_exports(rig, outdir, formats=args.export, overwrite=True)
             if not args.no_png:
-                from jaxgng.render import render_calibration, render_clouds, render_map
+                from jaxgng.viz.render import render_calibration, render_clouds, render_map
 
                 # drawn in the world frame (z up) when the floor was found, else along camera 0's -y
                 place = np.eye(4) if world is None else world
@@ -367,7 +367,7 @@ def _moved(points, pose):
 
 
 def command_calibrate(args) -> int:
-    from jaxgng.multiview import build_map
+    from jaxgng.calibration.build import build_map
 
     if len(args.views) < 2:
         raise UserError("calibrate needs at least two views")
@@ -466,8 +466,8 @@ def command_calibrate(args) -> int:
 
 
 def command_demo(args) -> int:
-    from jaxgng.multiview import build_map
-    from jaxgng.synthetic import demo_scene
+    from jaxgng.calibration.build import build_map
+    from jaxgng.scenes.synthetic import demo_scene
 
     outdir = Path(args.output)
     outputs = _prepare_outdir(outdir, args)

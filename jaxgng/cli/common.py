@@ -126,14 +126,19 @@ def check_writable(folder: Path, what: str) -> None:
     if not os.access(folder, os.W_OK | os.X_OK):
         problem = "check its permissions"
     else:
-        try:
-            handle, name = tempfile.mkstemp(prefix=".jaxgng-write-test.", dir=folder)
-        except OSError as error:
-            problem = error.strerror or str(error)
-        else:
-            os.close(handle)
-            with contextlib.suppress(OSError):
-                os.unlink(name)
+        from jaxgng.cli import process
+
+        # a Ctrl-C between making the file and deleting it would leave it behind: held back
+        with process.deferred():
+            try:
+                handle, name = tempfile.mkstemp(prefix=".jaxgng-write-test.", dir=folder)
+            except OSError as error:
+                problem = error.strerror or str(error)
+            else:
+                os.close(handle)
+                with contextlib.suppress(OSError):
+                    os.unlink(name)
+        process.check()
     if problem:
         raise UserError(
             f"cannot write into {folder} ({problem}), so {what} could not be written: choose "
@@ -190,7 +195,7 @@ def output_unit():
 def gng_config(args, max_nodes: int | None = None):
     """The ``GNGConfig`` of ``--max-nodes``; else of ``max_nodes`` (the capacity of fit's
     ``--init`` map); else the default config."""
-    from jaxgng.config import GNGConfig
+    from jaxgng.gng.config import GNGConfig
 
     chosen = max_nodes if args.max_nodes is None else args.max_nodes
     smallest = 2 * GNGConfig.n_starts  # a fit starts from this many nodes

@@ -58,7 +58,7 @@ def command_fit(args) -> int:
     cfg = gng_config(args, None if init is None else init.capacity)
     cloud = read_points(source)
     if init is not None:
-        from jaxgng.continuation import check_init
+        from jaxgng.gng.continuation import check_init
 
         try:  # before any work: capacity, feature width, a map with an edge
             check_init(init, cfg, cloud.shape[1])
@@ -97,7 +97,7 @@ def command_fit(args) -> int:
             points = np.hstack([cloud[:, :3], colours[owner]])
             write_cloud(args.segments, points, overwrite=args.force)
         if args.png:
-            from jaxgng.render import render_map
+            from jaxgng.viz.render import render_map
 
             title = f"{source.name}: {len(nodes)} nodes"
             drawn = nodes
@@ -188,7 +188,7 @@ def command_register(args) -> int:
 def _check_register_pair(widths, source_path: Path, target_path: Path, refinement: str) -> None:
     """Refuse, before the fits, a pair ``register`` cannot take: mixed colour, or Colored ICP
     on xyz-only input (``widths``: the two inputs' feature counts)."""
-    from jaxgng.refinement import GEOMETRIC
+    from jaxgng.registration.local_stage import GEOMETRIC
 
     if widths[0] != widths[1]:
         raise UserError(

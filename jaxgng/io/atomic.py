@@ -32,7 +32,7 @@ import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
-from jaxgng.filecheck import check_cloud_file, check_image_file
+from jaxgng.io.filecheck import check_cloud_file, check_image_file
 
 _CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
 _OUTPUT_SET: contextvars.ContextVar[OutputSet | None] = contextvars.ContextVar(

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgng._open3d import open3d
-from jaxgng.filecheck import check_cloud_file
+from jaxgng._util.open3d import open3d
+from jaxgng._util.origin import is_far
 from jaxgng.io.atomic import _write_atomically, write_failed
+from jaxgng.io.filecheck import check_cloud_file
 from jaxgng.io.ply import read_ply_vertices
-from jaxgng.origin import is_far
 
 CLOUD_SUFFIXES = (".ply", ".pcd", ".xyz", ".xyzrgb", ".xyzn", ".pts")
 
@@ -24,7 +24,7 @@ def read_cloud(path, *, colors: bool = True) -> np.ndarray:
     warning; the command line too). A cloud whose mean lies 256 m or more from the origin
     (survey, LiDAR, GIS coordinates) comes back as float64 when the file holds more than
     float32's digits (doubles in a PLY; Open3D's other readers), so that ``fit`` can centre it
-    without loss (``jaxgng.origin``); its colours are rounded to float32 as always.
+    without loss (``jaxgng._util.origin``); its colours are rounded to float32 as always.
 
     Args:
       path: a .ply, .pcd, .xyz, .xyzrgb, .xyzn or .pts file.
@@ -94,7 +94,7 @@ def write_cloud(path, cloud, *, overwrite: bool = False) -> Path:
 
 def _check_cloud(cloud, name: str) -> np.ndarray:
     """f32[D, 3 | 6] checked; f64 as given for a float64 cloud far from the origin
-    (``jaxgng.origin``), which float32 would round."""
+    (``jaxgng._util.origin``), which float32 would round."""
     array = np.asarray(cloud)
     if array.ndim != 2 or array.shape[1] not in (3, 6):
         raise ValueError(f"{name} must be [D, 3] or [D, 6] (xyz + rgb); got shape {array.shape}")

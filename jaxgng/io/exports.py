@@ -18,8 +18,8 @@ Conventions, the same in every file and stated in each:
 - **Parent frame.** One frame holds every camera: the reference camera's own frame (named after
   it), or, when ``world`` is given (``jaxgng calibrate --world floor``), a gravity-aligned world
   frame named ``world`` (z up, origin on the floor under the reference camera, x along the
-  reference camera's view direction on the floor; ``jaxgng.walkable.floor_frame``). Either name
-  can be replaced (``reference_frame``).
+  reference camera's view direction on the floor; ``jaxgng.analysis.walkable.floor_frame``). Either
+  name can be replaced (``reference_frame``).
 - **Direction.** Each camera's transform maps camera -> parent: ``X_parent = T @ X_camera``, i.e.
   ``X_parent = R X_camera + t``; ``t`` is the camera centre in the parent frame. This is what
   tf2 (a transform from ``frame_id`` to ``child_frame_id`` is the child's pose in the parent),
@@ -269,7 +269,7 @@ def camera_rig(
       sources: per camera what it came from, for the comments (default: the frames).
       intrinsics: None, one ``Intrinsics`` for every camera, or one (or None) per camera.
       world: None (the parent is the reference camera's frame) or f64[4, 4] reference ->
-        world (``X_world = W @ X_reference``), e.g. ``jaxgng.walkable.floor_frame``.
+        world (``X_world = W @ X_reference``), e.g. ``jaxgng.analysis.walkable.floor_frame``.
       frame_prefix: put in front of every camera frame name (``"rig1/"``, ``"cam_"``).
       reference_frame: the parent frame's name (default: the reference camera's frame, or
         ``"world"`` with ``world``). It must not be another camera's frame.

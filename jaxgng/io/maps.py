@@ -10,11 +10,11 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgng._open3d import open3d
+from jaxgng._util.open3d import open3d
+from jaxgng._util.origin import choose_origin, shift, state_origin
+from jaxgng.gng.state import ERROR_LIMIT, GNGState
 from jaxgng.io.atomic import _write_atomically
 from jaxgng.io.clouds import _check_cloud
-from jaxgng.origin import choose_origin, shift, state_origin
-from jaxgng.state import ERROR_LIMIT, GNGState
 
 MAP_FORMAT = "jaxgng.map"
 MAP_VERSION = 1
@@ -32,8 +32,8 @@ def save_map(path, state_or_nodes_edges, *, overwrite: bool = False, meta=None) 
         as from ``export_graph``; the latter is stored as a state of capacity m with every slot
         active, zero error, and the edges as a symmetric adjacency. A map far from the origin
         keeps its ``origin`` (float64 nodes far out are stored about their own, as ``fit``
-        would: ``jaxgng.origin``), so that ``export_graph(load_map(path))`` gives its nodes back
-        in float64; such a file is map format version 2, which earlier jaxgng refuses (it
+        would: ``jaxgng._util.origin``), so that ``export_graph(load_map(path))`` gives its nodes
+        back in float64; such a file is map format version 2, which earlier jaxgng refuses (it
         reads version 1 only) rather than place the map near the origin.
       overwrite: replace an existing file (otherwise FileExistsError).
       meta: an optional JSON-serialisable dict (seed, config, timings, ...) stored beside the
@@ -273,7 +273,7 @@ def export_graph_ply(path, nodes, edges, *, overwrite: bool = False) -> Path:
     Args:
       path: the ``.ply`` file to write.
       nodes: f32[m, 3 | 6] node positions (and colours in [0, 1]); float64 nodes far from the
-        origin (``export_graph``'s of a far map: ``jaxgng.origin``) are written as doubles,
+        origin (``export_graph``'s of a far map: ``jaxgng._util.origin``) are written as doubles,
         which float would round to 0.5 m at UTM northings.
       edges: i32[k, 2] node index pairs.
       overwrite: replace an existing file.

@@ -7,7 +7,7 @@ those the rows are one structured numpy read. Anything else (ASCII PLY, a vertex
 another element or holding a list property, coordinates or colours of another type) returns
 None and Open3D reads the file as before. What this gives is what Open3D's reader gives, bit
 for bit (``tests/test_io.py`` compares them): float32 xyz, and 8-bit colours divided by 255;
-double coordinates of a cloud far from the origin stay float64 (``jaxgng.origin``).
+double coordinates of a cloud far from the origin stay float64 (``jaxgng._util.origin``).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgng.filecheck import read_ply_header
-from jaxgng.origin import is_far
+from jaxgng._util.origin import is_far
+from jaxgng.io.filecheck import read_ply_header
 
 _ORDER = {"binary_little_endian": "<", "binary_big_endian": ">"}
 _COLOURS = ("red", "green", "blue")

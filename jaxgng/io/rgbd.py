@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgng._open3d import open3d
-from jaxgng.filecheck import check_image_file
+from jaxgng._util.open3d import open3d
+from jaxgng.io.filecheck import check_image_file
 from jaxgng.io.poses import _read_matrix
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")

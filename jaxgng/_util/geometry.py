@@ -1,0 +1,52 @@
+"""Small point-cloud helpers (numpy, scipy): voxel means, rigid moves, point spacing."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxgng._util.open3d import point_array, to_point_cloud
+from jaxgng._util.origin import is_far
+
+
+def voxel_means(cloud, voxel_size) -> np.ndarray:
+    """f32[k, F]: Open3D's ``voxel_down_sample`` (the mean of the points in each voxel) of a
+    checked cloud f[D, 3 | 6]; a float64 cloud far from the origin is voxelised as float64
+    (``jaxgng._util.origin``), any other as float32."""
+    if not (
+        isinstance(voxel_size, (int, float, np.floating))
+        and np.isfinite(voxel_size)
+        and voxel_size > 0
+    ):
+        raise ValueError(f"voxel_size must be a positive number of metres; got {voxel_size!r}")
+    cloud = np.asarray(cloud)
+    if not (cloud.dtype.itemsize > 4 and is_far(cloud[:, :3])):
+        cloud = np.ascontiguousarray(cloud, dtype=np.float32)
+    down = to_point_cloud(cloud).voxel_down_sample(float(voxel_size))
+    return point_array(down, cloud.shape[1])
+
+
+def voxel(cloud, voxel_size):
+    """f32[k, F]: the voxel means of ``cloud`` f32[D, F] at ``voxel_size`` metres (0: as is)."""
+    if voxel_size == 0:
+        return cloud
+    down = voxel_means(cloud, voxel_size)
+    if cloud.shape[1] == 6:  # a mean of colours in [0, 1] can round a hair past 1
+        down[:, 3:] = np.clip(down[:, 3:], 0.0, 1.0)
+    return down
+
+
+def move(points, transform):
+    """f32[D, F]: the xyz columns of ``points`` moved by the f64[4, 4] ``transform``."""
+    points = np.asarray(points)
+    out = points.astype(np.float32).copy()
+    rotation, translation = transform[:3, :3], transform[:3, 3]
+    out[:, :3] = (points[:, :3].astype(np.float64) @ rotation.T + translation).astype(np.float32)
+    return out
+
+
+def spacing(xyz):
+    """The median distance from a point of f[D, 3] to its nearest other point."""
+    from scipy.spatial import cKDTree
+
+    distances, _ = cKDTree(xyz).query(xyz, k=2)
+    return float(np.median(distances[:, 1]))

@@ -1,0 +1,232 @@
+"""Distributed initialisation (Alg. 1, eqs. 6-13) with fixed shapes and masks."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from jaxgng.gng.config import GNGConfig
+from jaxgng.gng.state import GNGState, empty_state
+from jaxgng.gng.winners import first_min
+
+
+def smallest_k_mask(dist: jax.Array, k: jax.Array) -> jax.Array:
+    """bool[D]: exactly the ``k`` smallest of ``dist``, ties taken in index order.
+
+    Args:
+      dist: f32[D] non-negative distances, ``+inf`` where a point must not be taken.
+      k: i32[], ``0 <= k <=`` the number of finite entries.
+    """
+    return smallest_k_masks(dist, [k])[0]
+
+
+def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
+    """``smallest_k_mask`` for several ``k`` over the same distances, sharing their work.
+
+    A radix select on the float bits: a non-negative float32's bit pattern, read as an
+    unsigned integer, orders as the float does (``+inf`` last). A histogram of the high 16
+    bits (one scatter-add over ``D``) finds the bin holding the k-th smallest, a histogram of
+    the low 16 bits of that bin's values the exact value: two passes over the data per ``k``
+    where sorting ``D`` values, or bisecting on the value (~25 counting passes), costs 5-10x
+    more on XLA:CPU. Only values tied across the threshold need the running count that takes
+    the first of them, and that runs only when such a tie exists.
+
+    Args:
+      dist: f32[D] non-negative distances, ``+inf`` where a point must not be taken.
+      ks: a list of i32[], each ``0 <= k <=`` the number of finite entries.
+
+    Returns:
+      One bool[D] per ``k``.
+    """
+    bits = lax.bitcast_convert_type(dist, jnp.uint32)
+    high = (bits >> 16).astype(jnp.int32)
+    high_count = jnp.zeros(_BINS, jnp.int32).at[high].add(1)
+    high_cumulative = jnp.cumsum(high_count)
+    ks = [jnp.asarray(k, jnp.int32) for k in ks]
+    # The bin of each k-th smallest: the first whose cumulative count reaches k.
+    tops = [jnp.minimum(jnp.sum(high_cumulative < k, dtype=jnp.int32), _BINS - 1) for k in ks]
+    # One scatter gives the low-bit histograms of every k's bin: a value goes to the first k
+    # whose bin holds it, and a k whose bin an earlier k shares reads that k's histogram.
+    low = (bits & 0xFFFF).astype(jnp.int32)
+    target = jnp.full(bits.shape, len(ks) * _BINS, jnp.int32)
+    for j in reversed(range(len(ks))):
+        target = jnp.where(high == tops[j], j * _BINS + low, target)
+    low_counts = jnp.zeros(len(ks) * _BINS, jnp.int32).at[target].add(1, mode="drop")
+    masks = []
+    for j, (k, top) in enumerate(zip(ks, tops)):
+        source = jnp.int32(j)
+        for i in reversed(range(j)):
+            source = jnp.where(tops[i] == top, i, source)
+        low_count = lax.dynamic_slice(low_counts, (source * _BINS,), (_BINS,))
+        before = high_cumulative[top] - high_count[top]
+        low_cumulative = jnp.cumsum(low_count)
+        bottom = jnp.minimum(jnp.sum(low_cumulative < k - before, dtype=jnp.int32), _BINS - 1)
+        threshold = (top.astype(jnp.uint32) << 16) | bottom.astype(jnp.uint32)
+        at_or_below = before + low_cumulative[bottom]
+
+        def with_ties(threshold=threshold, k=k, below=at_or_below - low_count[bottom]):
+            tied = bits == threshold
+            room = k - below
+            return (bits < threshold) | (tied & (jnp.cumsum(tied, dtype=jnp.int32) <= room))
+
+        mask = lax.cond(at_or_below == k, lambda t=threshold: bits <= t, with_ties)
+        masks.append(mask & (k > 0))
+    return masks
+
+
+_BINS = 1 << 16  # histogram bins of each radix pass (16 bits of the float)
+
+
+def pick_candidate(candidates: jax.Array, ticket: jax.Array) -> jax.Array:
+    """i32[]: the candidate with the largest ticket (u32[D]), ties to the lower index.
+
+    The ticket's top 24 bits are compared, as float32 (exact below 2^24), since XLA:CPU's
+    integer and arg- reductions are several times slower than its float ones; a tie in 24 bits
+    (probability about ``n / 2^24`` for ``n`` candidates) goes to the lower index. Candidates
+    score ``1 + ticket`` and everyone else 0, so the pick is a candidate even when every
+    candidate's ticket is 0.
+    """
+    score = jnp.where(candidates, (ticket >> 8).astype(jnp.float32) + 1.0, 0.0)
+    return first_min(-score)[1]
+
+
+def mix32(x: jax.Array) -> jax.Array:
+    """A bijective 32-bit integer hash (lowbias32): cheap per-point tickets from one random word."""
+    x = x ^ (x >> 16)
+    x = x * np.uint32(0x7FEB352D)
+    x = x ^ (x >> 15)
+    x = x * np.uint32(0x846CA68B)
+    return x ^ (x >> 16)
+
+
+# Clouds of at least this many rows (after bucketing) are compacted during the initialisation.
+# The compaction is one more loop body to compile (1.6 s -> 3.2 s for the fused cloud's bucket
+# of 1,310,720 rows), for about 25 % of the initialisation of large clouds (fused cloud 924 ->
+# 707 ms): worth it where a fit takes seconds, not for small clouds.
+COMPACT_ROWS = 1 << 18
+
+
+def start_stages(n_starts: int) -> list[int]:
+    """The starts after which ``initialise`` compacts its arrays: half-way.
+
+    After start t at most ``D (1 - t / n_starts) + t`` rows are left (``_left_bound``), so the
+    second half of the starts reads half the rows. A second compaction three quarters in (as
+    session 11 had) saved 5 % more of the fused cloud's initialisation (675 against 707 ms, 195
+    against 204 ms for frame-000999, the same maps) for 1.4 s more compiling: not kept.
+    """
+    return [n_starts // 2] if n_starts >= 2 else []
+
+
+def _left_bound(n_rows: int, done: int, n_starts: int) -> int:
+    """The most rows that can remain after ``done`` starts over ``n_rows`` rows (a static size).
+
+    ``n_valid - done * (n_valid // n_starts) <= n_valid (1 - done / n_starts) + done``, rounded
+    up to a multiple of 1024: XLA:CPU ran the starts over 655,385 rows twice as long as over
+    655,360 or 655,488 (its loops vectorise whole blocks of rows).
+    """
+    bound = -(-n_rows * (n_starts - done) // n_starts) + done
+    return min(n_rows, -(-bound // 1024) * 1024)
+
+
+def initialise(
+    points: jax.Array,
+    valid: jax.Array,
+    key: jax.Array,
+    cfg: GNGConfig,
+    *,
+    compact_rows: int = COMPACT_ROWS,
+):
+    """Place ``n_starts`` pairs of nodes spread over the cloud and split it into regions.
+
+    For each start t (eqs. 7-13): pick a random point of the "far end" of the remaining data,
+    i.e. among the ``B`` remaining points farthest from the previous start (the paper keeps the
+    data sorted by distance to the previous start and draws from its last batch); pair it with
+    the point of rank ``cfg.neighbour_rank`` in distance (rank 0 is the start itself, so rank 2
+    is the paper's "third closest"), join them by an edge, and take the ``B = n_valid // eta``
+    nearest remaining points as region t. The first start is drawn from the whole cloud: before
+    any sorting, the paper's "last batch" is whatever the input order puts last (the bottom rows
+    of a depth image), which should not matter to the user.
+
+    The points already in a region take no further part, so in clouds of ``compact_rows`` rows
+    or more, at ``start_stages`` the remaining rows are gathered, in their order, into arrays
+    of the static size ``_left_bound``: every choice (the tickets, hashed from the original
+    row; the ties, to the lower row) is the same as without compacting, bit for bit (tested).
+
+    Args:
+      points: f32[D, F].
+      valid: bool[D] which rows are points (False rows are padding and never used).
+      key: the random key of the initialisation.
+      cfg: static config.
+      compact_rows: static; compact clouds of at least this many rows (``COMPACT_ROWS``).
+
+    Returns:
+      state: the initial network, ``2 * n_starts`` nodes.
+      labels: i32[D] the region of each point, ``n_starts`` for the points in none (padding
+        and the ``n_valid % n_starts`` left over).
+      per_region: i32[] ``B``, the number of points in each region.
+    """
+    n_points, n_features = points.shape
+    eta = cfg.n_starts
+    n_valid = jnp.sum(valid, dtype=jnp.int32)
+    per_region = n_valid // eta
+    state = empty_state(cfg.max_nodes, n_features)
+
+    def start(rows, planes, t, carry):
+        weights, edges, labels, remaining, candidates = carry
+        # A uniform pick among the candidates: the largest hashed ticket, the hash seeded by one
+        # random word per start (threefry for every point would cost more than the selection).
+        salt = jax.random.bits(jax.random.fold_in(key, t), (), jnp.uint32)
+        first = pick_candidate(candidates, mix32(rows.astype(jnp.uint32) ^ salt))
+        dist = sum((plane - plane[first]) ** 2 for plane in planes)
+        # The start is rank 0; drop it and the next ranks below neighbour_rank.
+        dist = jnp.where(remaining, dist, jnp.inf)
+        masked = dist.at[first].set(jnp.inf)
+        for _ in range(cfg.neighbour_rank - 1):
+            masked = masked.at[first_min(masked)[1]].set(jnp.inf)
+        second = first_min(masked)[1]
+
+        # Region t is the B nearest remaining points; the next start's candidates are the B
+        # farthest, i.e. the remaining points outside the n_left - B nearest (the region is
+        # among those). One radix select gives both; after the last start the "candidates" are
+        # just the leftover points, which is what this gives too.
+        n_left = n_valid - t * per_region
+        region, near = smallest_k_masks(dist, [per_region, n_left - per_region])
+        labels = jnp.where(region, t, labels)
+        remaining = remaining & ~region
+        candidates = remaining & ~near
+
+        weights = weights.at[2 * t].set(points[rows[first]]).at[2 * t + 1].set(points[rows[second]])
+        edges = edges.at[2 * t, 2 * t + 1].set(True).at[2 * t + 1, 2 * t].set(True)
+        return weights, edges, labels, remaining, candidates
+
+    rows = jnp.arange(n_points, dtype=jnp.int32)
+    planes = [points[:, k] for k in range(3)]  # one array per coordinate: faster on XLA:CPU
+    labels = jnp.full((n_points,), eta, jnp.int32)
+    carry = (state.weights, state.edges, labels, valid, valid)
+    stages = start_stages(eta) if n_points >= compact_rows else []
+    done, labels_out = 0, labels
+    for stop in [*stages, eta]:
+        body = functools.partial(start, rows, planes)  # this stage's rows: the loop's constants
+        weights, edges, labels, remaining, candidates = lax.fori_loop(done, stop, body, carry)
+        # The rows a later stage labelled go back to their places (a leftover row keeps eta).
+        labels_out = labels if done == 0 else labels_out.at[rows].set(labels, mode="drop")
+        done = stop
+        if stop < eta:
+            size = _left_bound(n_points, done, eta)
+            (keep,) = jnp.nonzero(remaining, size=size, fill_value=n_points)
+            gather = jnp.minimum(keep, n_points - 1)
+            filled = keep < n_points
+            # the compacted rows index the current arrays: map them to the cloud's rows
+            rows = jnp.where(filled, rows[gather], n_points)
+            planes = [plane[gather] for plane in planes]
+            remaining, candidates = (mask[gather] & filled for mask in (remaining, candidates))
+            carry = (weights, edges, jnp.full((size,), eta, jnp.int32), remaining, candidates)
+    active = jnp.arange(cfg.max_nodes) < 2 * eta
+    state = GNGState(
+        weights=weights, error=state.error, active=active, edges=edges, fresh=state.fresh
+    )
+    return state, labels_out, per_region

@@ -1,0 +1,393 @@
+"""Batch learning (Alg. 3), network update (Alg. 4) and growth (Alg. 5): pure, unbatched functions.
+
+Each takes one network; callers ``jax.vmap`` them for several cameras. Nothing here raises
+under jit: a full network stops growing and says so through its node count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxgng.gng.config import GNGConfig
+from jaxgng.gng.state import GNGState
+from jaxgng.gng.winners import (
+    NODE_BLOCK,
+    lowest_id_at_min,
+    node_blocks,
+    two_nearest,
+    two_nearest_block,
+)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Accumulators:
+    """The temporary variables of one mini-batch (section 3.3).
+
+    Attributes:
+      delta_winner: f32[M, F] Delta W1 (eq. 20): alpha * sum over the points a node won of (x - w).
+      delta_neighbour: f32[M, F] Delta W2 (eq. 21): beta * sum over the points won by a node's
+        neighbours of (x - w).
+      count_winner: f32[M] A1 (eq. 22): points won.
+      count_neighbour: f32[M] A2 (eq. 23): points won by neighbours.
+      error: f32[M] the error added to E (eq. 19): alpha * the sum of ``point_error`` over the
+        points a node won (d^2, or sqrt(d^2 + error_eps), by ``GNGConfig.node_error``).
+      pair_edges: bool[M, M] c-hat (eq. 24): True where some point had this first/second winner
+        pair, in either order (symmetric; no diagonal, since the two winners differ).
+      full_searches: i32[] chunks whose winners needed the full search (the candidate search
+        could not prove them); a diagnostic, unused by ``update``.
+    """
+
+    delta_winner: jax.Array
+    delta_neighbour: jax.Array
+    count_winner: jax.Array
+    count_neighbour: jax.Array
+    error: jax.Array
+    pair_edges: jax.Array
+    full_searches: jax.Array
+
+
+def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
+    """Static bounds on the slots that can hold a node, per [epoch][phase][learning].
+
+    Growth always fills the lowest free slot and starts from the ``2 * n_starts`` slots of the
+    initialisation, so every node sits below the largest node count reached so far. That count
+    is bounded: eq. 30 counts the nodes strictly above the interpolated percentile, at most
+    ``m - 1 - floor(p (m - 1))`` of ``m`` (one less is allowed for float rounding of the rank),
+    and deletions only lower it. The winner search therefore only needs the first ``bound``
+    slots, rounded up to ``block``: early updates search a few hundred slots instead of ``M``.
+    The list covers the epochs until the bound reaches ``M``; later epochs use ``M``.
+    """
+    m = 2 * cfg.n_starts
+    epochs = []
+    while True:
+        epoch = []
+        for _ in range(cfg.n_phases):
+            phase = []
+            for _ in range(cfg.learnings_per_phase):
+                phase.append(min(cfg.max_nodes, -(-m // block) * block))
+                rank_floor = max(0, int(cfg.growth_percentile / 100.0 * (m - 1)) - 1)
+                m = min(cfg.max_nodes, m + max(0, m - 1 - rank_floor))
+            epoch.append(phase)
+        epochs.append(epoch)
+        if (
+            all(s == cfg.max_nodes for phase in epoch for s in phase)
+            or len(epochs) >= cfg.max_epochs
+        ):
+            return epochs
+
+
+def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
+    """The slot bounds ``fit``'s phase program is compiled for, ascending: about M/4, M/2 and M.
+
+    Each is one copy of the learning step in the program (``fitting._phase``), and a learning
+    searches the smallest that covers its ``slot_bounds``: the first epoch's map of 100-600
+    nodes searches 512 slots, not 2000. Measured in one process per cloud, the same map every
+    time (docs/algorithm.md): against two bounds (M/4, M), three saved 7 % of the fused
+    cloud's warm fit (1.98 -> 1.84 s) for 0.5 s more compiling; four (M/8 too) saved nothing
+    more on either cloud for another 0.5 s.
+    """
+    smallest = -(-cfg.max_nodes // (4 * block)) * block
+    return tuple(sorted({min(cfg.max_nodes, smallest << k) for k in range(2)} | {cfg.max_nodes}))
+
+
+# Points per chunk of the candidate search: a run of 32 points in Hilbert order has a box a few
+# node spacings wide whether a batch holds 2 points per node (a continued fit's phase 3) or 270
+# (the fused cloud's last phase), and its 8 nearest node blocks prove it 96-99 % of the time.
+SEARCH_CHUNK = 32
+
+
+def point_error(d2: jax.Array, cfg: GNGConfig) -> jax.Array:
+    """f32[C]: what eq. 19 adds per point (before alpha), from squared distances d2 f32[C]."""
+    if cfg.node_error == "squared":
+        return d2
+    return jnp.sqrt(d2 + cfg.error_eps)
+
+
+def learn(
+    state: GNGState,
+    batch: jax.Array,
+    valid: jax.Array,
+    cfg: GNGConfig,
+    slots: int | None = None,
+) -> Accumulators:
+    """Learn one mini-batch (eqs. 16-24) without touching the network.
+
+    Winners are found by position only (the first three features), as DT-GNG does; colour, if
+    present, moves with the same deltas. The batch is processed in chunks (``SEARCH_CHUNK``
+    points for the candidate search, at most ``cfg.chunk_size`` for the full one) so that at
+    most ``chunk_size * M`` distances exist at once (``learn_rows``, which ``fit``'s phases
+    call with the batch's rows).
+
+    Args:
+      state: the network.
+      batch: f32[N, F] the mini-batch.
+      valid: bool[N] which rows of ``batch`` are points.
+      cfg: static config.
+      slots: static; search winners among the first ``slots`` slots only (all active nodes
+        must lie there, see ``slot_bounds``). Default: all ``M``.
+
+    Returns:
+      The accumulators of this mini-batch.
+    """
+    n_rows = batch.shape[0]
+    rows = jnp.arange(n_rows, dtype=jnp.int32)
+    return learn_rows(state, batch, rows, 0, n_rows, cfg, slots=slots, valid=valid)
+
+
+def learn_rows(
+    state: GNGState,
+    points: jax.Array,
+    rows: jax.Array,
+    start: jax.Array,
+    length: jax.Array,
+    cfg: GNGConfig,
+    slots: int | None = None,
+    chunk: int | None = None,
+    valid: jax.Array | None = None,
+) -> Accumulators:
+    """``learn`` of the mini-batch ``points[rows[start : start + length]]``; its length is traced.
+
+    The batch is read ``16 * chunk`` rows at a time (a loop whose trip count follows
+    ``length``), so one compiled program learns batches of every length: ``fit`` compiles one
+    phase program for all phases. Each step searches its chunks' winners
+    (``nearest.two_nearest_block``, or the full search with ``cfg.candidates = 0``) and adds
+    them to the per-node sums in row order, so the sums are the one-scatter sums of the whole
+    batch. Everything the paper writes as products with one-hot or adjacency matrices reduces
+    to per-node sums of the points each node won (``sum_x``, ``n_won``): the neighbour terms
+    are then ``edges @ sum_x`` and ``edges @ n_won``, an [M, M] x [M, F] product instead of a
+    [lambda, M] one.
+
+    Args:
+      state: the network.
+      points: f32[D, F] the cloud.
+      rows: i32[R] row indices into ``points`` (``batches.phase_rows``); the batch's rows
+        should be in Hilbert order, so that each chunk is compact.
+      start, length: i32[] the batch is ``rows[start : start + length]``.
+      cfg: static config.
+      slots: static, as for ``learn``.
+      chunk: static, points per chunk of the candidate search; default ``SEARCH_CHUNK``.
+      valid: bool[D] optional: rows of ``points`` to leave out (``learn``'s mask).
+    """
+    points, rows = jnp.asarray(points), jnp.asarray(rows)  # numpy inputs are indexed by tracers
+    valid = None if valid is None else jnp.asarray(valid)
+    m = state.capacity
+    n_features = points.shape[1]
+    slots = m if slots is None else min(slots, m)
+    candidate_search = 0 < cfg.candidates < slots
+    # The full search is fastest in chunk_size chunks, the candidate search in short ones.
+    chunk = min((chunk or SEARCH_CHUNK) if candidate_search else cfg.chunk_size, rows.shape[0])
+    n_chunks = min(16, -(-rows.shape[0] // chunk))  # chunks per step
+    step = n_chunks * chunk
+    nodes_xyz = state.weights[:slots, :3]
+    searched = state.active[:slots]
+    end = start + length
+    if candidate_search:  # the nodes do not move during the batch: index them once
+        blocks = node_blocks(nodes_xyz, searched)
+        n_pick = -(-cfg.candidates // NODE_BLOCK)
+
+    def search(planes, ok):
+        if candidate_search:
+            return two_nearest_block(planes, ok, nodes_xyz, searched, blocks, n_pick)
+
+        def full_search(xs):
+            xyz, inside = jnp.stack(xs[:3], axis=1), xs[3]
+            no_ids, no_d = jnp.zeros(chunk, jnp.int32), jnp.zeros(chunk, jnp.float32)
+            skip = lambda: (no_ids, no_ids, no_d)  # noqa: E731  a chunk without a point
+            return lax.cond(jnp.any(inside), lambda: two_nearest(xyz, nodes_xyz, searched), skip)
+
+        s1, s2, d1 = lax.map(full_search, (*planes, ok))
+        return s1, s2, d1, jnp.any(ok, axis=1)
+
+    def learn_step(i, sums):
+        sum_x, n_won, error, pairs, full = sums
+        position = start + i * step + jnp.arange(step, dtype=jnp.int32)
+        ok = position < end
+        index = rows[jnp.minimum(position, rows.shape[0] - 1)]
+        if valid is not None:
+            ok = ok & valid[index]
+        block = points[index]
+        planes = [block[:, j].reshape(n_chunks, chunk) for j in range(3)]
+        s1, s2, d1, fell_back = search(planes, ok.reshape(n_chunks, chunk))
+        s1, s2, d1 = s1.reshape(-1), s2.reshape(-1), d1.reshape(-1)
+        first = jnp.where(ok, s1, m)  # out of range: dropped by the scatters below
+        second = jnp.where(ok & (s2 < slots), s2, m)
+        sum_x = sum_x.at[first].add(block, mode="drop")
+        n_won = n_won.at[first].add(1.0, mode="drop")
+        error = error.at[first].add(point_error(d1, cfg), mode="drop")
+        pairs = pairs.at[first, second].set(True, mode="drop")
+        pairs = pairs.at[second, first].set(True, mode="drop")  # eq. 26's edges are undirected
+        return sum_x, n_won, error, pairs, full + jnp.sum(fell_back, dtype=jnp.int32)
+
+    sums = (
+        jnp.zeros((m, n_features), jnp.float32),
+        jnp.zeros((m,), jnp.float32),
+        jnp.zeros((m,), jnp.float32),
+        jnp.zeros((m, m), bool),
+        jnp.zeros((), jnp.int32),
+    )
+    n_steps = (jnp.maximum(length, 0) + step - 1) // step
+    sum_x, n_won, error, pairs, full = lax.fori_loop(0, n_steps, learn_step, sums)
+
+    weights = state.weights
+    adjacency = state.edges.astype(jnp.float32)
+    # Sums of the points won by each node's neighbours. HIGHEST: accelerators would otherwise
+    # multiply in TF32/bf16 (10-bit mantissas: millimetres lost on metre coordinates).
+    highest = lax.Precision.HIGHEST
+    # one product for both sums: the [M, M] matrix is read once
+    near = jnp.matmul(
+        adjacency, jnp.concatenate([sum_x, n_won[:, None]], axis=1), precision=highest
+    )
+    near_sum, near_count = near[:, :n_features], near[:, n_features]
+    return Accumulators(
+        delta_winner=cfg.alpha * (sum_x - n_won[:, None] * weights),
+        delta_neighbour=cfg.beta * (near_sum - near_count[:, None] * weights),
+        count_winner=n_won,
+        count_neighbour=near_count,
+        error=cfg.alpha * error,
+        pair_edges=pairs,
+        full_searches=full,
+    )
+
+
+def _without(state: GNGState, keep: jax.Array) -> GNGState:
+    """Delete the nodes where ``keep`` is False, and their edges; free slots are zeroed.
+
+    A deletion that would leave fewer than two nodes is skipped: on a degenerate cloud (all
+    points equal, so one node wins everything) the map keeps its last pair instead of vanishing.
+    """
+    active = state.active & keep
+    active = jnp.where(jnp.sum(active) >= 2, active, state.active)
+    return dataclasses.replace(
+        state,
+        weights=jnp.where(active[:, None], state.weights, 0.0),
+        error=jnp.where(active, state.error, 0.0),
+        active=active,
+        edges=state.edges & active[:, None] & active[None, :],
+        fresh=state.fresh & active,
+    )
+
+
+def _without_isolated(state: GNGState) -> GNGState:
+    return _without(state, jnp.any(state.edges, axis=1))
+
+
+def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -> GNGState:
+    """Apply one mini-batch's accumulators (eqs. 25-29).
+
+    Moves every node by its averaged winner and neighbour deltas, replaces the edges by the
+    batch's first/second-winner pairs, deletes isolated nodes, discounts all errors by delta, and
+    with probability ``prune_probability`` deletes every node that won no point (except nodes
+    inserted by the growth just before, see ``GNGState.fresh``). A deletion can leave a
+    neighbour without edges; such nodes are deleted too, so that the network never holds an
+    isolated node (the paper does not say; Alg. 4 deletes isolated nodes before the inactive
+    ones).
+
+    Args:
+      state: the network the accumulators were learned on.
+      acc: from ``learn``.
+      key: decides whether inactive nodes are deleted in this update.
+      cfg: static config.
+    """
+    weights = (
+        state.weights
+        + acc.delta_winner / (acc.count_winner + cfg.eps)[:, None]
+        + acc.delta_neighbour / (acc.count_neighbour + cfg.eps)[:, None]
+    )
+    # The winner pairs join active nodes only (winners are searched among them), and are
+    # symmetric without a diagonal (``learn``): they are the new edges as they are.
+    state = dataclasses.replace(
+        state, weights=weights, error=state.error + acc.error, edges=acc.pair_edges
+    )
+    state = _without_isolated(state)
+    state = dataclasses.replace(state, error=state.error * cfg.delta)
+    prune = jax.random.uniform(key) < cfg.prune_probability
+    spared = state.fresh if cfg.spare_new_nodes else jnp.zeros_like(state.fresh)
+    keep = (acc.count_winner > 0) | spared
+
+    def pruned(state):
+        return _without_isolated(_without(state, keep))
+
+    # Without a deletion every active node already has an edge: nothing to do (and no [M, M]
+    # passes to pay for) in the 90 % of updates that do not delete.
+    state = lax.cond(prune, pruned, lambda state: state, state)
+    return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh))
+
+
+def _first_max(values: jax.Array, ids: jax.Array) -> jax.Array:
+    """i32[]: ``argmax(values)`` (the first index of the maximum; 0 for all ``-inf``), as two
+    plain reductions: XLA:CPU's ``argmax`` does not vectorise (``nearest.first_min``)."""
+    return lowest_id_at_min(-values, ids)[1].astype(jnp.int32)
+
+
+def growth_count(state: GNGState, cfg: GNGConfig) -> jax.Array:
+    """i32[]: g of eq. 30, the number of active nodes whose error exceeds the percentile.
+
+    The percentile is numpy's default (linear interpolation) over the active nodes only.
+    """
+    m_active = jnp.sum(state.active, dtype=jnp.int32)
+    ordered = jnp.sort(jnp.where(state.active, state.error, jnp.inf))
+    rank = (cfg.growth_percentile / 100.0) * jnp.maximum(m_active - 1, 0).astype(jnp.float32)
+    below = jnp.floor(rank).astype(jnp.int32)
+    above = jnp.minimum(below + 1, jnp.maximum(m_active - 1, 0))
+    low, high = ordered[below], ordered[above]
+    threshold = low + (high - low) * (rank - below.astype(jnp.float32))
+    return jnp.sum(state.active & (state.error > threshold), dtype=jnp.int32)
+
+
+def grow(state: GNGState, cfg: GNGConfig) -> GNGState:
+    """Insert ``growth_count`` nodes, one at a time, while the network has room (eqs. 30-35).
+
+    Each new node goes halfway (all features) between the node of highest error and its
+    neighbour of highest error; their edge is replaced by two edges through the new node; the
+    two errors are multiplied by rho and the new node gets their mean (after the reduction,
+    as eq. 35 is written). Only nodes with at least one edge can be the highest-error node, so
+    every insertion has a neighbour to split towards. New nodes are marked ``fresh``.
+    """
+    m = state.capacity
+    wanted = growth_count(state, cfg)
+    n_inserts = jnp.minimum(wanted, m - jnp.sum(state.active, dtype=jnp.int32))
+
+    ids = jnp.arange(m, dtype=jnp.float32)
+    (free,) = jnp.nonzero(~state.active, size=m, fill_value=m - 1)
+
+    def insert(i, carry):
+        # Scalar-conditional writes instead of a select over whole arrays: an [M, M] copy per
+        # insertion would cost more than everything else in growth.
+        state, has_edge = carry
+        candidates = state.active & has_edge
+        ok = jnp.any(candidates)
+        q1 = _first_max(jnp.where(candidates, state.error, -jnp.inf), ids)
+        q2 = _first_max(jnp.where(state.edges[q1], state.error, -jnp.inf), ids)
+        q3 = free[i]  # the lowest free slot: insertions only fill slots
+        e1 = jnp.where(ok, state.error[q1] * cfg.rho, state.error[q1])
+        e2 = jnp.where(ok, state.error[q2] * cfg.rho, state.error[q2])
+        # One scatter of six entries, all computed from the old values: XLA then updates the
+        # [M, M] matrix in place instead of copying it per insertion.
+        rows = jnp.stack([q1, q2, q1, q3, q2, q3])
+        cols = jnp.stack([q2, q1, q3, q1, q3, q2])
+        old = state.edges[rows, cols]
+        new = jnp.where(jnp.arange(6) < 2, old & ~ok, old | ok)
+        edges = state.edges.at[rows, cols].set(new)
+        middle = 0.5 * (state.weights[q1] + state.weights[q2])
+        state = dataclasses.replace(
+            state,
+            weights=state.weights.at[q3].set(jnp.where(ok, middle, state.weights[q3])),
+            error=state.error.at[q1]
+            .set(e1)
+            .at[q2]
+            .set(e2)
+            .at[q3]
+            .set(jnp.where(ok, 0.5 * (e1 + e2), state.error[q3])),
+            active=state.active.at[q3].set(ok | state.active[q3]),
+            edges=edges,
+            fresh=state.fresh.at[q3].set(ok | state.fresh[q3]),
+        )
+        return state, has_edge.at[q3].set(ok | has_edge[q3])
+
+    state, _ = lax.fori_loop(0, n_inserts, insert, (state, jnp.any(state.edges, axis=1)))
+    return state

@@ -1,0 +1,2 @@
+"""Synthetic scenes and sensors: the demo room rendered as RGB-D views, and the Kinect-like
+depth noise model."""
