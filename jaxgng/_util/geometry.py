@@ -35,12 +35,20 @@ def voxel(cloud, voxel_size):
     return down
 
 
+def transform_xyz(xyz, transform):
+    """f[n, 3]: ``xyz`` moved by the rigid 4x4 ``transform`` (``x' = R x + t``, row vectors).
+
+    The one home of this product: every caller computes it in the same order, so the same
+    inputs give the same bits wherever a pose is applied.
+    """
+    return xyz @ transform[:3, :3].T + transform[:3, 3]
+
+
 def move(points, transform):
     """f32[D, F]: the xyz columns of ``points`` moved by the f64[4, 4] ``transform``."""
     points = np.asarray(points)
     out = points.astype(np.float32).copy()
-    rotation, translation = transform[:3, :3], transform[:3, 3]
-    out[:, :3] = (points[:, :3].astype(np.float64) @ rotation.T + translation).astype(np.float32)
+    out[:, :3] = transform_xyz(points[:, :3].astype(np.float64), transform).astype(np.float32)
     return out
 
 

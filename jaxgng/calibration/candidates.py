@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from jaxgng._util.geometry import transform_xyz
 from jaxgng._util.open3d import open3d_threads
 from jaxgng.calibration.pairs import pair_seed
 from jaxgng.calibration.visibility import VisibilityConfig, align, pair_agreement
@@ -322,7 +323,7 @@ def _poses_to_check(a, b, s, t, seed, config, register_fn):
         poses.extend((np.linalg.inv(T) if flip else T, "ransac") for T in transforms)
     if config.sweep_modes:
         # the plane the best pose matched: the shared support of a symmetric middle
-        moved = a.xyz @ forward[:3, :3].T + forward[:3, 3]
+        moved = transform_xyz(a.xyz, forward)
         gap, index = cKDTree(b.xyz).query(moved, distance_upper_bound=distance)
         matched = np.unique(index[np.isfinite(gap)])
         if len(matched) >= 10:

@@ -32,6 +32,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgng._util.geometry import transform_xyz
+
 
 @dataclasses.dataclass(frozen=True)
 class JointConfig:
@@ -334,10 +336,6 @@ def _gradients(xyz, normals, intensity, neighbours):
     return np.linalg.solve(lhs, rhs[:, :, None])[:, :, 0]
 
 
-def _apply(transform, xyz):
-    return xyz @ transform[:3, :3].T + transform[:3, 3]
-
-
 # --- correspondences and the cost ------------------------------------------------------------
 
 
@@ -379,7 +377,7 @@ class _Evaluation:
                 source, target = views[s], views[t]
                 relative = np.linalg.inv(poses[t]) @ poses[s]
                 sources = source.sources[::stride]
-                moved = _apply(relative, source.points[sources])
+                moved = transform_xyz(source.points[sources], relative)
                 gap, index = target.tree.query(
                     moved, k=1, distance_upper_bound=distance, workers=-1
                 )
@@ -389,8 +387,8 @@ class _Evaluation:
                 index = index[hit]
                 parts["var"].append(source_var[hit] + target.ranges[index] ** (2.0 * noise_power))
                 rotation = poses[t][:3, :3]
-                parts["x"].append(_apply(poses[t], moved[hit]))
-                parts["q"].append(_apply(poses[t], target.points[index]))
+                parts["x"].append(transform_xyz(moved[hit], poses[t]))
+                parts["q"].append(transform_xyz(target.points[index], poses[t]))
                 parts["n"].append(target.normals[index] @ rotation.T)
                 with_colour = coloured is None or (i, j) in coloured
                 if source.intensity is not None and target.intensity is not None and with_colour:
@@ -457,7 +455,7 @@ def _agreeing_colour(views, poses, pairs, distance, spread) -> list:
         changes = []
         for s, t in ((i, j), (j, i)):
             relative = np.linalg.inv(poses[t]) @ poses[s]
-            moved = _apply(relative, views[s].points[views[s].sources])
+            moved = transform_xyz(views[s].points[views[s].sources], relative)
             gap, index = views[t].tree.query(moved, k=1, distance_upper_bound=distance)
             hit = np.isfinite(gap)
             change = views[s].intensity[views[s].sources[hit]] - views[t].intensity[index[hit]]
@@ -476,7 +474,7 @@ def _overlapping_pairs(views, poses, placed, distance, min_overlap):
             fractions = []
             for s, t in ((i, j), (j, i)):
                 relative = np.linalg.inv(poses[t]) @ poses[s]
-                moved = _apply(relative, views[s].points[views[s].sources])
+                moved = transform_xyz(views[s].points[views[s].sources], relative)
                 gap, _ = views[t].tree.query(moved, k=1, distance_upper_bound=distance)
                 fractions.append(float(np.mean(np.isfinite(gap))))
             if max(fractions) >= min_overlap:
@@ -493,7 +491,7 @@ def _matches(source, c, placed, poses, trees, distance):
     for o in placed:
         if o == c:
             continue
-        moved = _apply(np.linalg.inv(poses[o]) @ poses[c], source)
+        moved = transform_xyz(source, np.linalg.inv(poses[o]) @ poses[c])
         gap, index = trees[o].query(moved, k=1, distance_upper_bound=distance)
         yield o, moved, gap, index
 

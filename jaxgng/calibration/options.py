@@ -15,10 +15,10 @@ from jaxgng.calibration.candidates import VerificationConfig
 from jaxgng.calibration.greedy import SCORES
 from jaxgng.calibration.joint import JointConfig
 from jaxgng.gng.config import GNGConfig
+from jaxgng.registration import METHODS
 
 REFINES = ("verified", "joint", "cycles", "greedy", "posegraph")
 REPRESENTATIONS = ("gng", "voxel")
-METHODS = ("ransac", "open3d_ransac", "fgr")
 POOLS = ("thread", "process")
 
 

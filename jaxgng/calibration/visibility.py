@@ -27,6 +27,7 @@ import dataclasses
 
 import numpy as np
 
+from jaxgng._util.geometry import transform_xyz
 from jaxgng.calibration.joint import _normals
 
 # A point this far (or farther) off the view's mean direction is outside the range image.
@@ -249,7 +250,7 @@ class CameraView:
         """
         transform = np.asarray(transform, np.float64)
         index = self.sources[::stride]
-        moved = self.points[index] @ transform[:3, :3].T + transform[:3, 3]
+        moved = transform_xyz(self.points[index], transform)
         gap, nearest = target.tree.query(moved, distance_upper_bound=distance)
         hit = np.isfinite(gap)
         hit_index = np.flatnonzero(hit)
@@ -315,7 +316,7 @@ def align(source: CameraView, target: CameraView, init, distances, iterations: i
         # a coarse stage only has to reach the next one's basin: every second point
         every = 2 if distance > 2.0 * finest else 1
         for _ in range(iterations):
-            moved = points[::every] @ transform[:3, :3].T + transform[:3, 3]
+            moved = transform_xyz(points[::every], transform)
             gap, nearest = target.tree.query(moved, distance_upper_bound=distance)
             hit = np.flatnonzero(np.isfinite(gap))
             turned = normals[::every][hit] @ transform[:3, :3].T

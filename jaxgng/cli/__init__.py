@@ -30,7 +30,7 @@ from jaxgng.cli.common import (
     UserError,
 )
 from jaxgng.cli.maps import command_fit, command_register
-from jaxgng.registration import REFINEMENT, REFINEMENTS
+from jaxgng.registration import METHODS, REFINEMENT, REFINEMENTS
 
 
 def _positive_int(text):
@@ -188,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     reg = sub.add_parser("register", help="register two clouds or saved maps (source -> target)")
     reg.add_argument("source", help="a cloud (.ply, ...) or a saved map (.npz)")
     reg.add_argument("target", help="a cloud (.ply, ...) or a saved map (.npz)")
-    reg.add_argument("--method", choices=("ransac", "open3d_ransac", "fgr"), default="ransac")
+    reg.add_argument("--method", choices=METHODS, default="ransac")
     reg.add_argument(
         "--refinement",
         choices=REFINEMENTS,

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgng._util.geometry import move
 from jaxgng.cli.common import (
     EXIT_OK,
     EXIT_PARTIAL,
@@ -301,11 +302,11 @@ def _write_calibration(
                 place = np.eye(4) if world is None else world
                 view = {} if world is None else {"up": (0.0, 0.0, 1.0)}
                 maps = [
-                    _moved(result.maps[c][0], place @ pose)
+                    move(result.maps[c][0], place @ pose)
                     for c, pose in enumerate(result.poses)
                     if pose is not None
                 ]
-                nodes = _moved(result.merged_nodes, place)
+                nodes = move(result.merged_nodes, place)
                 render_clouds(outdir / "merged_cloud.png", maps, title="calibrated views", **view)
                 render_map(
                     outdir / "merged_map.png",
@@ -358,12 +359,6 @@ def _camera_lines(names, result) -> list[str]:
             detail = "" if overlap is None else f" (overlap {overlap:.2f})"
             lines.append(f"  {name}: placed{detail}")
     return lines
-
-
-def _moved(points, pose):
-    out = np.asarray(points, np.float32).copy()
-    out[:, :3] = points[:, :3] @ pose[:3, :3].T + pose[:3, 3]
-    return out
 
 
 def command_calibrate(args) -> int:

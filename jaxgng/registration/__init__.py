@@ -18,8 +18,10 @@ from jaxgng.registration.features import (
     match_features,
 )
 from jaxgng.registration.global_stage import (
+    GLOBAL_METHODS,
     METHODS,
     RANSAC_DISTANCE,
+    GlobalMethod,
     ransac_correspondences,
     ransac_hypotheses,
     refit_on_inliers,
@@ -55,6 +57,8 @@ from jaxgng.registration.pipeline import (
 )
 
 __all__ = [
+    "GLOBAL_METHODS",
+    "GlobalMethod",
     "EVAL_DISTANCE",
     "ICP_SCALES",
     "LAMBDA_GEOMETRIC",

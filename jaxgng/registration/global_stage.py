@@ -1,22 +1,26 @@
 """Global registration on feature correspondences: seeded RANSAC (one or several distinct
-hypotheses), Open3D's RANSAC and Fast Global Registration.
+hypotheses), Open3D's RANSAC and Fast Global Registration, in the table ``GLOBAL_METHODS``.
 
 Our RANSAC is written in numpy and draws its samples in vectorised batches from
 ``np.random.default_rng(seed)``, so its result does not depend on threads; Open3D's methods are
 made reproducible by seeding Open3D's one generator under a lock (and one thread for its RANSAC).
+
+A new method is one function of the prepared pair and one row of ``GLOBAL_METHODS``: ``register``,
+``RegistrationConfig``, ``MapOptions`` and the command line's ``--method`` all read the table.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
 from jaxgng._util.open3d import open3d, open3d_threads
 from jaxgng.registration.inputs import MIN_POINTS
 
-METHODS = ("ransac", "open3d_ransac", "fgr")
 RANSAC_DISTANCE = 1.5  # inlier distance of a correspondence in RANSAC / FGR, in node spacings
 REFIT_ROUNDS = 3  # least-squares refits of a RANSAC hypothesis on its inliers
 
@@ -510,3 +514,61 @@ def to_feature(features):
     feature = o3d.pipelines.registration.Feature()
     feature.data = np.ascontiguousarray(np.asarray(features, np.float64).T)
     return feature
+
+
+@dataclasses.dataclass(frozen=True)
+class GlobalMethod:
+    """A global registration method, as ``register`` runs it.
+
+    Attributes:
+      run: ``run(pair, distance, seed, config) -> (transform f64[4, 4], inliers, iterations)``
+        on a pair prepared by ``register``: ``pair.source`` / ``pair.target`` f[n, F] points,
+        ``pair.pairs`` i32[k, 2] feature matches (source, target), ``pair.clouds`` and
+        ``pair.features`` the same as Open3D objects; ``distance`` the inlier distance in
+        metres, ``seed`` an int, ``config`` the ``RegistrationConfig``. ``iterations`` is 0 for
+        a method that does not count them.
+      hypotheses: whether ``register_hypotheses`` can use it (several distinct poses).
+      summary: what it is, in a few words (``--help``, docs).
+    """
+
+    run: Callable
+    hypotheses: bool
+    summary: str
+
+
+def _run_ransac(pair, distance, seed, config):
+    return ransac_correspondences(
+        pair.source[:, :3],
+        pair.target[:, :3],
+        pair.pairs,
+        distance=distance,
+        seed=seed,
+        max_iterations=config.max_iterations,
+        confidence=config.confidence,
+    )
+
+
+def _run_open3d_ransac(pair, distance, seed, config):
+    transform, inliers = open3d_ransac(
+        *pair.clouds,
+        *pair.features,
+        distance=distance,
+        seed=seed,
+        max_iterations=config.max_iterations,
+        confidence=config.confidence,
+        mutual=config.mutual,
+    )
+    return transform, inliers, 0
+
+
+def _run_fgr(pair, distance, seed, config):
+    transform, inliers = fgr(*pair.clouds, *pair.features, distance=distance, seed=seed)
+    return transform, inliers, 0
+
+
+GLOBAL_METHODS = {
+    "ransac": GlobalMethod(_run_ransac, True, "our seeded RANSAC (bit-reproducible)"),
+    "open3d_ransac": GlobalMethod(_run_open3d_ransac, False, "Open3D's RANSAC, one thread"),
+    "fgr": GlobalMethod(_run_fgr, False, "Open3D's Fast Global Registration"),
+}
+METHODS = tuple(GLOBAL_METHODS)

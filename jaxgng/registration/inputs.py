@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxgng._util.geometry import voxel_means
+from jaxgng._util.geometry import transform_xyz, voxel_means
 from jaxgng._util.open3d import as_points, to_point_cloud
 
 MIN_POINTS = 3  # a 3-point RANSAC sample
@@ -115,7 +115,7 @@ def transform_points(points, transform) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     transform = np.asarray(transform, dtype=np.float64)
     moved = points.copy()
-    moved[:, :3] = points[:, :3] @ transform[:3, :3].T + transform[:3, 3]
+    moved[:, :3] = transform_xyz(points[:, :3], transform)
     return moved
 
 

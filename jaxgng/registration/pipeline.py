@@ -35,10 +35,8 @@ from jaxgng.registration.features import (
     match_features,
 )
 from jaxgng.registration.global_stage import (
+    GLOBAL_METHODS,
     DistinctPoses,
-    fgr,
-    open3d_ransac,
-    ransac_correspondences,
     ransac_hypotheses,
 )
 from jaxgng.registration.inputs import (
@@ -105,31 +103,8 @@ def register(
         pair.compute_features()
         tick = time.perf_counter()
         distance = cfg.ransac_distance * pair.spacing
-        iterations = 0
-        if cfg.method == "ransac":
-            global_transform, inliers, iterations = ransac_correspondences(
-                pair.source[:, :3],
-                pair.target[:, :3],
-                pair.pairs,
-                distance=distance,
-                seed=int(seed),
-                max_iterations=cfg.max_iterations,
-                confidence=cfg.confidence,
-            )
-        elif cfg.method == "open3d_ransac":
-            global_transform, inliers = open3d_ransac(
-                *pair.clouds,
-                *pair.features,
-                distance=distance,
-                seed=int(seed),
-                max_iterations=cfg.max_iterations,
-                confidence=cfg.confidence,
-                mutual=cfg.mutual,
-            )
-        else:
-            global_transform, inliers = fgr(
-                *pair.clouds, *pair.features, distance=distance, seed=int(seed)
-            )
+        method = GLOBAL_METHODS[cfg.method]
+        global_transform, inliers, iterations = method.run(pair, distance, int(seed), cfg)
         pair.times["global"] = time.perf_counter() - tick
         refiner = pair.refiner()
         return pair.finish(global_transform, inliers, iterations, refiner)
@@ -168,9 +143,10 @@ def register_hypotheses(
       is dropped), so fewer than ``k`` come back when the pair has fewer distinct modes.
     """
     cfg = resolve_config(config, options, "register_hypotheses")
-    if cfg.method != "ransac":
+    if not GLOBAL_METHODS[cfg.method].hypotheses:
+        keeping = " or ".join(f'method="{n}"' for n, m in GLOBAL_METHODS.items() if m.hypotheses)
         raise ValueError(
-            f'register_hypotheses needs method="ransac" (our RANSAC keeps several hypotheses); '
+            f"register_hypotheses needs {keeping} (it keeps several hypotheses); "
             f"{cfg.method!r} gives one pose, use register"
         )
     if not (isinstance(k, (int, np.integer)) and not isinstance(k, bool) and k >= 1):

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxgng._util.geometry import transform_xyz
 from jaxgng.calibration.residuals import calibration_residuals
 from jaxgng.io.atomic import _write_atomically
 from jaxgng.io.clouds import _check_cloud
@@ -289,7 +290,7 @@ def _frustum(pose, intrinsics, depth: float) -> np.ndarray:
         [[0, 0, 0], [left, top, 1], [right, top, 1], [right, bottom, 1], [left, bottom, 1]]
     )
     corners[1:] *= depth
-    return corners @ pose[:3, :3].T + pose[:3, 3]
+    return transform_xyz(corners, pose)
 
 
 def render_calibration(
