@@ -2,8 +2,8 @@
 
 Layers, lowest first (docs/architecture.md): a module imports its own package and lower layers
 only. ``gng`` (the core) and ``registration`` never import each other; ``calibration`` joins
-them. Outside the command line (which answers ``--help`` and argument errors before loading
-JAX) no jaxgng import hides inside a function, so the graph below is the whole graph.
+them. Outside the command line (whose commands load the pictures and exports they use only
+when they run) no jaxgng import hides inside a function, so the graph below is the whole graph.
 """
 
 import ast

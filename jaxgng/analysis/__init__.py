@@ -1,2 +1,2 @@
 """What a fitted map answers: nearest nodes and quantisation error, connected segments,
-the walkable floor area. Numpy on node arrays; imports ``jaxgng.gng`` and ``jaxgng._util`` only."""
+the walkable floor area. Imports ``jaxgng.gng``, ``jaxgng._compile`` and ``jaxgng._util`` only."""

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgng.gng.fitting import prepare_points
+from jaxgng._util import checks
 from jaxgng.gng.state import GNGState
 
 NO_EDGE = -1  # entry of an edge-age matrix where there is no edge
@@ -41,19 +41,13 @@ def check_points(points, needed: int, method: str) -> np.ndarray:
       TypeError: not a float array.
       ValueError: wrong shape, colours outside [0, 1], fewer than ``needed`` finite rows.
     """
-    cloud = prepare_points(points, _NoMinimum(), name="points")
+    cloud = checks.check_points(points, "points", min_points=0)
     if len(cloud) < needed:
         raise ValueError(
             f"{method}: {len(cloud)} finite points; it needs at least {needed} "
             "(give more points or a smaller max_nodes / n_starts)"
         )
     return cloud
-
-
-@dataclasses.dataclass(frozen=True)
-class _NoMinimum:
-    # prepare_points reads only cfg.min_points; each baseline checks its own minimum after it.
-    min_points: int = 0
 
 
 def resolve_key(seed, key) -> jax.Array:

@@ -10,9 +10,9 @@ import time
 
 import numpy as np
 
+from jaxgng._util.checks import check_points
 from jaxgng._util.geometry import voxel_means
 from jaxgng._util.open3d import open3d, point_array, to_point_cloud
-from jaxgng.gng.fitting import prepare_points
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,7 +35,7 @@ class Downsampled:
 
 
 def _check(points, target, tolerance):
-    cloud = prepare_points(points, _NoMinimum(), name="points")
+    cloud = check_points(points, "points")
     if not isinstance(target, (int, np.integer)) or isinstance(target, bool) or target < 1:
         raise ValueError(f"target must be a positive int; got {target!r}")
     if target > len(cloud):
@@ -45,14 +45,9 @@ def _check(points, target, tolerance):
     return cloud
 
 
-@dataclasses.dataclass(frozen=True)
-class _NoMinimum:
-    min_points: int = 1
-
-
 def voxel_downsample(points, voxel_size: float) -> np.ndarray:
     """f32[n, F]: Open3D ``voxel_down_sample`` (the mean of the points in each voxel)."""
-    return voxel_means(prepare_points(points, _NoMinimum(), name="points"), voxel_size)
+    return voxel_means(check_points(points, "points"), voxel_size)
 
 
 def voxel_to_count(points, target: int = 2000, *, tolerance: float = 0.02, max_tries: int = 60):
@@ -101,7 +96,7 @@ def octree_downsample(points, depth: int, size_expand: float) -> np.ndarray:
       size_expand: Open3D's ``size_expand`` (the root cube is the bounding box enlarged by this
         fraction), which shifts and scales the leaf grid continuously at a fixed depth.
     """
-    cloud = prepare_points(points, _NoMinimum(), name="points")
+    cloud = check_points(points, "points")
     return _octree_means(cloud, to_point_cloud(cloud), depth, size_expand)
 
 

@@ -36,6 +36,7 @@ from collections.abc import Callable
 import jax
 import numpy as np
 
+from jaxgng._util.checks import check_points
 from jaxgng._util.geometry import spacing, voxel
 from jaxgng._util.progress import report
 from jaxgng.calibration.candidates import pair_candidates
@@ -51,7 +52,6 @@ from jaxgng.calibration.placement import choose_reference, place_cameras
 from jaxgng.calibration.posegraph import optimise_pose_graph, refine_dense
 from jaxgng.calibration.result import MultiViewResult, merge_outputs
 from jaxgng.calibration.visibility import MIN_SEEN, CameraView, pair_agreement
-from jaxgng.gng.config import GNGConfig
 from jaxgng.gng.fitting import fit_batch, pad_clouds, prepare_points
 from jaxgng.gng.state import export_graph, select
 from jaxgng.io.units import cloud_extent, guess_units
@@ -519,7 +519,7 @@ def _check_clouds(clouds):
         raise ValueError("clouds is empty: give one [D_i, 3 | 6] array per camera")
     checked = []
     for c, cloud in enumerate(clouds):
-        cloud = prepare_points(cloud, GNGConfig(n_starts=1, n_phases=1), name=f"clouds[{c}]")
+        cloud = check_points(cloud, f"clouds[{c}]", min_points=2)
         _warn_if_not_metres(cloud, c)
         checked.append(cloud)
     widths = {cloud.shape[1] for cloud in checked}

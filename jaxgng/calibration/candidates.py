@@ -1,7 +1,7 @@
 """Verified pose candidates for every pair of cameras (the first stage of ``refine="verified"``).
 
 Per pair of cameras the feature RANSAC on the maps gives its best distinct poses (both
-directions), and a plane sweep (``global_registration.plane_sweep``) the best turns about the
+directions), and a plane sweep (``registration.global_stage.plane_sweep``) the best turns about the
 plane the best RANSAC pose matched, and about each camera's own main plane: in a room whose
 middle is symmetric the true pose is often among the sweep's and rarely among the feature
 RANSAC's (ICL-NUIM, one 5-camera set: 10 of 20 ordered pairs had it within 10 deg / 30 cm among
@@ -61,7 +61,8 @@ class VerificationConfig:
         draws' on ICL-NUIM, 0.13 deg / 0.55 cm on 7-Scenes, whose truth is good to 8 cm) in
         under a third of the RANSAC time; the plane sweep finds the poses a symmetric middle
         hides from the features.
-      sweep_modes: the best turns of the plane sweep (``global_registration.plane_sweep``) kept
+      sweep_modes: the best turns of the plane sweep (``registration.global_stage.plane_sweep``)
+      kept
         per pair (0 turns it off).
       refined: candidates per pair refined by ICP and kept (the best the loose check ranks).
       loose_contradiction: a pose contradicting more than this fraction of the seen points in

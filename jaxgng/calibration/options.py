@@ -27,12 +27,16 @@ class MapOptions:
     """Options of ``build_map``, grouped by what they choose. Frozen and validated.
 
     The strategy:
-      refine: ``"joint"`` (default: cycle-checked poses, then joint dense refinement),
-        ``"cycles"`` (cycle-checked poses, then a pose graph over the registrations they agree
-        with), ``"greedy"`` (the paper's merging alone) or ``"posegraph"`` (greedy, then a pose
-        graph over the merges and every accepted single-camera registration, both directions).
-      reference: the camera whose frame the poses are in: an index (default 0), or
-        ``"largest"``: the lowest camera of the largest connected group of the greedy merging.
+      refine: ``"verified"`` (default: pose candidates per pair checked densely against free
+        space, the cameras placed by a search that leaves ambiguous ones unplaced, then the
+        joint dense refinement), ``"joint"`` (cycle-checked poses, then the joint dense
+        refinement), ``"cycles"`` (cycle-checked poses, then a pose graph over the registrations
+        they agree with), ``"greedy"`` (the paper's merging alone) or ``"posegraph"`` (greedy,
+        then a pose graph over the merges and every accepted single-camera registration, both
+        directions).
+      reference: the camera whose frame the poses are in: an index, or ``"largest"``
+        (default): the lowest camera of the largest group the registrations connect (for
+        ``"verified"``, by acceptable pair candidates; otherwise by the greedy merging).
 
     The maps (section 4.2):
       config: the ``GNGConfig`` of the per-camera maps.
@@ -42,7 +46,8 @@ class MapOptions:
         voxel-only baseline).
 
     The pairwise registrations and the greedy merging:
-      method: ``"ransac"``, ``"open3d_ransac"`` or ``"fgr"``.
+      method: a global registration method of ``jaxgng.registration.GLOBAL_METHODS``
+        (``"ransac"``, ``"open3d_ransac"`` or ``"fgr"``).
       icp: fine-tune every greedy merge with Colored ICP on the two merged maps.
       max_rounds: stop merging after this many rounds (None: C - 1, the most needed).
       score: what ranks a group's accepted matches: ``"colour_fitness"`` (default: the fraction
@@ -55,7 +60,10 @@ class MapOptions:
     The dense stage:
       fine_voxel: the voxel edge (metres) of the clouds the dense refinements and the per-camera
         overlap work on; 0 uses the ``voxel_size`` clouds.
-      joint: the ``JointConfig`` of the joint dense refinement (``refine="joint"``).
+      joint: the ``JointConfig`` of the joint dense refinement (``"verified"``, ``"joint"``).
+      verification: the ``VerificationConfig`` of ``refine="verified"``: candidates per pair,
+        the dense checks' thresholds, the placement search
+        (``jaxgng.calibration.candidates``).
       pair_hypotheses: distinct RANSAC hypotheses kept per pair of cameras for the cycle check
         (``refine="cycles"`` / ``"joint"``): the registration and up to ``pair_hypotheses - 1``
         lower-ranked ones (``register_fn.hypotheses``; the default registration's needs

@@ -17,6 +17,7 @@ from jax import lax
 
 from jaxgng._compile.buckets import bucket_length
 from jaxgng._compile.programs import StoredProgram
+from jaxgng._util.checks import check_points
 from jaxgng._util.curves import spatial_order
 from jaxgng._util.open3d import as_points
 from jaxgng._util.origin import choose_origin, is_far, rebase, shift, state_origin
@@ -685,56 +686,23 @@ def pad_clouds(clouds, length: int | None = None) -> tuple[np.ndarray, np.ndarra
 def prepare_points(points, cfg: GNGConfig | None = None, name: str = "points") -> np.ndarray:
     """Check a cloud and return it as C-contiguous float32 (the checks ``fit`` makes).
 
-    A float64 cloud whose mean lies 256 m or more from the origin comes back as float64, its
-    coordinates as given and its colours rounded to float32, so that ``fit`` can move it near
-    the origin before the cast (``jaxgng._util.origin``).
+    ``jaxgng._util.checks.check_points`` with the config's minimum size, ``n_starts *
+    2^n_phases`` points, so that every phase sees every region. A float64 cloud whose mean lies
+    256 m or more from the origin comes back as float64 (``jaxgng._util.origin``).
 
     Raises:
       TypeError: non-float data.
       ValueError: wrong rank or width, colours outside [0, 1], too few points.
     """
     cfg = cfg if cfg is not None else GNGConfig()
-    points = as_points(points)
-    if isinstance(points, (list, tuple)):
-        points = np.asarray(points)
-    if not hasattr(points, "shape") or not hasattr(points, "dtype"):
-        raise TypeError(f"{name} must be a numpy or jax array; got {type(points).__name__}")
-    if points.ndim != 2 or points.shape[1] not in (3, 6):
-        raise ValueError(
-            f"{name} must be [D, 3] (xyz) or [D, 6] (xyz + rgb); got shape {tuple(points.shape)}"
-        )
-    if not np.issubdtype(np.dtype(points.dtype), np.floating):
-        raise TypeError(
-            f"{name} must hold floats (xyz in metres, rgb in [0, 1]); got "
-            f"{points.dtype}: convert with points.astype(np.float32) (and rgb / 255)"
-        )
-    cloud = np.asarray(points, dtype=np.float32)
-    finite = np.isfinite(cloud).all(axis=1)
-    # Far float64 coordinates are kept as they are: the cast would round them (jaxgng._util.origin).
-    wide = np.asarray(points, np.float64) if np.dtype(points.dtype).itemsize > 4 else None
-    if wide is not None and not is_far(wide[:, :3] if finite.all() else wide[finite, :3]):
-        wide = None
-    if not finite.all():
-        dropped = int((~finite).sum())
-        warnings.warn(f"{name}: dropped {dropped} rows holding NaN or Inf", stacklevel=3)
-        cloud = cloud[finite]
-        wide = None if wide is None else wide[finite]
-    if cloud.shape[1] == 6 and len(cloud):
-        low, high = float(cloud[:, 3:].min()), float(cloud[:, 3:].max())
-        if low < 0.0 or high > 1.0:
-            hint = " (looks like 0-255: divide by 255)" if high > 1.0 else ""
-            raise ValueError(f"{name}: colours must lie in [0, 1]; got [{low:g}, {high:g}]{hint}")
-    if len(cloud) < cfg.min_points:
-        raise ValueError(
-            f"{name}: {len(cloud)} points; Fast MS-DBL-GNG needs at least n_starts * 2^n_phases "
-            f"= {cfg.min_points} for every phase to see every region: give more points or a "
-            "config with smaller n_starts / n_phases"
-        )
-    if wide is not None:
-        wide = np.array(wide, np.float64, order="C")  # a copy: the caller's array is theirs
-        wide[:, 3:] = cloud[:, 3:]
-        return wide
-    return np.ascontiguousarray(cloud)
+    return check_points(
+        points,
+        name,
+        min_points=cfg.min_points,
+        too_few=f"Fast MS-DBL-GNG needs at least n_starts * 2^n_phases = {cfg.min_points} for "
+        "every phase to see every region: give more points or a config with smaller n_starts / "
+        "n_phases",
+    )
 
 
 def _keeps_float64(cloud: np.ndarray) -> bool:
