@@ -11,10 +11,10 @@ and a step is taken only when the truncated robust cost of *all* pairs falls and
 matched points) shrinks by at most ``overlap_loss`` (1 %) of what the distance started with;
 otherwise the damping grows and the step is retried.
 
-Convergence (session 9, measured on Table 7's registrations): ICP converges linearly, each step
-about 0.85-0.9 of the one before, so a fixed 8 steps per distance stopped slambook's cameras that
-start 5 deg off short of the optimum, and "no matched point lost" rejected correct steps that lost
-20-60 of 30,000 matches at the clouds' edges. Now up to 16 steps per distance, an extrapolated
+Convergence (measured on Table 7's registrations): ICP converges linearly, each step about
+0.85-0.9 of the one before, so a fixed 8 steps per distance stops slambook's cameras that start
+5 deg off short of the optimum, and "no matched point lost" rejects correct steps that lose
+20-60 of 30,000 matches at the clouds' edges. So: up to 16 steps per distance, an extrapolated
 step (the geometric tail of a shrinking step that keeps its direction) tried before the plain
 one, and a distance ends when no camera moves by more than ``min_step`` (1 mm / 1 mrad).
 

@@ -73,7 +73,7 @@ class MapOptions:
       cycle_near_miss: a registration that failed the verdict but matched at least this
         fraction of its source nodes is a near miss; two near misses of a camera that agree
         around a cycle, with no accepted registration against them, place it (0.2; above 1:
-        only accepted registrations place a camera, as before 2026-12-15).
+        only accepted registrations place a camera).
       final_icp: after everything, Colored ICP of every camera's ``fine_voxel`` cloud against
         all the others' (``refine_dense``, camera by camera; greedy and pose graph).
 
@@ -167,7 +167,7 @@ class MapOptions:
 
     @classmethod
     def posegraph(cls, **changes) -> MapOptions:
-        """Greedy merging, then the pose graph (session 3's option)."""
+        """Greedy merging, then the pose graph over every accepted registration."""
         return cls(refine="posegraph", **changes)
 
     @classmethod

@@ -8,28 +8,26 @@ fade by the usual deletion rule (eq. 29), growth refills up to ``max_nodes``.
 What continuing needs from the initialisation. The balanced mini-batches (Alg. 2) draw every
 phase's points region by region, from ``n_starts`` regions of exactly ``B = D // n_starts``
 points each. Without the distributed initialisation there are no regions, so a continued fit
-cuts the new cloud, in the Hilbert order every fit sorts it into (Z-order before session 8),
-into ``n_starts`` runs of ``B`` points (``curve_regions``): runs of a space-filling curve are
-compact patches, of equal size, and
-cutting them costs one pass, computed by the program that sorts the cloud (a fresh fit runs it
-too, so a continued fit compiles nothing a fresh fit does not). Until 2026-12-15 a continued
-fit ran the initialisation's partition (50 starts, each a pass over the cloud) and dropped the
-nodes it placed: on 20 pairs of 7-Scenes frames 50 frames apart the Z-order runs gave the same
-QE (median 1.055x a fresh fit against 1.050x) in 0.43x a fresh fit's time instead of 0.56x.
-Grouping the points by their nearest node of the old map was rejected: it gives regions of
-unequal size, which the fixed-shape batches cannot take without another program, and a region
-the old map barely covers would get almost no points, the opposite of what a map catching up
-with new ground needs.
+cuts the new cloud, in the Hilbert order every fit sorts it into, into ``n_starts`` runs of
+``B`` points (``curve_regions``): runs of a space-filling curve are compact patches, of equal
+size, and cutting them costs one pass, computed by the program that sorts the cloud (a fresh fit
+runs it too, so a continued fit compiles nothing a fresh fit does not). Running the
+initialisation's partition instead (50 starts, each a pass over the cloud) and dropping the
+nodes it placed gave the same QE on 20 pairs of 7-Scenes frames 50 apart (median 1.050x a fresh
+fit against 1.055x for curve runs, Z-order then) in 0.56x a fresh fit's time instead of 0.43x
+(CHANGELOG.md, issue 14). Grouping the points by their nearest node of the old map was rejected:
+it gives regions of unequal size, which the fixed-shape batches cannot take without another
+program, and a region the old map barely covers would get almost no points, the opposite of what
+a map catching up with new ground needs.
 
 Which phases. A fresh map needs every phase: the small early batches spread its first nodes
 quickly, the last phase (half the cloud) refines them. A continued map is already in place, so
 each continued epoch runs only the middle phases ``L-3 .. L-1`` (3, 4, 5 of the paper's six),
 whose batches read 28 of the 64 blocks (44 %) of the cloud: on 7-Scenes frames ten apart
-that gives 1.02x the QE of a fresh fit (median) in 0.34x its time (session 13; 0.46x until
-the winner search indexed the nodes in blocks, since these batches hold 2-5 points per node,
-too sparse for the old search to prove most chunks), where the full epoch gains 2-4 % more QE
-for twice the time (experiments/live_update.py, docs/algorithm.md). All six learnings run at
-the full capacity (the old nodes may sit in any slot).
+that gives 1.02x the QE of a fresh fit (median) in 0.34x its time (these batches hold 2-5
+points per node: the winner search's node blocks prove their chunks), where the full epoch
+gains 2-4 % more QE for twice the time (experiments/studies/live_update.py, docs/algorithm.md).
+All six learnings run at the full capacity (the old nodes may sit in any slot).
 Far, disconnected new points (no existing edge leads there) are reached more slowly than by
 a fresh fit, since growth only splits existing edges.
 

@@ -114,9 +114,9 @@ def start_stages(n_starts: int) -> list[int]:
     """The starts after which ``initialise`` compacts its arrays: half-way.
 
     After start t at most ``D (1 - t / n_starts) + t`` rows are left (``_left_bound``), so the
-    second half of the starts reads half the rows. A second compaction three quarters in (as
-    session 11 had) saved 5 % more of the fused cloud's initialisation (675 against 707 ms, 195
-    against 204 ms for frame-000999, the same maps) for 1.4 s more compiling: not kept.
+    second half of the starts reads half the rows. A second compaction three quarters in saved
+    5 % more of the fused cloud's initialisation (675 against 707 ms, 195 against 204 ms for
+    frame-000999, the same maps) for 1.4 s more compiling: not worth it.
     """
     return [n_starts // 2] if n_starts >= 2 else []
 
