@@ -324,7 +324,7 @@ def _short(error: Exception, limit: int = 240) -> str:
 # every core, so compiling two at once does not finish sooner and adds their memory: the first
 # `jaxgng fit frame-000999.ply` of a new process peaked at 1.59-1.62 GB RSS compiled together,
 # 1.04-1.08 GB one at a time, in the same time within the machine's drift
-# (experiments/bench_first_fit.py, docs/algorithm.md).
+# (experiments/bench/bench_first_fit.py, docs/algorithm.md).
 _COMPILING = threading.Lock()
 
 

@@ -57,7 +57,7 @@ class VerificationConfig:
         of two views 2-5 % of the feature matches are inliers, so the 0.999-confidence stop is
         never reached and every run draws this many. 30,000 instead of RANSAC's usual
         100,000 placed the same cameras on 15 ICL-NUIM and 8 7-Scenes trials of
-        ``experiments/exact_truth.py`` (errors within 0.06 deg / 0.07 cm of the 100,000
+        ``experiments/studies/exact_truth.py`` (errors within 0.06 deg / 0.07 cm of the 100,000
         draws' on ICL-NUIM, 0.13 deg / 0.55 cm on 7-Scenes, whose truth is good to 8 cm) in
         under a third of the RANSAC time; the plane sweep finds the poses a symmetric middle
         hides from the features.

@@ -33,7 +33,7 @@ class MultiViewResult:
         ``start_seconds`` (of it, a process pool's start-up: spawning, imports),
         ``concurrency`` (``pair_seconds / wall_seconds``: how many pairs were in flight on
         average; the speed-up over ``workers=1`` only if a pair runs as fast alongside others as
-        alone, so measure that with ``experiments/bench_scale.py``), ``workers``, ``pool``,
+        alone, so measure that with ``experiments/bench/bench_scale.py``), ``workers``, ``pool``,
         ``rounds`` (registrations per round).
       pairs: the pairwise registration table, one dict per registration tried (``round``,
         ``source`` and ``target`` as lists of cameras, ``fitness``, ``inlier_rmse``, ``success``,
