@@ -99,24 +99,4 @@ def test_sampled_fit_keeps_the_quantization_error_within_one_percent():
     assert qe[65_536] <= 1.01 * qe[None]
 
 
-@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
-def test_large_clouds_script_smoke(tmp_path):
-    import json
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parent.parent / "experiments" / "large_clouds.py"
-    done = subprocess.run(
-        [sys.executable, str(script), "--smoke", "--seeds", "2", "--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    rows = json.loads((tmp_path / "large_clouds.json").read_text())
-    assert [r["points"] for r in rows] == [20_000, 60_000]
-    for row in rows:
-        assert row["runs"]["all points"]["qe_ratio"] == 1.0
-        assert all(run["qe_mean"] > 0 for run in row["runs"].values())
+# The smoke run of experiments.bench.large_clouds is in tests/test_experiments.py.

@@ -1,11 +1,12 @@
 """Check jaxgng on an accelerator against CPU-made figures, and time it: one short script.
 
-On a machine with a GPU (installs nothing; the data folder and this checkout only):
+On a machine with a GPU (installs nothing; the data folder and this checkout only), in the
+checkout's root:
 
-    python experiments/gpu_check.py                     # checks + timings, under 5 minutes
+    python -m experiments.bench.gpu_check               # checks + timings, under 5 minutes
 
 It compares, on the default JAX device, figures that a CPU run wrote to
-experiments/gpu_check_reference.json (``--write-reference``, on a CPU machine):
+experiments/bench/gpu_check_reference.json (``--write-reference``, on a CPU machine):
 
 * ``qe``: the quantization error of fixed nodes over frame 999 (exact arithmetic: rtol 1e-5);
 * ``init``: the initial network of frame 999 (its 2 * n_starts node positions, 1e-5 m);
@@ -181,7 +182,7 @@ def timings(frames, fused, config) -> list[dict]:
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("results/gpu_check"))
     parser.add_argument("--reference", type=Path, default=REFERENCE)
     parser.add_argument("--write-reference", action="store_true", help="on a CPU machine")

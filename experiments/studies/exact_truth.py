@@ -1,7 +1,7 @@
 """Calibration against exact truth: the augmented ICL-NUIM living room (rendered, exact poses).
 
-    python experiments/exact_truth.py --out results/exact_truth    # 6 sets, clean + noisy, 2 seeds
-    python experiments/exact_truth.py --smoke --out /tmp/exact_truth  # 3 cameras, clean, 1 seed
+    python -m experiments.studies.exact_truth --out results/exact_truth  # 6 sets, 2 depths, 2 seeds
+    python -m experiments.studies.exact_truth --smoke --out /tmp/exact_truth  # 3 cameras, 1 seed
 
 Sets (five frames each, ``SETS``): three around the coffee table at 1.6-2.3 m height looking down
 30-45 degrees (a square table on a square rug: the middle of every view is 4-fold symmetric), one
@@ -39,8 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _poses import pose_errors, random_rigid  # noqa: E402
+from experiments._shared.poses import pose_errors, random_rigid
 
 SETS = {
     "table-1": (2460, 2560, 2660, 2760, 2860),
@@ -360,7 +359,9 @@ def markdown(rows) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=f"python -m {__spec__.name}",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--out", type=Path, default=Path("results/exact_truth"))
     parser.add_argument("--seeds", type=int, default=2)
@@ -383,7 +384,7 @@ def main(argv=None) -> int:
     if not args.smoke:  # compile before timing: the fits' programs and the joint refinement's
         warm = [read_view(root, frame, False, 0) for frame in (0, 100, 280)]
         jaxgng.build_map(warm, seed=0)
-    command = "python experiments/exact_truth.py " + (
+    command = "python -m experiments.studies.exact_truth " + (
         "--smoke"
         if args.smoke
         else f"--seeds {args.seeds} --sets {' '.join(args.sets)} --depth {' '.join(args.depth)}"

@@ -32,7 +32,7 @@ def add_error(points: np.ndarray, estimate: np.ndarray, truth: np.ndarray) -> fl
 def random_rigid(rng: np.random.Generator, max_translation: float = 1.0) -> np.ndarray:
     """f64[4, 4]: a uniformly random rotation (a normalised Gaussian quaternion) and a shift
     uniform in +-``max_translation`` per axis (up to sqrt(3) m; Table 6 draws its own, of length
-    at most 1 m). Table 7 and exact_truth.py move their clouds with it; the draws are kept as
+    at most 1 m). Table 7 and exact_truth move their clouds with it; the draws are kept as
     they are so that the seeded trials in docs/multiview.md stay reproducible."""
     q = rng.normal(size=4)
     w, x, y, z = q / np.linalg.norm(q)

@@ -1,7 +1,7 @@
 """Many cameras in one compiled call: fit_batch of 1, 2, 4, 8 real frames against fit of each alone.
 
-python experiments/bench_scale.py --out results/bench_scale     (--smoke: tiny frames, seconds)
-python experiments/bench_scale.py --parts register --out results/bench_scale   (registration only)
+python -m experiments.bench.bench_scale --out results/bench_scale   (--smoke: tiny frames)
+python -m experiments.bench.bench_scale --parts register --out results/bench_scale   (registering)
 
 The clouds are the raw 7-Scenes RedKitchen frames (clouds/7scenes_redkitchen/*.ply, about 300k
 points each), padded to one bucket. For each batch size C, in one process and interleaved round
@@ -93,7 +93,7 @@ def phase_memory(points, valid, seeds, config, mesh) -> int:
         extra = -len(seeds) % mesh.size
         index = np.r_[np.arange(len(seeds)), np.zeros(extra, int)]
         padded, masks, keys = padded[index], masks[index], keys[index]
-        put = lambda x: jax.device_put(x, camera_sharding(mesh))  # noqa: E731
+        put = lambda x: jax.device_put(x, camera_sharding(mesh))
         padded, masks, keys = put(padded), put(masks), put(keys)
     start = fitting._start_batch(padded, masks, keys, cfg=config, mesh=mesh)
     padded, masks, state, labels, per_region = start
@@ -131,7 +131,7 @@ def timed(fn):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("results/bench_scale"))
     parser.add_argument("--cameras", default="1,2,4,8", help="batch sizes, comma-separated")
     parser.add_argument("--alone", type=int, default=4, help="frames also fitted alone")
@@ -154,7 +154,7 @@ def main():
 
 
 def write_result(args, result: dict) -> None:
-    result["command"] = " ".join(sys.argv)
+    result["command"] = " ".join([f"python -m {__spec__.name}", *sys.argv[1:]])
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "bench_scale.json"
     tmp = path.with_suffix(".json.tmp")
@@ -177,7 +177,7 @@ def free_core_check(tasks: int = 16, megabytes: int = 16) -> float:
     import hashlib
 
     buffer = np.random.default_rng(0).bytes(megabytes * 2**20)
-    work = lambda _: hashlib.sha256(buffer).digest()  # noqa: E731
+    work = lambda _: hashlib.sha256(buffer).digest()
     tick = time.perf_counter()
     list(map(work, range(tasks)))
     alone = time.perf_counter() - tick

@@ -1,4 +1,4 @@
-"""Fit a map of a generated coloured room and draw it: python experiments/quickstart.py --out out"""
+"""Fit a map of a generated coloured room and draw it: python examples/quickstart.py --out out"""
 
 import argparse
 import time
@@ -7,11 +7,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-import jaxgng  # noqa: E402
-from jaxgng.scenes.synthetic import room_cloud  # noqa: E402
+import jaxgng
+from jaxgng.scenes.synthetic import room_cloud
 
 
 def main():

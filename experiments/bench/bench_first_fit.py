@@ -1,6 +1,6 @@
 """A new process's first fit, with the fit's programs prepared one after another or side by side.
 
-    python experiments/bench_first_fit.py --out results/first_fit    (--smoke: a generated room)
+    python -m experiments.bench.bench_first_fit --out results/first_fit   (--smoke: a room)
 
 For each way, `jaxgng fit CLOUD -o map.npz --json` runs twice in new processes sharing an empty
 compilation cache: the first compiles every program, the second reads them from the cache.
@@ -25,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import run_measured  # noqa: E402
+from experiments._shared import ROOT
+from experiments._shared.results import run_measured
 
-ROOT = Path(__file__).resolve().parent.parent
 SEQUENTIAL = (
     "import sys, jaxgng._compile.programs as p\n"
     "p.StoredProgram.prefetch = lambda self, *args, **kwargs: None\n"
@@ -52,14 +51,19 @@ ORDER = ORDER + ORDER[::-1]  # A B C C B A
 
 
 def run_twice(code: str, cloud: Path, extra: list[str], out: Path) -> dict:
-    """Two CLI fits in new processes sharing an empty cache: wall and fit seconds, peak RSS."""
+    """Two CLI fits in new processes sharing an empty cache: wall and fit seconds, peak RSS.
+
+    They run in the repository root, so that ``python -c`` imports the jaxgng of this checkout
+    even where it is not installed (as ``python -m experiments...`` does for this script).
+    """
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
         runs = []
         for _ in range(2):
             target = out / "first_fit_map.npz"
             command = [sys.executable, "-c", code, "fit", str(cloud), "-o", str(target)]
-            wall, peak, stdout = run_measured([*command, "--force", "--json", *extra], env)
+            command += ["--force", "--json", *extra]
+            wall, peak, stdout = run_measured(command, env, cwd=ROOT)
             summary = json.loads(stdout)
             with np.load(target) as saved:  # the map itself, to show both ways give the same
                 digest = hashlib.sha256(b"".join(saved[k].tobytes() for k in sorted(saved)))
@@ -77,15 +81,17 @@ def run_twice(code: str, cloud: Path, extra: list[str], out: Path) -> dict:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--cloud", type=Path, help="default: 7-Scenes frame-000999")
     parser.add_argument("--out", type=Path, default=ROOT / "results" / "first_fit")
     parser.add_argument("--smoke", action="store_true", help="a generated room, 150 nodes")
     args = parser.parse_args()
+    args.out = args.out.resolve()  # the children run in ROOT
     args.out.mkdir(parents=True, exist_ok=True)
     extra = []
     if args.smoke:
-        sys.path.insert(0, str(ROOT))
         from jaxgng.io import write_cloud
         from jaxgng.scenes.synthetic import room_cloud
 
@@ -93,7 +99,7 @@ def main() -> None:
         write_cloud(cloud, room_cloud(4000, seed=0), overwrite=True)
         extra = ["--max-nodes", "150"]
     elif args.cloud is not None:
-        cloud = args.cloud
+        cloud = args.cloud.resolve()
     else:
         data = Path(os.environ.get("JAXGNG_DATA", ROOT.parent / "shared" / "data"))
         cloud = data / "clouds" / "7scenes_redkitchen" / "frame-000999.ply"

@@ -1,6 +1,6 @@
 """Small clouds: does the fit reach max_nodes, and what does GNGConfig.min_batch_ratio change?
 
-python experiments/small_clouds.py --out results/small_clouds      (--smoke: a generated sheet)
+python -m experiments.studies.small_clouds --out results/small_clouds   (--smoke: a sheet)
 
 Random subsets of frame-000999 (20k, 50k, 100k points) and the whole frame (293,525 points) are
 fitted with the paper's rule (``min_batch_ratio=0``: every mini-batch learned) and with jaxgng's
@@ -17,14 +17,16 @@ from pathlib import Path
 
 import jax
 import numpy as np
-from _results import markdown_table
 
 import jaxgng
+from experiments._shared.results import markdown_table
 from jaxgng._util.data import require_data_dir
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", type=Path, default=Path("results/small_clouds"))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--smoke", action="store_true")

@@ -1,7 +1,7 @@
 """How good is the ground truth? Pairwise dense optima of the Table 7 sets, started at the truth.
 
-    python experiments/ground_truth_check.py --out results/ground_truth_check
-    python experiments/ground_truth_check.py --smoke --out /tmp/gt   # synthetic, exact truth
+    python -m experiments.studies.ground_truth_check --out results/ground_truth_check
+    python -m experiments.studies.ground_truth_check --smoke --out /tmp/gt  # synthetic, exact truth
 
 For every ordered pair of views whose 0.02 m clouds overlap by at least ``--min-overlap`` at the
 ground truth, Colored ICP (Open3D, at 0.04 then 0.02 m, up to 100 iterations each) runs from the
@@ -22,18 +22,15 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 
+from experiments._shared.poses import pose_errors
+from experiments.paper.table7_multicamera import SET_7SCENES, SET_SLAMBOOK, load_sets
 from jaxgng._util.geometry import voxel
 from jaxgng.registration import evaluate, refine_colored_icp
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _poses import pose_errors  # noqa: E402
-from table7_multicamera import SET_7SCENES, SET_SLAMBOOK, load_sets  # noqa: E402
 
 
 def check(data_set, min_overlap):
@@ -120,7 +117,9 @@ def markdown(results):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=f"python -m {__spec__.name}",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--out", type=Path, default=Path("results/ground_truth_check"))
     parser.add_argument(
@@ -151,7 +150,8 @@ def main(argv=None):
         sets = load_sets(SimpleNamespace(smoke=False, sets=args.sets))
     results = [check(data_set, args.min_overlap) for data_set in sets]
     text = markdown(results)
-    command = "python experiments/ground_truth_check.py" + (" --smoke" if args.smoke else "")
+    command = "python -m experiments.studies.ground_truth_check"
+    command += " --smoke" if args.smoke else ""
     (args.out / "ground_truth_check.md").write_text(f"{command}\n\n{text}")
     (args.out / "ground_truth_check.json").write_text(json.dumps(results, indent=1))
     print(text)

@@ -1,6 +1,6 @@
 """Where one warm fit's time goes: the initialisation, each epoch's shuffle and each phase.
 
-python experiments/stage_times.py CLOUD.ply --out results/stages        (--smoke: a generated room)
+python -m experiments.bench.stage_times CLOUD.ply --out results/stages   (--smoke: a room)
 
 Runs ``fit``'s jitted units one by one, blocking after each, for one compiling fit and then
 ``--repeats`` timed fits with other seeds (the median per stage is reported), in one process.
@@ -19,11 +19,11 @@ from pathlib import Path
 
 os.environ.setdefault("JAXGNG_CACHE_DIR", "off")  # time compiling honestly if asked to
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
+import jax
+import jax.numpy as jnp
 
-import jaxgng  # noqa: E402
-from jaxgng.gng import fitting  # noqa: E402
+import jaxgng
+from jaxgng.gng import fitting
 
 
 def stages(points, cfg, seed) -> tuple[list[tuple[str, float]], jaxgng.GNGState]:
@@ -58,7 +58,9 @@ def stages(points, cfg, seed) -> tuple[list[tuple[str, float]], jaxgng.GNGState]
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("cloud", nargs="?", help="a .ply/.npz cloud (omit with --smoke)")
     parser.add_argument("--out", type=Path, default=Path("results/stages"))
     parser.add_argument("--repeats", type=int, default=3)

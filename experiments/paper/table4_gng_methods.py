@@ -1,7 +1,7 @@
 """Table 4: GNG methods on real clouds (voxel 0.01 first): quantization error and fit time.
 
-python experiments/table4_gng_methods.py --runs 5 --out results/table4 [--resume]
-python experiments/table4_gng_methods.py --smoke   (seconds, a generated room)
+python -m experiments.paper.table4_gng_methods --runs 5 --out results/table4 [--resume]
+python -m experiments.paper.table4_gng_methods --smoke   (seconds, a generated room)
 
 Times are wall-clock seconds of one fit after an untimed warm-up that compiles every program
 the fit uses for that cloud, on this machine's CPU. Every GNG stops when the node count at the
@@ -14,7 +14,6 @@ The JSON is rewritten after every (cloud, method); ``--resume`` keeps what it ho
 """
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
@@ -22,8 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import (  # noqa: E402
+import jaxgng
+from experiments._shared import EXPERIMENTS, ROOT
+from experiments._shared.results import (
     downsample_records,
     load_records,
     markdown_table,
@@ -33,23 +33,20 @@ from _results import (  # noqa: E402
     summarise,
     write_text_atomic,
 )
-
-import jaxgng  # noqa: E402
-from jaxgng.baselines import (  # noqa: E402
+from jaxgng.baselines import (
     BatchGNGConfig,
     FCMBLGNGConfig,
     StandardGNGConfig,
     dbl_gng,
     fast_ms_bl_gng,
     fcm_bl_gng,
-    ms_bl,  # noqa: E402
+    ms_bl,
     ms_bl_gng,
     standard_gng,
     voxel_downsample,
     voxel_to_count,
 )
 
-HERE = Path(__file__).resolve().parent
 OURS = "Fast MS-DBL-GNG 2"
 VOXEL = "Voxel 2000"
 SLOW = ("MS-BL-GNG", "FCM-BL-GNG", "Fast MS-BL-GNG")
@@ -199,7 +196,7 @@ def parse_caps(items, parser):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__)
     parser.add_argument("--runs", type=int, default=5, help="seeded runs per cloud")
     parser.add_argument(
         "--slow-runs", type=int, default=1, help="runs of " + ", ".join(SLOW) + " per cloud"
@@ -211,7 +208,7 @@ def main():
         metavar="METHOD=SECONDS",
         help=f"time cap per fit (repeatable); defaults {DEFAULT_CAPS}",
     )
-    parser.add_argument("--out", type=Path, default=HERE.parent / "results" / "table4")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "table4")
     parser.add_argument("--max-nodes", type=int, default=2000)
     parser.add_argument("--frames-only", action="store_true", help="the 7-Scenes frames only")
     parser.add_argument("--resume", action="store_true", help="keep the (cloud, method)s done")
@@ -219,7 +216,7 @@ def main():
         "--report-only", action="store_true", help="no fits: the tables from the JSON (--resume)"
     )
     parser.add_argument("--smoke", action="store_true")
-    parser.add_argument("--results-md", type=Path, default=HERE / "RESULTS.md")
+    parser.add_argument("--results-md", type=Path, default=EXPERIMENTS / "RESULTS.md")
     args = parser.parse_args()
     if args.runs < 1 or args.slow_runs < 1:
         parser.error("--runs and --slow-runs must be >= 1")

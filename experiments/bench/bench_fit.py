@@ -1,6 +1,6 @@
 """Fit speed, memory and quantization error of Fast MS-DBL-GNG, against its own full search.
 
-python experiments/bench_fit.py --out results/bench_fit        (--smoke: a generated room, seconds)
+python -m experiments.bench.bench_fit --out results/bench_fit   (--smoke: a generated room, seconds)
 
 For the fused 7-Scenes cloud (1,087,409 points) and one raw frame (293,525 points), each in a fresh
 subprocess with an empty compilation cache (its first fit is a new user's, and its peak RSS its
@@ -38,8 +38,8 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import peak_rss_gb, run_measured  # noqa: E402
+from experiments._shared import ROOT
+from experiments._shared.results import peak_rss_gb, run_measured
 
 # issue 30's targets (issue 11's were 2.0 and 0.7 s)
 TARGETS = {"7scenes_redkitchen_fused_world": 1.0, "frame-000999": 0.3}
@@ -97,7 +97,7 @@ def bench_config(points, config, repeats, counter) -> dict:
         start = time.perf_counter()
         progress = None
         if events is not None:
-            progress = lambda e: events.append((time.perf_counter() - start, e))  # noqa: E731
+            progress = lambda e: events.append((time.perf_counter() - start, e))
         state = jaxgng.fit(points, seed=seed, config=config, progress=progress)
         jax.block_until_ready(state.weights)
         return time.perf_counter() - start, state
@@ -198,7 +198,7 @@ def bench_build_map_fit(repeats: int, smoke: bool) -> dict:
             "rooms (smoke)",
         )
     else:
-        import exact_truth
+        from experiments.studies import exact_truth
 
         root = exact_truth.data_root()
         frames = exact_truth.SETS[BUILD_MAP_SET]
@@ -331,7 +331,9 @@ def table(rows: list[dict]) -> str:
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", type=Path, default=Path("results/bench_fit"))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--smoke", action="store_true")
@@ -345,10 +347,10 @@ def main():
     if args.build_map:
         print(json.dumps(bench_build_map_fit(args.repeats, args.smoke)))
         return
-    command = [sys.executable, __file__, "--build-map", "--repeats", str(args.repeats)]
+    command = [sys.executable, "-m", __spec__.name, "--build-map", "--repeats", str(args.repeats)]
     command += ["--smoke"] if args.smoke else []
     # the cache as it is: the stage is timed warm (its programs are compiled or read first)
-    done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False)
+    done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False, cwd=ROOT)
     if done.returncode != 0:
         sys.exit("benchmark of build_map's fitting stage failed (its error is above)")
     build_map = json.loads(done.stdout.strip().splitlines()[-1])
@@ -371,13 +373,16 @@ def main():
         ]
     rows = []
     for path in paths:
-        command = [sys.executable, __file__, "--one", path, "--repeats", str(args.repeats)]
+        command = [sys.executable, "-m", __spec__.name, "--one", path]
+        command += ["--repeats", str(args.repeats)]
         command += ["--smoke"] if args.smoke else []
         # stderr passes through: each configuration reports its time as it finishes. An empty
         # compilation cache, so that "compile s" and the peak RSS are a new user's first fit.
         with tempfile.TemporaryDirectory() as cache:
             env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
-            done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False, env=env)
+            done = subprocess.run(
+                command, stdout=subprocess.PIPE, text=True, check=False, env=env, cwd=ROOT
+            )
         if done.returncode != 0:
             sys.exit(f"benchmark of {path or 'smoke cloud'} failed (its error is above)")
         rows.append(json.loads(done.stdout.strip().splitlines()[-1]))

@@ -1,8 +1,8 @@
 """Which constraints the pose graph should use: variants compared on the same registrations.
 
-    python experiments/posegraph_variants.py --out results/posegraph_variants   # ~8 min, idle
-    python experiments/posegraph_variants.py --sets synthetic --synthetic-seeds 1   # ~1 min
-    python experiments/posegraph_variants.py --smoke --out /tmp/pgv   # 3 small synthetic maps
+    python -m experiments.studies.posegraph_variants --out results/posegraph_variants  # ~8 min idle
+    python -m experiments.studies.posegraph_variants --sets synthetic --synthetic-seeds 1   # ~1 min
+    python -m experiments.studies.posegraph_variants --smoke --out /tmp/pgv  # 3 small maps
 
 For each set and seed this fits the maps once and runs the paper's greedy merging once
 (``jaxgng.calibration.greedy.GreedyMerger``, the object ``build_map`` uses), then optimises a pose
@@ -17,7 +17,7 @@ graph over several choices of constraints, all from the same greedy start:
 - ``no trusted merges``: only the registrations, both directions, all prunable.
 - ``one per pair``: the merges, and for other pairs only the direction of higher score.
 
-Sets: the Table 7 protocol (``experiments/table7_multicamera.py``: each view under its own
+Sets: the Table 7 protocol (``experiments.paper.table7_multicamera``: each view under its own
 random rigid transform, order shuffled, reference ``"largest"``) on 7-Scenes and slambook, and
 the clean synthetic rooms ``demo_scene(n_cameras=4, seed=s)`` (views in their own frames,
 reference camera 0, exact truth). Reported: the median and largest camera-centre error of the
@@ -33,8 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import table7_multicamera as table7  # noqa: E402
+from experiments.paper import table7_multicamera as table7
 
 SETS = (table7.SET_7SCENES, table7.SET_SLAMBOOK, table7.SET_SYNTHETIC)
 
@@ -119,6 +118,7 @@ def run(args):
     import jaxgng.calibration.build as multiview
     import jaxgng.calibration.greedy as merging
     from jaxgng._util.geometry import voxel
+    from jaxgng.calibration.pairs import DefaultRegister, default_refine
     from jaxgng.calibration.posegraph import optimise_pose_graph
 
     rows = []
@@ -130,8 +130,8 @@ def run(args):
             nodes = [m for m, _ in fit.maps]
             merger = merging.GreedyMerger(
                 nodes,
-                merging.DefaultRegister("ransac"),
-                merging.default_refine(),
+                DefaultRegister("ransac"),
+                default_refine(),
                 seed,
                 None,
                 0.0,
@@ -186,7 +186,9 @@ def summarise(rows):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=f"python -m {__spec__.name}",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--out", type=Path, default=Path("results/posegraph_variants"))
     parser.add_argument("--seeds", type=int, default=5, help="seeds per real set")
@@ -221,7 +223,7 @@ def main(argv=None):
             f"{row['median_rotation_deg']:.2f} |"
         )
     text = "\n".join(lines)
-    command = "python experiments/posegraph_variants.py " + " ".join(argv or sys.argv[1:])
+    command = "python -m experiments.studies.posegraph_variants " + " ".join(argv or sys.argv[1:])
     (args.out / "variants.md").write_text(f"{command.strip()}\n\n{text}\n")
     (args.out / "variants.json").write_text(
         json.dumps({"command": command.strip(), "table": table, "rows": rows}, indent=1)

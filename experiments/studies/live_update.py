@@ -1,6 +1,6 @@
 """Maps that keep learning: one map carried along a stream of 7-Scenes frames vs fresh fits.
 
-python experiments/live_update.py --out results/live_update [--frames 101] [--every 1]
+python -m experiments.studies.live_update --out results/live_update [--frames 101] [--every 1]
                                                              (--smoke: generated frames, seconds)
 
 The staged RedKitchen frames (every 10th of the sequence: 0, 10, ..., 990, 999) are put in the
@@ -24,14 +24,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import markdown_table, write_text_atomic  # noqa: E402
+from experiments._shared.results import markdown_table, write_text_atomic
 
 QE_PAIR_TARGET = 1.02  # pair QE <= 1.02 x fresh
 TIME_PAIR_TARGET = 0.4  # pair time <= 0.4 x fresh
@@ -212,7 +210,9 @@ def plot(result: dict, path: Path) -> None:
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", type=Path, default=Path("results/live_update"))
     parser.add_argument("--frames", type=int, default=101, help="how many frames to stream")
     parser.add_argument("--every", type=int, default=1, help="take every k-th staged frame")

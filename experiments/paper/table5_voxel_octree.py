@@ -1,7 +1,8 @@
 """Table 5: Fast MS-DBL-GNG on full clouds (no voxel step) against voxel and octree at 2000 points.
 
-python experiments/table5_voxel_octree.py --runs 5 --out results/table5 [--resume | --report-only]
-python experiments/table5_voxel_octree.py --smoke   (seconds, a generated room)
+python -m experiments.paper.table5_voxel_octree --runs 5 --out results/table5 [--resume]
+    (or with --report-only: the tables again from the JSON, no fits)
+python -m experiments.paper.table5_voxel_octree --smoke   (seconds, a generated room)
 
 The voxel size and the octree (depth, size_expand) are searched per cloud so that each keeps
 2000 +- 2 % points; the time is one downsampling at the found parameter (the search is in the
@@ -12,14 +13,14 @@ rebuilds the tables from it without fitting.
 """
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import (  # noqa: E402
+import jaxgng
+from experiments._shared import EXPERIMENTS, ROOT
+from experiments._shared.results import (
     downsample_records,
     load_records,
     markdown_table,
@@ -29,16 +30,13 @@ from _results import (  # noqa: E402
     summarise,
     write_text_atomic,
 )
-
-import jaxgng  # noqa: E402
-from jaxgng.baselines import (  # noqa: E402
+from jaxgng.baselines import (
     octree_downsample,
     octree_to_count,
     voxel_downsample,
     voxel_to_count,
 )
 
-HERE = Path(__file__).resolve().parent
 METHODS = ("Voxel", "Octree", "Fast MS-DBL-GNG")
 
 
@@ -94,16 +92,16 @@ def run_cloud(name, cloud, cfg, runs):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__)
     parser.add_argument("--runs", type=int, default=5)
-    parser.add_argument("--out", type=Path, default=HERE.parent / "results" / "table5")
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "table5")
     parser.add_argument("--max-nodes", type=int, default=2000)
     parser.add_argument("--resume", action="store_true", help="skip clouds in the JSON")
     parser.add_argument(
         "--report-only", action="store_true", help="no fits: the tables from the JSON"
     )
     parser.add_argument("--smoke", action="store_true")
-    parser.add_argument("--results-md", type=Path, default=HERE / "RESULTS.md")
+    parser.add_argument("--results-md", type=Path, default=EXPERIMENTS / "RESULTS.md")
     args = parser.parse_args()
     if args.runs < 1:
         parser.error("--runs must be >= 1")

@@ -1,6 +1,6 @@
 """Which neighbour learning rate: the paper gives beta = 0.01 (section 3.3) and 0.1 (section 5.3).
 
-python experiments/beta_choice.py --out results/beta   (--smoke: a generated room, seconds)
+python -m experiments.studies.beta_choice --out results/beta   (--smoke: a generated room, seconds)
 
 Fits every 7-Scenes frame cloud (voxel-downsampled at 0.01 m, as the paper's Table 4 does) with both
 values and the same seeds, and reports the quantization error; prints a markdown table, writes JSON.
@@ -18,7 +18,9 @@ from jaxgng._util.data import require_data_dir
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", type=Path, default=Path("results/beta"))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--smoke", action="store_true")

@@ -1,6 +1,6 @@
 """The core's open choices measured: eq. 19's node error and the "fresh node" exemption.
 
-python experiments/core_choices.py --out results/core_choices        (--smoke: a generated room)
+python -m experiments.studies.core_choices --out results/core_choices   (--smoke: a room)
 
 Fits the nine 7-Scenes frame clouds and the two SUN3D fragments (voxel-downsampled at 0.01 m, as
 the paper's Table 4 does) with each variant and the same seeds, and reports the quantization error
@@ -29,9 +29,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _results import load_records, markdown_table, save_records, write_text_atomic
 
 import jaxgng
+from experiments._shared import ROOT
+from experiments._shared.results import (
+    load_records,
+    markdown_table,
+    save_records,
+    write_text_atomic,
+)
 from jaxgng._util.data import require_data_dir
 
 VARIANTS = {
@@ -59,7 +65,9 @@ def clouds(smoke: bool) -> dict:
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", type=Path, default=Path("results/core_choices"))
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--variants", default=None, help="default: all (--smoke: two)")
@@ -125,11 +133,11 @@ def run_children(args, variants: list[str]) -> None:
     """Fit each variant in a fresh process, then merge their records into one table."""
     records, names = [], []
     for variant in variants:
-        command = [sys.executable, __file__, "--variants", variant, "--out"]
-        command += [str(args.out / variant), "--seeds", str(args.seeds)]
+        command = [sys.executable, "-m", __spec__.name, "--variants", variant, "--out"]
+        command += [str((args.out / variant).resolve()), "--seeds", str(args.seeds)]
         command += ["--smoke"] * args.smoke + ["--resume"] * args.resume
         print(f"--- {variant}", flush=True)
-        subprocess.run(command, check=True)
+        subprocess.run(command, check=True, cwd=ROOT)
         saved = json.loads((args.out / variant / "core_choices.json").read_text())
         records += saved["records"]
         names += [r["cloud"] for r in saved["records"]]

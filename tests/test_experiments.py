@@ -1,4 +1,8 @@
-"""Experiment scripts run end to end in smoke mode (seconds, generated data)."""
+"""Experiment scripts run end to end in smoke mode (seconds to minutes, generated data).
+
+Every script runs as a module from the repository root, ``python -m experiments.GROUP.NAME``
+(``run_module``), as the README shows; the example runs as ``python examples/quickstart.py``.
+"""
 
 import json
 import subprocess
@@ -11,34 +15,42 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def run_smoke(script, out):
-    """Run ``experiments/SCRIPT --smoke --out OUT``; fail with its stderr's tail."""
+def run(*args, timeout=600) -> subprocess.CompletedProcess:
+    """``python ARGS`` in the repository root; fail with its stderr's tail."""
     done = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / script), "--smoke", "--out", str(out)],
+        [sys.executable, *map(str, args)],
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=timeout,
         check=False,
+        cwd=ROOT,
     )
     assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
+def run_module(module, out, *args, writes=()):
+    """``python -m experiments.MODULE --smoke --out OUT ARGS``: the JSON it wrote, ``writes``'s
+    first name (or None); every file in ``writes`` must be there and not empty."""
+    run("-m", f"experiments.{module}", "--smoke", "--out", out, *args)
+    for name in writes:
+        assert (Path(out) / name).stat().st_size > 0, name
+    return json.loads((Path(out) / writes[0]).read_text()) if writes else None
 
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 @pytest.mark.parametrize(
-    "script, outputs",
+    "module, outputs",
     [
-        ("bench_fit.py", ["bench_fit.md", "bench_fit.json"]),
-        ("beta_choice.py", ["beta.md", "beta.json"]),
-        ("core_choices.py", ["core_choices.md", "core_choices.json"]),
-        ("small_clouds.py", ["small_clouds.md", "small_clouds.json"]),
+        ("bench.bench_fit", ["bench_fit.json", "bench_fit.md"]),
+        ("studies.beta_choice", ["beta.json", "beta.md"]),
+        ("studies.core_choices", ["core_choices.json", "core_choices.md"]),
+        ("studies.small_clouds", ["small_clouds.json", "small_clouds.md"]),
     ],
 )
-def test_script_smoke(tmp_path, script, outputs):
-    run_smoke(script, tmp_path)
-    for name in outputs:
-        assert (tmp_path / name).stat().st_size > 0
-    rows = json.loads((tmp_path / outputs[1]).read_text())
-    if script == "bench_fit.py":  # one row per cloud, one run per configuration
+def test_script_smoke(tmp_path, module, outputs):
+    rows = run_module(module, tmp_path, writes=outputs)
+    if module == "bench.bench_fit":  # one row per cloud, one run per configuration
         runs = rows["fits"][0]["runs"]
         assert runs["jaxgng"]["qe"] == runs["full search"]["qe"]  # the same map, faster
         rows = list(runs.values())
@@ -48,11 +60,8 @@ def test_script_smoke(tmp_path, script, outputs):
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_table7_smoke(tmp_path):
-    run_smoke("table7_multicamera.py", tmp_path)
-    assert (tmp_path / "table7.md").stat().st_size > 0
-    table = {
-        row["method"]: row for row in json.loads((tmp_path / "table7.json").read_text())["table"]
-    }
+    result = run_module("paper.table7_multicamera", tmp_path, writes=["table7.json", "table7.md"])
+    table = {row["method"]: row for row in result["table"]}
     # the synthetic truth is exact: no poses overlap the clouds better than the true ones
     truth = table["the ground-truth poses themselves (no method)"]["mean_overlap_1cm"]
     assert all(row["mean_overlap_1cm"] <= truth + 0.005 for row in table.values()), table
@@ -60,16 +69,14 @@ def test_table7_smoke(tmp_path):
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_bench_first_fit_smoke(tmp_path):
-    run_smoke("bench_first_fit.py", tmp_path)
-    result = json.loads((tmp_path / "first_fit.json").read_text())
+    result = run_module("bench.bench_first_fit", tmp_path, writes=["first_fit.json"])
     assert all(len(runs) == 2 for runs in result["runs"].values())
     assert result["same_map"]  # prepared side by side or not, compiled or read: one map
 
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_posegraph_variants_smoke(tmp_path):
-    run_smoke("posegraph_variants.py", tmp_path)
-    table = json.loads((tmp_path / "variants.json").read_text())["table"]
+    table = run_module("studies.posegraph_variants", tmp_path, writes=["variants.json"])["table"]
     assert [row["variant"] for row in table][:2] == ["greedy", "pose graph (library)"]
     assert len(table) == 6 and all(row["cameras"] == 2 for row in table)
     assert all(np.isfinite(row["max_translation_cm"]) for row in table), table
@@ -79,37 +86,14 @@ def test_posegraph_variants_smoke(tmp_path):
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_quickstart_writes_a_picture(tmp_path):
-    done = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "experiments/quickstart.py"),
-            "--out",
-            str(tmp_path),
-            "--points",
-            "8000",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
+    done = run("examples/quickstart.py", "--out", tmp_path, "--points", "8000")
     assert "2000 nodes" in done.stdout or "nodes" in done.stdout
     assert (tmp_path / "map.png").stat().st_size > 10_000
 
 
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_stage_times_smoke(tmp_path):
-    done = subprocess.run(
-        [sys.executable, str(ROOT / "experiments/stage_times.py"), "--smoke", "--repeats", "1"]
-        + ["--out", str(tmp_path)],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    record = json.loads((tmp_path / "room_smoke.json").read_text())
+    record = run_module("bench.stage_times", tmp_path, "--repeats", "1", writes=["room_smoke.json"])
     stages = record["stages_s"]
     assert list(stages)[:2] == ["initialise", "epoch 1 shuffle"] and "epoch 1 phase 4" in stages
     # the stages are the whole fit, and the map beats 256 random points of the same cloud
@@ -125,8 +109,9 @@ def test_stage_times_smoke(tmp_path):
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 def test_ground_truth_check_finds_an_exact_truth(tmp_path):
     # the synthetic room without noise: the truth is the clouds' optimum, and the check says so
-    run_smoke("ground_truth_check.py", tmp_path)
-    (result,) = json.loads((tmp_path / "ground_truth_check.json").read_text())
+    (result,) = run_module(
+        "studies.ground_truth_check", tmp_path, writes=["ground_truth_check.json"]
+    )
     good = [p for p in result["pairs"] if p["converged"]]
     assert len(good) >= 4, result["pairs"]
     assert np.median([p["optimum_from_truth_deg"] for p in good]) < 0.2
@@ -135,11 +120,11 @@ def test_ground_truth_check_finds_an_exact_truth(tmp_path):
 
 
 def test_exact_truth_smoke(tmp_path, data_dir):
-    """experiments/exact_truth.py --smoke: three ICL-NUIM cameras, clean depth, exact truth."""
+    """experiments.studies.exact_truth --smoke: three ICL-NUIM cameras, clean depth, exact truth."""
     del data_dir  # the script reads it; the fixture fails under CI when it is missing
-    run_smoke("exact_truth.py", tmp_path)
+    result = run_module("studies.exact_truth", tmp_path, writes=["exact_truth.json"])
     assert (tmp_path / "exact_truth.md").read_text().count("|") > 20
-    trials = json.loads((tmp_path / "exact_truth.json").read_text())["trials"]
+    trials = result["trials"]
     default = next(t for t in trials if t["method"] == "default")
     assert default["status"].count("reference") == 1
     for camera in default["cameras"]:  # the README's example set: every camera, right
@@ -147,3 +132,12 @@ def test_exact_truth_smoke(tmp_path, data_dir):
         assert camera["rotation_deg"] < 0.5 and camera["translation_m"] < 0.02, camera
     floor = next(t for t in trials if t["method"] == "floor")
     assert all(c["rotation_deg"] < 0.5 for c in floor["cameras"])
+
+
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
+def test_large_clouds_script_smoke(tmp_path):
+    rows = run_module("bench.large_clouds", tmp_path, "--seeds", "2", writes=["large_clouds.json"])
+    assert [r["points"] for r in rows] == [20_000, 60_000]
+    for row in rows:
+        assert row["runs"]["all points"]["qe_ratio"] == 1.0
+        assert all(fit["qe_mean"] > 0 for fit in row["runs"].values())

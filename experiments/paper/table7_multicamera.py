@@ -1,7 +1,7 @@
 """Table 7: multi-camera calibration (build_map) on 5-view sets, against ground truth.
 
-    python experiments/table7_multicamera.py --seeds 5 --out results/table7
-    python experiments/table7_multicamera.py --smoke --out /tmp/t7   # synthetic, 3 cameras
+    python -m experiments.paper.table7_multicamera --seeds 5 --out results/table7
+    python -m experiments.paper.table7_multicamera --smoke --out /tmp/t7   # synthetic, 3 cameras
 
 Sets: the 7-Scenes RedKitchen 5-view set (multiview_set.txt, the frame clouds) and the 5 slambook
 views (RGB-D, depth cut at 6 m). For every seed, each view is moved by its own random rigid
@@ -28,7 +28,6 @@ import argparse
 import functools
 import hashlib
 import json
-import sys
 import threading
 import time
 from pathlib import Path
@@ -36,14 +35,12 @@ from pathlib import Path
 import numpy as np
 
 import jaxgng
+from experiments._shared.poses import add_error, pose_errors, random_rigid
 from jaxgng._util.geometry import voxel
 from jaxgng.calibration.build import MapOptions, build_map, cycle_joint_poses, cycle_pose_graph
 from jaxgng.calibration.joint import Overlap, joint_refine
 from jaxgng.calibration.pairs import DefaultRegister
 from jaxgng.calibration.posegraph import refine_dense
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _poses import add_error, pose_errors, random_rigid  # noqa: E402
 
 SET_7SCENES, SET_SLAMBOOK, SET_SYNTHETIC = "7scenes_redkitchen", "slambook", "synthetic"
 GREEDY = "GNG + RANSAC, greedy (paper; colour-gated score)"
@@ -233,7 +230,7 @@ def write_tables(args, trials, final=False):
     table = summarise(trials)
     text = markdown(table)
     command = (
-        "python experiments/table7_multicamera.py "
+        "python -m experiments.paper.table7_multicamera "
         + ("--smoke" if args.smoke else f"--seeds {args.seeds} --sets {' '.join(args.sets)}")
         + f" --reference {args.reference}"
     )
@@ -477,7 +474,9 @@ def markdown(table):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=f"python -m {__spec__.name}",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--out", type=Path, default=Path("results/table7"))
     parser.add_argument("--seeds", type=int, default=5)

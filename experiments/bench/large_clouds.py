@@ -1,6 +1,6 @@
 """Large clouds: fit time and quantization error against cloud size, every point or a sample.
 
-python experiments/large_clouds.py --out results/large_clouds       (--smoke: a generated room)
+python -m experiments.bench.large_clouds --out results/large_clouds   (--smoke: a generated room)
 
 Clouds of 0.3M, 1M, 3M and 10M points made from the fused 7-Scenes RedKitchen cloud (1,087,409
 points): copies of it, each but the first moved by its own random offset of up to 5 mm per
@@ -26,8 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import peak_rss_gb  # noqa: E402
+from experiments._shared import ROOT
+from experiments._shared.results import peak_rss_gb
 
 SIZES = (300_000, 1_000_000, 3_000_000, 10_000_000)
 SAMPLES = (1_048_576, 1_310_720, 2_097_152)
@@ -130,7 +130,9 @@ def table(rows: list[dict]) -> str:
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", type=Path, default=Path("results/large_clouds"))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--sizes", type=int, nargs="*", help="cloud sizes (default 0.3M-10M)")
@@ -143,11 +145,14 @@ def main():
     sizes = args.sizes or (SMOKE_SIZES if args.smoke else SIZES)
     rows = []
     for size in sizes:
-        command = [sys.executable, __file__, "--one", str(size), "--seeds", str(args.seeds)]
+        command = [sys.executable, "-m", __spec__.name, "--one", str(size)]
+        command += ["--seeds", str(args.seeds)]
         command += ["--smoke"] if args.smoke else []
         with tempfile.TemporaryDirectory() as cache:
             env = {**os.environ, "JAXGNG_CACHE_DIR": cache}
-            done = subprocess.run(command, stdout=subprocess.PIPE, text=True, check=False, env=env)
+            done = subprocess.run(
+                command, stdout=subprocess.PIPE, text=True, check=False, env=env, cwd=ROOT
+            )
         if done.returncode != 0:
             sys.exit(f"the {size:,}-point cloud failed (its error is above)")
         rows.append(json.loads(done.stdout.strip().splitlines()[-1]))

@@ -32,15 +32,18 @@ def peak_rss_gb(max_rss_kib: int) -> float:
     return max_rss_kib / 1e6
 
 
-def run_measured(command: list[str], env: dict) -> tuple[float, float, str]:
-    """Run ``command`` in a new process: its wall seconds, its own peak RSS (GB) and its stdout.
+def run_measured(
+    command: list[str], env: dict, cwd: Path | None = None
+) -> tuple[float, float, str]:
+    """Run ``command`` in a new process (in ``cwd``, default this one's): its wall seconds, its
+    own peak RSS (GB) and its stdout.
 
     The peak is the child's alone (``os.wait4``), not this process's. On a non-zero exit,
     stops this script with the tail of the child's stderr.
     """
     with tempfile.TemporaryFile("w+") as stdout, tempfile.TemporaryFile("w+") as stderr:
         start = time.perf_counter()
-        child = subprocess.Popen(command, env=env, stdout=stdout, stderr=stderr)
+        child = subprocess.Popen(command, env=env, stdout=stdout, stderr=stderr, cwd=cwd)
         _, status, usage = os.wait4(child.pid, 0)
         wall = time.perf_counter() - start
         if os.waitstatus_to_exitcode(status) != 0:

@@ -1,7 +1,7 @@
 """Why standard GNG's QE is close to ours: QE against samples seen, per epoch and per phase.
 
-python experiments/qe_diagnosis.py --out results/qe_diagnosis
-python experiments/qe_diagnosis.py --smoke   (seconds, a generated room)
+python -m experiments.studies.qe_diagnosis --out results/qe_diagnosis
+python -m experiments.studies.qe_diagnosis --smoke   (seconds, a generated room)
 
 For a few 7-Scenes frames (voxelised at 0.01), one seed each:
 - standard GNG (Fritzke's parameters), learned in slices of ``--slice`` samples: the sample at
@@ -17,7 +17,6 @@ Prints markdown tables and writes JSON.
 
 import argparse
 import dataclasses
-import sys
 import time
 from pathlib import Path
 
@@ -25,17 +24,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import markdown_table, save_records, write_text_atomic  # noqa: E402
+import jaxgng
+from experiments._shared import ROOT
+from experiments._shared.results import markdown_table, save_records, write_text_atomic
+from jaxgng._compile.buckets import bucket_length
+from jaxgng.baselines import StandardGNGConfig, voxel_downsample
+from jaxgng.baselines import standard as std
+from jaxgng.gng.batches import phase_span
+from jaxgng.gng.fitting import _phase_jit, _shuffle_jit, _start_jit, pad_clouds
 
-import jaxgng  # noqa: E402
-from jaxgng._compile.buckets import bucket_length  # noqa: E402
-from jaxgng.baselines import StandardGNGConfig, voxel_downsample  # noqa: E402
-from jaxgng.baselines import standard as std  # noqa: E402
-from jaxgng.gng.batches import phase_span  # noqa: E402
-from jaxgng.gng.fitting import _phase_jit, _shuffle_jit, _start_jit, pad_clouds  # noqa: E402
-
-HERE = Path(__file__).resolve().parent
 FRAMES = ("frame-000000", "frame-000450", "frame-000950")
 
 
@@ -121,8 +118,8 @@ def trace_ours(cloud, seed, cfg, extra_epochs):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", type=Path, default=HERE.parent / "results" / "qe_diagnosis")
+    parser = argparse.ArgumentParser(prog=f"python -m {__spec__.name}", description=__doc__)
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "qe_diagnosis")
     parser.add_argument("--frames", nargs="+", default=list(FRAMES))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--slice", type=int, default=1000, help="samples per measured slice")

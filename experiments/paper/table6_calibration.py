@@ -1,7 +1,7 @@
 """Table 6: one-to-one camera calibration on GNG maps vs voxel-only and FGR, against ground truth.
 
-    python experiments/table6_calibration.py --seeds 5 --out results/table6
-    python experiments/table6_calibration.py --smoke --out /tmp/t6   # seconds, synthetic pair
+    python -m experiments.paper.table6_calibration --seeds 5 --out results/table6
+    python -m experiments.paper.table6_calibration --smoke --out /tmp/t6   # seconds, synthetic pair
 
 For every pair (the six 7-Scenes pairs of pairs_gt.log and the SUN3D fragment pair) and seed,
 the source is first moved by a random rigid transform P (uniform rotation, translation up to
@@ -18,24 +18,21 @@ and one PNG per pair (pair_<source>_<target>.png, the GNG-RANSAC result for the 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-import jaxgng  # noqa: E402
-from jaxgng import registration as reg  # noqa: E402
-from jaxgng._util.data import require_data_dir  # noqa: E402
-from jaxgng.io import read_cloud, write_json  # noqa: E402
-from jaxgng.scenes.synthetic import room_cloud  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _poses import add_error, pose_errors  # noqa: E402
+import jaxgng
+from experiments._shared.poses import add_error, pose_errors
+from jaxgng import registration as reg
+from jaxgng._util.data import require_data_dir
+from jaxgng.io import read_cloud, write_json
+from jaxgng.scenes.synthetic import room_cloud
 
 METHODS = {
     # name: (point set, global method)
@@ -360,7 +357,9 @@ def markdown(table: list[dict]) -> str:
 
 def main(argv=None):
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+        prog=f"python -m {__spec__.name}",
+        description=__doc__,
+        formatter_class=argparse.RawTextHelpFormatter,
     )
     parser.add_argument("--out", type=Path, default=Path("results/table6"))
     parser.add_argument("--seeds", type=int, default=5)
@@ -412,7 +411,7 @@ def main(argv=None):
     write_json(
         args.out / "table6.json",
         dict(
-            command="python experiments/table6_calibration.py "
+            command="python -m experiments.paper.table6_calibration "
             + ("--smoke" if args.smoke else f"--seeds {args.seeds}"),
             outlier_filter=args.outlier_filter,
             refinement=args.refinement,

@@ -1,7 +1,7 @@
 """Several RANSAC hypotheses per camera pair: how often is the right pose among them?
 
-    python experiments/pair_hypotheses.py --seeds 1 --out results/pair_hypotheses
-    python experiments/pair_hypotheses.py --smoke --out /tmp/ph   # synthetic, 3 cameras
+    python -m experiments.studies.pair_hypotheses --seeds 1 --out results/pair_hypotheses
+    python -m experiments.studies.pair_hypotheses --smoke --out /tmp/ph   # synthetic, 3 cameras
 
 For Table 7's sets (the 7-Scenes 5-view set, the 5 slambook views; ``--smoke``: the synthetic
 demo room), every camera's 2000-node map (``build_map``'s fits, in the camera's own frame) is
@@ -20,19 +20,16 @@ import argparse
 import json
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from experiments._shared.poses import pose_errors
+from experiments._shared.results import markdown_table, write_text_atomic
+from experiments.paper.table7_multicamera import SET_7SCENES, SET_SLAMBOOK, load_sets
 from jaxgng.calibration import build_map, pair_seed
 from jaxgng.registration import register, register_hypotheses
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _poses import pose_errors  # noqa: E402
-from _results import markdown_table, write_text_atomic  # noqa: E402
-from table7_multicamera import SET_7SCENES, SET_SLAMBOOK, load_sets  # noqa: E402
 
 RIGHT_DEG, RIGHT_M = 5.0, 0.10
 
@@ -127,7 +124,9 @@ def summarise(records, k) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--seeds", type=int, default=1)
     parser.add_argument("--k", type=int, default=5, help="hypotheses per pair")
     parser.add_argument("--sets", default=f"{SET_7SCENES},{SET_SLAMBOOK}")

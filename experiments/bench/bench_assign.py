@@ -1,6 +1,6 @@
 """Speed of ``jaxgng.assign`` (exact nearest node of every point) against a brute-force search.
 
-python experiments/bench_assign.py --out results/bench_assign     (--smoke: a generated room)
+python -m experiments.bench.bench_assign --out results/bench_assign     (--smoke: a generated room)
 
 On the fused 7-Scenes cloud (1,087,409 points) with a 2000-node map: ``--nodes voxel`` (default,
 seconds to make) takes Open3D's voxel downsampling searched to 2000 points, which lies on the
@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _results import markdown_table, write_text_atomic  # noqa: E402
+from experiments._shared.results import markdown_table, write_text_atomic
 
 TARGET_S = 0.5  # the issue's target for 1,087,409 points x 2000 nodes, warm
 
@@ -70,7 +69,9 @@ def median_seconds(fn, repeats: int) -> tuple[float, list[float]]:
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {__spec__.name}", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", type=Path, default=Path("results/bench_assign"))
     parser.add_argument("--nodes", choices=("voxel", "fit"), default="voxel")
     parser.add_argument("--repeats", type=int, default=5)

@@ -1,0 +1,1 @@
+"""Benchmarks and checks of speed, memory and accelerators: ``python -m experiments.bench.NAME``."""
