@@ -170,3 +170,44 @@ def plot_qe_time(summary: dict, path: Path, xlabel: str = "time (s)") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def load_average() -> list:
+    """The 1, 5 and 15 minute load averages ([] where /proc/loadavg is missing)."""
+    try:
+        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
+    except OSError:  # not Linux
+        return []
+
+
+def commit() -> str:
+    """The short hash of the checkout's HEAD (with ``+`` when the tree has changes)."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=False,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=False,
+        ).stdout.strip()
+    except OSError:
+        return "unknown commit"
+    return (head + ("+" if dirty else "")) or "unknown commit"
+
+
+def provenance(command: str, load_at_start: list, seconds: float) -> str:
+    """One line for a results section: the command, date, commit, machine, load and duration."""
+    cores = os.cpu_count() or 0
+    load = f"{load_at_start[0]:.1f} -> {load_average()[0]:.1f}" if load_at_start else "unknown"
+    return (
+        f"`{command}`: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, commit {commit()}, "
+        f"{cores} CPU cores, load {load} (1-minute average, start -> end), "
+        f"{seconds / 60:.0f} min"
+    )

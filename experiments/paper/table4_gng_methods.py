@@ -14,6 +14,7 @@ The JSON is rewritten after every (cloud, method); ``--resume`` keeps what it ho
 """
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -25,9 +26,11 @@ import jaxgng
 from experiments._shared import EXPERIMENTS, ROOT
 from experiments._shared.results import (
     downsample_records,
+    load_average,
     load_records,
     markdown_table,
     plot_qe_time,
+    provenance,
     replace_section,
     save_records,
     summarise,
@@ -218,6 +221,7 @@ def main():
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--results-md", type=Path, default=EXPERIMENTS / "RESULTS.md")
     args = parser.parse_args()
+    started, load_at_start = time.perf_counter(), load_average()
     if args.runs < 1 or args.slow_runs < 1:
         parser.error("--runs and --slow-runs must be >= 1")
     caps = parse_caps(args.cap, parser)
@@ -275,7 +279,9 @@ def main():
     write_text_atomic(args.out / "table4.md", text)
     plot_qe_time(summary, args.out / "table4_qe_time.png", xlabel="fit time (s)")
     if not args.smoke:
-        replace_section(args.results_md, "table4", text)
+        command = "python -m experiments.paper.table4_gng_methods " + " ".join(sys.argv[1:])
+        ran = provenance(command.strip(), load_at_start, time.perf_counter() - started)
+        replace_section(args.results_md, "table4", f"{ran}\n\n{text}")
 
 
 def markdown(summary, args, caps, n_clouds):

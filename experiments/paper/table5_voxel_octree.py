@@ -13,6 +13,7 @@ rebuilds the tables from it without fitting.
 """
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -22,9 +23,11 @@ import jaxgng
 from experiments._shared import EXPERIMENTS, ROOT
 from experiments._shared.results import (
     downsample_records,
+    load_average,
     load_records,
     markdown_table,
     plot_qe_time,
+    provenance,
     replace_section,
     save_records,
     summarise,
@@ -103,6 +106,7 @@ def main():
     parser.add_argument("--smoke", action="store_true")
     parser.add_argument("--results-md", type=Path, default=EXPERIMENTS / "RESULTS.md")
     args = parser.parse_args()
+    started, load_at_start = time.perf_counter(), load_average()
     if args.runs < 1:
         parser.error("--runs must be >= 1")
     cfg = jaxgng.GNGConfig(max_nodes=args.max_nodes)
@@ -159,7 +163,9 @@ def main():
     write_text_atomic(args.out / "table5.md", md)
     plot_qe_time(summary, args.out / "table5_qe_time.png")
     if not args.smoke:
-        replace_section(args.results_md, "table5", md + "\n" + claim + "\n")
+        command = "python -m experiments.paper.table5_voxel_octree " + " ".join(sys.argv[1:])
+        ran = provenance(command.strip(), load_at_start, time.perf_counter() - started)
+        replace_section(args.results_md, "table5", f"{ran}\n\n{md}\n{claim}\n")
 
 
 def per_cloud(records, clouds):

@@ -18,6 +18,7 @@ and one PNG per pair (pair_<source>_<target>.png, the GNG-RANSAC result for the 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -28,7 +29,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import jaxgng
+from experiments._shared import EXPERIMENTS
 from experiments._shared.poses import add_error, pose_errors
+from experiments._shared.results import load_average, provenance, replace_section
 from jaxgng import registration as reg
 from jaxgng._util.data import require_data_dir
 from jaxgng.io import read_cloud, write_json
@@ -387,13 +390,19 @@ def main(argv=None):
         help="the local stage after the global one, for every method (and the GT floor)",
     )
     parser.add_argument("--smoke", action="store_true", help="a synthetic pair, 1 seed, seconds")
+    parser.add_argument(
+        "--results-md",
+        type=Path,
+        default=EXPERIMENTS / "RESULTS.md",
+        help="the section of this file between <!-- table6 --> markers is replaced (not --smoke)",
+    )
     args = parser.parse_args(argv)
     if args.smoke:
         args.seeds = 1
     if args.seeds < 1:
         parser.error("--seeds must be at least 1")
     args.out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
+    start, load_at_start = time.perf_counter(), load_average()
     trials = run(args)
     if args.smoke:
         rows = [("synthetic", lambda t: True)]
@@ -421,6 +430,11 @@ def main(argv=None):
         ),
         overwrite=True,
     )
+    if not args.smoke:
+        command = "python -m experiments.paper.table6_calibration " + " ".join(sys.argv[1:])
+        ran = provenance(command.strip(), load_at_start, time.perf_counter() - start)
+        title = "## Table 6: pairwise calibration (rotation / translation error to ground truth)"
+        replace_section(args.results_md, "table6", f"{title}\n\n{ran}\n\n{text}\n")
     print(f"wrote {args.out / 'table6.md'} and table6.json")
 
 

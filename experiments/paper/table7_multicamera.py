@@ -35,7 +35,9 @@ from pathlib import Path
 import numpy as np
 
 import jaxgng
+from experiments._shared import EXPERIMENTS
 from experiments._shared.poses import add_error, pose_errors, random_rigid
+from experiments._shared.results import load_average, provenance, replace_section
 from jaxgng._util.geometry import voxel
 from jaxgng.calibration.build import MapOptions, build_map, cycle_joint_poses, cycle_pose_graph
 from jaxgng.calibration.joint import Overlap, joint_refine
@@ -505,7 +507,14 @@ def main(argv=None):
     )
     parser.add_argument("--skip-final-icp", action="store_true", help="no greedy + final_icp row")
     parser.add_argument("--smoke", action="store_true", help="3 synthetic cameras, 1 seed")
+    parser.add_argument(
+        "--results-md",
+        type=Path,
+        default=EXPERIMENTS / "RESULTS.md",
+        help="the section of this file between <!-- table7 --> markers is replaced (not --smoke)",
+    )
     args = parser.parse_args(argv)
+    started, load_at_start = time.perf_counter(), load_average()
     if args.smoke:
         args.seeds = 1
         args.baseline_voxel = max(args.baseline_voxel, 0.05)
@@ -513,6 +522,11 @@ def main(argv=None):
     trials, pictures = run(args)
     text = write_tables(args, trials, final=True)
     print(text)
+    if not args.smoke:
+        command = json.loads((args.out / "table7.json").read_text())["command"]
+        ran = provenance(command, load_at_start, time.perf_counter() - started)
+        title = "## Table 7: multi-camera calibration (errors to ground truth per camera)"
+        replace_section(args.results_md, "table7", f"{title}\n\n{ran}\n\n{text}\n")
     from jaxgng.viz.render import render_clouds
 
     name, result = next(iter(pictures.items()))

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments._shared.poses import pose_errors, random_rigid
+from experiments._shared.results import commit, load_average
 
 SETS = {
     "table-1": (2460, 2560, 2660, 2760, 2860),
@@ -390,7 +391,7 @@ def main(argv=None) -> int:
         else f"--seeds {args.seeds} --sets {' '.join(args.sets)} --depth {' '.join(args.depth)}"
         + ("" if args.methods == list(METHODS) else f" --methods {' '.join(args.methods)}")
     )
-    load, commit = [_loadavg()], _commit()
+    load, head = [load_average()], commit()
     trials = []
     for seed in range(args.seeds):
         for depth in args.depth:
@@ -413,16 +414,16 @@ def main(argv=None) -> int:
                         flush=True,
                     )
                 rows = summarise(trials)
-                load = [load[0], _loadavg()]
+                load = [load[0], load_average()]
                 header = (
-                    f"{command}\n\n{time.strftime('%Y-%m-%d')}, {commit}, "
+                    f"{command}\n\n{time.strftime('%Y-%m-%d')}, {head}, "
                     f"load average (1, 5, 15 min) at the start {load[0]}, now {load[1]}"
                 )
                 (args.out / "exact_truth.json").write_text(
                     json.dumps(
                         {
                             "command": command,
-                            "commit": commit,
+                            "commit": head,
                             "load": load,
                             "table": rows,
                             "trials": trials,
@@ -434,29 +435,6 @@ def main(argv=None) -> int:
     print(markdown(summarise(trials)))
     print(f"wrote {args.out}/exact_truth.md, exact_truth.json")
     return 0
-
-
-def _loadavg() -> list:
-    try:
-        return [float(x) for x in Path("/proc/loadavg").read_text().split()[:3]]
-    except OSError:  # not Linux
-        return []
-
-
-def _commit() -> str:
-    import subprocess
-
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            cwd=Path(__file__).parent,
-            check=False,
-        )
-        return out.stdout.strip() or "unknown commit"
-    except OSError:
-        return "unknown commit"
 
 
 if __name__ == "__main__":
