@@ -141,3 +141,114 @@ def test_large_clouds_script_smoke(tmp_path):
     for row in rows:
         assert row["runs"]["all points"]["qe_ratio"] == 1.0
         assert all(fit["qe_mean"] > 0 for fit in row["runs"].values())
+
+
+def test_bench_assign_smoke(tmp_path):
+    row = run_module("bench.bench_assign", tmp_path, "--repeats", "1", writes=["bench_assign.json"])
+    assert row["same_index"] and row["same_distance"] and row["assign_s"] > 0
+
+
+# Minutes each (they compile the batched, sharded and accelerator paths): in the slow run.
+@pytest.mark.slow
+@pytest.mark.parametrize("module", ["bench.bench_scale", "bench.gpu_check"])
+def test_scale_scripts_smoke(module, tmp_path):
+    done = run("-m", f"experiments.{module}", "--smoke", "--out", tmp_path)
+    assert "|" in done.stdout  # the markdown table
+    assert list(tmp_path.glob("*.json"))
+
+
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
+def test_table6_smoke(tmp_path):
+    run_module("paper.table6_calibration", tmp_path, writes=["table6.json", "table6.md"])
+    assert (tmp_path / "table6.md").read_text().count("| synthetic |") == 5
+    assert list(tmp_path.glob("pair_*.png"))
+
+
+@pytest.mark.slow
+def test_pair_hypotheses_smoke(tmp_path):
+    result = run_module(
+        "studies.pair_hypotheses", tmp_path, writes=["pair_hypotheses.json", "pair_hypotheses.md"]
+    )
+    assert "| synthetic | 6 |" in (tmp_path / "pair_hypotheses.md").read_text()
+    records = result["records"]
+    assert len(records) == 6 and all(r["hypotheses"] for r in records)
+
+
+@pytest.mark.slow  # a minute of fits: python -m pytest -q -m slow
+def test_live_update_smoke(tmp_path):
+    result = run_module(
+        "studies.live_update", tmp_path, "--frames", "3", writes=["live_update.json"]
+    )
+    assert len(result["records"]) == 3 and result["compilations"] == 0
+    later = result["records"][1:]
+    assert all(r["pair_qe"] > 0 and r["carried_qe"] > 0 and r["pair_s"] > 0 for r in later)
+    assert (tmp_path / "live_update.png").stat().st_size > 0
+    assert "carried along 3 frames" in (tmp_path / "live_update.md").read_text()
+
+
+def _table_rows(text):
+    return [line for line in text.splitlines() if line.startswith("| ")]
+
+
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
+@pytest.mark.parametrize("module", ["paper.table4_gng_methods", "paper.table5_voxel_octree"])
+def test_table4_and_5_smoke_resume_and_report(module, tmp_path):
+    def table(*args, smoke=True):
+        command = [sys.executable, "-m", f"experiments.{module}", *(["--smoke"] * smoke)]
+        return subprocess.run(
+            [*command, "--out", str(tmp_path), *args],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=ROOT,
+        )
+
+    result = table()
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "| method |" in result.stdout
+    assert list(tmp_path.glob("*.json")) and list(tmp_path.glob("*.png"))
+    # --resume keeps every record of the finished run: nothing is fitted again, same table.
+    again = table("--resume")
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert " qe " not in again.stdout.replace("skipped", "")
+    assert _table_rows(result.stdout) == _table_rows(again.stdout)
+    if "table4" in module:  # the tables again from the JSON alone
+        report = table("--report-only")
+        assert report.returncode == 0, report.stderr[-2000:]
+        assert _table_rows(result.stdout) == _table_rows(report.stdout)
+    # ... but not the records of other settings.
+    other = table("--resume", smoke=False)
+    assert other.returncode != 0 and "settings" in other.stderr
+
+
+@pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
+def test_qe_diagnosis_traces_are_the_library_runs(tmp_path, monkeypatch, capsys):
+    """The diagnosis measures standard_gng and fit themselves, not look-alikes.
+
+    Its smoke mode runs in this process (its main()), so that the library calls below reuse
+    the programs it compiled.
+    """
+    import jaxgng
+    from experiments.studies import qe_diagnosis as script
+    from jaxgng.baselines import StandardGNGConfig, standard_gng
+    from jaxgng.scenes.synthetic import room_cloud
+
+    monkeypatch.setattr(sys, "argv", ["qe_diagnosis", "--smoke", "--out", str(tmp_path)])
+    script.main()
+    assert "first reaching M nodes" in capsys.readouterr().out
+    records = json.loads((tmp_path / "qe_diagnosis.json").read_text())["records"]
+    standard, ours = records
+    cloud = room_cloud(4000, seed=0)
+    state = standard_gng(cloud, seed=0, config=StandardGNGConfig(max_nodes=100))
+    qe = jaxgng.quantization_error(cloud, jaxgng.export_graph(state)[0])
+    assert standard["end"]["qe"] == pytest.approx(qe, rel=1e-4)
+    assert standard["first_full"]["samples"] <= standard["end"]["samples"]
+    assert standard["samples_at_full_size"] == (
+        standard["end"]["samples"] - standard["first_full"]["samples"]
+    )
+    cfg = jaxgng.GNGConfig(max_nodes=100, n_starts=10, n_phases=4)
+    fitted = jaxgng.export_graph(jaxgng.fit(cloud, seed=0, config=cfg))[0]
+    at_stop = [p for p in ours["phases"] if not p["after_stop"]][-1]
+    assert at_stop["qe"] == pytest.approx(jaxgng.quantization_error(cloud, fitted), rel=1e-4)
+    assert at_stop["nodes"] == len(fitted)
+    assert any(p["after_stop"] for p in ours["phases"])  # the extra epoch ran

@@ -7,7 +7,7 @@ itself takes 2 s), when each of six phase programs traced ``learn`` once per slo
 four programs of a fit now trace in about 1.4 s on this CPU). ``jax.export``
 serialises a traced, lowered program; a later process deserialises it in milliseconds and
 compiles it, which the persistent cache answers. The maps are the same bit for bit: the
-program is the same StableHLO either way (``tests/test_fidelity.py`` checks it).
+program is the same StableHLO either way (``tests/compile/test_programs.py`` checks it).
 
 Where: ``<compilation cache dir>/jaxgng-programs/``, so programs are stored exactly when compiled
 code is (``JAXGNG_CACHE_DIR=off`` turns both off; a cache the user configured for JAX is used as

@@ -6,7 +6,7 @@ second run's time outside the fit. Most clouds are binary PLY files whose first 
 those the rows are one structured numpy read. Anything else (ASCII PLY, a vertex element after
 another element or holding a list property, coordinates or colours of another type) returns
 None and Open3D reads the file as before. What this gives is what Open3D's reader gives, bit
-for bit (``tests/test_io.py`` compares them): float32 xyz, and 8-bit colours divided by 255;
+for bit (``tests/io/test_ply.py`` compares them): float32 xyz, and 8-bit colours divided by 255;
 double coordinates of a cloud far from the origin stay float64 (``jaxgng._util.origin``).
 """
 

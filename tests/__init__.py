@@ -1,0 +1,1 @@
+"""The tests of jaxgng, one folder per package (tests/conftest.py, tests/helpers.py)."""

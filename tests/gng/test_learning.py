@@ -1,0 +1,227 @@
+"""jaxgng.gng.learning: learn, update and grow against the numpy reference, eq. 29's
+deletion rate, the candidate search against the full one, vmap, and the slot bounds."""
+
+import dataclasses
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgng
+from jaxgng._util.curves import spatial_order
+from jaxgng.gng.batches import phase_span
+from jaxgng.gng.learning import SEARCH_CHUNK, grow, growth_count, learn, update
+from tests.helpers import SMALL, check_invariants, cloud, random_state
+from tests.reference import grow_reference, learn_reference, update_reference
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("node_error", ["squared", "distance"])
+@pytest.mark.parametrize("candidates", [0, 8])
+def test_learn_matches_reference(seed, node_error, candidates):
+    state, batch, valid = random_state(seed)
+    cfg = dataclasses.replace(
+        SMALL, max_nodes=32, chunk_size=64, node_error=node_error, candidates=candidates
+    )
+    got = jax.jit(learn, static_argnames="cfg")(state, batch, valid, cfg=cfg)
+    want = learn_reference(
+        np.asarray(state.weights),
+        np.asarray(state.active),
+        np.asarray(state.edges),
+        batch,
+        valid,
+        cfg,
+        node_error=node_error,
+    )
+    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
+        np.testing.assert_allclose(
+            getattr(got, name), want[name], rtol=2e-5, atol=2e-5, err_msg=name
+        )
+    np.testing.assert_array_equal(got.pair_edges, want["pair_edges"])
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("prune", [False, True])
+@pytest.mark.parametrize("spare", [False, True])
+def test_update_matches_reference(seed, prune, spare):
+    state, batch, valid = random_state(seed)
+    cfg = dataclasses.replace(
+        SMALL, max_nodes=32, prune_probability=1.0 if prune else 0.0, spare_new_nodes=spare
+    )
+    acc = learn(state, batch, valid, cfg)
+    got = jax.jit(update, static_argnames="cfg")(state, acc, jax.random.key(seed), cfg=cfg)
+    acc_np = {k: np.asarray(v, np.float64) for k, v in dataclasses.asdict(acc).items()}
+    acc_np["pair_edges"] = np.asarray(acc.pair_edges)
+    w, e, active, c = update_reference(
+        *(
+            np.asarray(x)
+            for x in (state.weights, state.error, state.active, state.edges, state.fresh)
+        ),
+        acc_np,
+        prune,
+        cfg,
+        spare_new=spare,
+        isolated_after_prune=True,  # jaxgng's departure: never an isolated node
+    )
+    np.testing.assert_array_equal(got.active, active)
+    np.testing.assert_array_equal(got.edges, c)
+    np.testing.assert_allclose(got.weights, w, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(got.error, e, rtol=1e-5, atol=1e-6)
+    assert not np.asarray(got.fresh).any()
+    check_invariants(got)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_grow_matches_reference(seed):
+    state, _, _ = random_state(seed, m=48, n_active=30)
+    # growth needs every candidate to have an edge somewhere; give isolated nodes one
+    edges = np.asarray(state.edges).copy()
+    act = np.flatnonzero(np.asarray(state.active))
+    for a, b in zip(act[:-1], act[1:]):
+        if not edges[a].any():
+            edges[a, b] = edges[b, a] = True
+    state = dataclasses.replace(state, edges=jnp.asarray(edges), fresh=jnp.zeros_like(state.fresh))
+    cfg = dataclasses.replace(SMALL, max_nodes=48)
+    got = jax.jit(grow, static_argnames="cfg")(state, cfg=cfg)
+    w, e, active, c, fresh = grow_reference(
+        *(np.asarray(x) for x in (state.weights, state.error, state.active, state.edges)), cfg
+    )
+    assert int(growth_count(state, cfg)) == int(
+        np.sum(np.asarray(state.error)[act] > np.percentile(np.asarray(state.error)[act], 85))
+    )
+    np.testing.assert_array_equal(got.active, active)
+    np.testing.assert_array_equal(got.edges, c)
+    np.testing.assert_array_equal(got.fresh, fresh)
+    np.testing.assert_allclose(got.weights, w, rtol=1e-6)
+    np.testing.assert_allclose(got.error, e, rtol=1e-6)
+    check_invariants(got)
+
+
+def test_grow_stops_at_capacity():
+    state, _, _ = random_state(0, m=24, n_active=22)
+    edges = np.asarray(state.edges) | np.eye(24, k=1, dtype=bool) | np.eye(24, k=-1, dtype=bool)
+    act = np.asarray(state.active)
+    state = dataclasses.replace(
+        state,
+        edges=jnp.asarray(edges & act[:, None] & act[None, :]),
+        error=jnp.where(state.active, jnp.linspace(0, 1, 24), 0.0),
+    )
+    cfg = dataclasses.replace(SMALL, max_nodes=24, growth_percentile=10.0)
+    got = grow(state, cfg)
+    assert int(got.n_active()) == 24
+    check_invariants(got)
+
+
+def test_vmap_of_learn_equals_loop():
+    states, batches, valids = zip(*(random_state(s) for s in range(3)))
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+    cfg = dataclasses.replace(SMALL, max_nodes=32, chunk_size=64)
+    got = jax.vmap(functools.partial(learn, cfg=cfg))(
+        stacked, jnp.asarray(np.stack(batches)), jnp.asarray(np.stack(valids))
+    )
+    for i in range(3):
+        want = learn(states[i], batches[i], valids[i], cfg)
+        np.testing.assert_allclose(got.delta_winner[i], want.delta_winner, rtol=1e-6)
+        np.testing.assert_array_equal(got.pair_edges[i], want.pair_edges)
+
+
+def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir):
+    from jaxgng.baselines import voxel_downsample
+    from jaxgng.io import read_cloud
+
+    cloud = read_cloud(data_dir / "clouds/7scenes_redkitchen/frame-000999.ply")
+    nodes = voxel_downsample(cloud, 0.06)[:2000]  # about 2000 nodes spread like a map's
+    m = 2000
+    weights = np.zeros((m, 6), np.float32)
+    weights[: len(nodes)] = nodes
+    weights[len(nodes) - 20 : len(nodes)] = weights[:20]  # exact ties between far-apart slots
+    active = np.arange(m) < len(nodes)
+    rng = np.random.default_rng(0)
+    edges = np.zeros((m, m), bool)
+    pairs = rng.integers(0, len(nodes), (3000, 2))
+    edges[pairs[:, 0], pairs[:, 1]] = edges[pairs[:, 1], pairs[:, 0]] = True
+    np.fill_diagonal(edges, False)
+    state = jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.zeros(m),
+        active=jnp.asarray(active),
+        edges=jnp.asarray(edges),
+        fresh=jnp.zeros(m, bool),
+    )
+    batch = jnp.asarray(cloud[rng.choice(len(cloud), 32768, replace=False)])
+    valid = jnp.ones(len(batch), bool)
+    batch = batch[spatial_order(batch[:, :3], valid)]
+    cfg = jaxgng.GNGConfig()
+    fast = jax.jit(learn, static_argnames="cfg")(state, batch, valid, cfg=cfg)
+    full = jax.jit(learn, static_argnames="cfg")(
+        state, batch, valid, cfg=dataclasses.replace(cfg, candidates=0)
+    )
+    chunks = len(batch) // SEARCH_CHUNK
+    assert int(fast.full_searches) < chunks // 2  # the proof works for most chunks ...
+    assert int(full.full_searches) == len(batch) // cfg.chunk_size
+    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(full, name), err_msg=name)
+    np.testing.assert_array_equal(fast.pair_edges, full.pair_edges)
+
+
+def test_inactive_deletion_happens_in_one_update_of_ten():
+    """Eq. 29 runs with probability 0.1: count it over 2000 independent updates."""
+    rng = np.random.default_rng(0)
+    m = 16
+    weights = np.c_[rng.uniform(size=(m, 3)), np.zeros((m, 3))].astype(np.float32)
+    edges = np.eye(m, k=1, dtype=bool) | np.eye(m, k=-1, dtype=bool)
+    state = jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.zeros(m),
+        active=jnp.ones(m, bool),
+        edges=jnp.asarray(edges),
+        fresh=jnp.zeros(m, bool),
+    )
+    cfg = jaxgng.GNGConfig(max_nodes=m, n_starts=2, n_phases=2)
+    batch = jnp.asarray(np.repeat(weights[:8], 5, axis=0))  # nodes 8..15 win nothing
+    acc = learn(state, batch, jnp.ones(len(batch), bool), cfg)
+    keys = jax.random.split(jax.random.key(0), 2000)
+    n_left = jax.jit(jax.vmap(lambda k: update(state, acc, k, cfg).n_active()))(keys)
+    never = int(
+        update(state, acc, keys[0], dataclasses.replace(cfg, prune_probability=0.0)).n_active()
+    )
+    always = int(
+        update(state, acc, keys[0], dataclasses.replace(cfg, prune_probability=1.0)).n_active()
+    )
+    assert always < never
+    assert set(np.unique(np.asarray(n_left)).tolist()) == {always, never}
+    deleted = np.asarray(n_left) == always
+    # Binomial(2000, 0.1): sd 0.0067, so +-0.025 is 3.7 sd.
+    assert abs(deleted.mean() - 0.1) < 0.025, deleted.mean()
+
+
+def test_slot_bounds_hold_during_a_fit():
+    """Every node lies below the static slot bound its next winner search relies on."""
+    from jaxgng.gng import fitting
+    from jaxgng.gng.learning import slot_bounds
+
+    cfg = jaxgng.GNGConfig(max_nodes=400, n_starts=10, n_phases=4, chunk_size=256)
+    bounds = slot_bounds(cfg, block=1)  # the exact bounds, before rounding up to blocks
+    assert bounds[0][0][0] == 2 * cfg.n_starts
+    points = jnp.asarray(cloud(12, n=20000))
+    key = jax.random.key(0)
+    points, _, state, labels, per_region = fitting._start_jit(
+        points, jnp.ones(20000, bool), key, cfg=cfg
+    )
+
+    @jax.jit
+    def step(state, batch, valid, step_key):
+        return grow(update(state, learn(state, batch, valid, cfg), step_key, cfg), cfg)
+
+    for epoch, epoch_bounds in enumerate(bounds, start=1):
+        rows = fitting._shuffle_jit(labels, per_region, key, epoch, cfg=cfg)
+        for phase in range(1, cfg.n_phases + 1):
+            start, length = (int(v) for v in phase_span(jnp.int32(phase), per_region, cfg))
+            batch = points[rows[start : start + length]]
+            valid = jnp.ones(length, bool)
+            for repeat in range(cfg.learnings_per_phase):
+                highest = int(np.flatnonzero(np.asarray(state.active)).max())
+                assert highest < epoch_bounds[phase - 1][repeat]
+                state = step(state, batch, valid, jax.random.key(100 * epoch + repeat))
