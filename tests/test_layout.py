@@ -136,7 +136,7 @@ OLD_PATHS = {
     "jaxgng.depth_noise": ["add_kinect_noise"],
     "jaxgng.io": ["save_map"],
     "jaxgng.io.rgbd": ["read_rgbd_frame"],
-    "jaxgng.greedy": ["GreedyMerger", "pair_seed", "colour_fitness"],
+    "jaxgng.greedy": ["GreedyMerger", "pair_seed", "color_fitness"],
     "jaxgng.visibility": ["CameraView"],
     "jaxgng.placement": ["place_cameras"],
     "jaxgng.pair_candidates": ["pair_candidates"],

@@ -8,7 +8,8 @@ strategy uses), ``greedy`` (the paper's greedy merging), ``posegraph``, ``cycles
 
 from jaxgng.calibration.build import build_map
 from jaxgng.calibration.options import METHODS, POOLS, REFINES, REPRESENTATIONS, MapOptions
-from jaxgng.calibration.pairs import colour_fitness, pair_seed
+from jaxgng.calibration.pairs import color_fitness, pair_seed
+from jaxgng.calibration.pairs import colour_fitness as colour_fitness  # deprecated spelling
 from jaxgng.calibration.posegraph import optimise_pose_graph, refine_dense
 from jaxgng.calibration.result import MultiViewResult
 
@@ -20,7 +21,7 @@ __all__ = [
     "MapOptions",
     "MultiViewResult",
     "build_map",
-    "colour_fitness",
+    "color_fitness",
     "optimise_pose_graph",
     "pair_seed",
     "refine_dense",

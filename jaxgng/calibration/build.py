@@ -155,7 +155,7 @@ def build_map(
         (refine_fn or default_refine()) if opts.icp else None,
         seed,
         progress,
-        opts.min_colour_agreement,
+        opts.min_color_agreement,
         workers=workers,
         pool=opts.pool,
         score=opts.score,

@@ -16,10 +16,10 @@ import numpy as np
 
 from jaxgng._util.geometry import move, spacing
 from jaxgng._util.progress import report
-from jaxgng.calibration.pairs import _register_pair, _start_worker, colour_fitness, pair_seed
+from jaxgng.calibration.pairs import _register_pair, _start_worker, color_fitness, pair_seed
 from jaxgng.registration import open3d_threads
 
-SCORES = ("colour_fitness", "fitness", "ransac_fitness")
+SCORES = ("color_fitness", "fitness", "ransac_fitness")
 
 
 @dataclasses.dataclass
@@ -55,7 +55,7 @@ class GreedyMerger:
         *,
         workers: int = 1,
         pool: str = "thread",
-        score: str = "colour_fitness",
+        score: str = "color_fitness",
         hypotheses: int = 1,
     ):
         if score not in SCORES:
@@ -114,7 +114,7 @@ class GreedyMerger:
             accepted = (
                 outcome["success"]
                 and outcome["finite"]
-                and outcome["colour_agreement"] >= self.min_agreement
+                and outcome["color_agreement"] >= self.min_agreement
             )
             transform = np.asarray(outcome["transform"], np.float64)
             self.table.append(
@@ -124,8 +124,8 @@ class GreedyMerger:
                     "target": sorted(target.members),
                     "seed": outcome["seed"],
                     "fitness": outcome["fitness"],
-                    "colour_fitness": outcome["colour_fitness"],
-                    "colour_agreement": outcome["colour_agreement"],
+                    "color_fitness": outcome["color_fitness"],
+                    "color_agreement": outcome["color_agreement"],
                     "ransac_fitness": outcome["ransac_fitness"],
                     "inlier_rmse": outcome["inlier_rmse"],
                     "success": outcome["success"],
@@ -139,7 +139,7 @@ class GreedyMerger:
                 accepted,
                 outcome[self.score],
                 transform,
-                outcome["colour_fitness"],
+                outcome["color_fitness"],
             )
         self.pairs_per_round.append(total)
         self.seconds_register += time.perf_counter() - tick
@@ -255,7 +255,7 @@ class GreedyMerger:
                     distance = getattr(refined, "eval_distance", None) or spacing(
                         self.groups[h].nodes[:, :3]
                     )
-                    score, _ = colour_fitness(
+                    score, _ = color_fitness(
                         self.groups[g].nodes, self.groups[h].nodes, candidate, distance
                     )
                     if score >= 0.95 * colour:

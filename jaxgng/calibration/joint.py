@@ -33,8 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxgng._util.geometry import transform_xyz
+from jaxgng._util.renamed import renamed_fields
 
 
+@renamed_fields({"colour_weight": "color_weight", "colour_spread": "color_spread"})
 @dataclasses.dataclass(frozen=True)
 class JointConfig:
     """Options of ``joint_refine``.
@@ -54,7 +56,7 @@ class JointConfig:
         started with (the drift safeguard; a correct slide loses a few points at cloud edges).
       min_step: a step smaller than this (rotation in radians, translation in metres, every
         camera) ends the distance: the poses have converged.
-      colour_spread: a pair's colour residual enters a stage only when, at the poses that stage
+      color_spread: a pair's colour residual enters a stage only when, at the poses that stage
         starts from, the median absolute deviation of its matched points' intensity differences
         (after the pair's median offset) is at most this: two cameras that see a glossy room
         from opposite sides disagree in colour by more than any misalignment would explain
@@ -64,7 +66,7 @@ class JointConfig:
         taken as range ** noise_power of each of the two points from its own camera (2: a
         structured-light sensor, whose depth noise grows as the square of the range; 0: all
         alike). The weights are normalised to a median of 1.
-      colour_weight: the weight (1 - lambda of Colored ICP, Park et al. 2017) of the colour
+      color_weight: the weight (1 - lambda of Colored ICP, Park et al. 2017) of the colour
         residual, the intensity difference along the target's tangent plane; 0 turns colour off
         (clouds without rgb never use it).
     """
@@ -74,11 +76,11 @@ class JointConfig:
     min_overlap: float = 0.05
     max_points: int = 6000
     normal_neighbours: int = 16
-    colour_weight: float = 0.032
+    color_weight: float = 0.032
     loss_scale: float = 1.0
     overlap_loss: float = 0.01
     min_step: float = 1e-3
-    colour_spread: float = 0.02
+    color_spread: float = 0.02
     noise_power: float = 0.0
 
     def __post_init__(self):
@@ -92,9 +94,9 @@ class JointConfig:
                 raise ValueError(f"JointConfig.{name} must be a positive int; got {value!r}")
         if self.normal_neighbours < 3:
             raise ValueError("JointConfig.normal_neighbours must be >= 3")
-        if not 0.0 <= float(self.colour_weight) < 1.0:
+        if not 0.0 <= float(self.color_weight) < 1.0:
             raise ValueError(
-                f"JointConfig.colour_weight must lie in [0, 1); got {self.colour_weight}"
+                f"JointConfig.color_weight must lie in [0, 1); got {self.color_weight}"
             )
         if not 0.0 <= float(self.min_overlap) < 1.0:
             raise ValueError(f"JointConfig.min_overlap must lie in [0, 1); got {self.min_overlap}")
@@ -104,12 +106,13 @@ class JointConfig:
             )
         if not (np.isfinite(self.noise_power) and self.noise_power >= 0.0):
             raise ValueError(f"JointConfig.noise_power must be >= 0; got {self.noise_power}")
-        if not float(self.colour_spread) >= 0.0:
-            raise ValueError(f"JointConfig.colour_spread must be >= 0; got {self.colour_spread}")
+        if not float(self.color_spread) >= 0.0:
+            raise ValueError(f"JointConfig.color_spread must be >= 0; got {self.color_spread}")
         if not float(self.min_step) >= 0.0:
             raise ValueError(f"JointConfig.min_step must be >= 0; got {self.min_step}")
 
 
+@renamed_fields({"colour_pairs": "color_pairs"})
 @dataclasses.dataclass(frozen=True)
 class JointResult:
     """The outcome of ``joint_refine``.
@@ -123,8 +126,8 @@ class JointResult:
         finest distance, final poses (None when unplaced or unmatched).
       cost: ``(start, end)`` truncated robust cost of all pairs at the finest distance.
       steps: Gauss-Newton steps taken (accepted) and tried.
-      colour_pairs: the constrained pairs whose colour residual entered the finest stage (see
-        ``JointConfig.colour_spread``); ``cost`` counts colour on these, at both ends.
+      color_pairs: the constrained pairs whose colour residual entered the finest stage (see
+        ``JointConfig.color_spread``); ``cost`` counts colour on these, at both ends.
     """
 
     poses: list
@@ -133,7 +136,7 @@ class JointResult:
     residual: list
     cost: tuple
     steps: dict
-    colour_pairs: list = dataclasses.field(default_factory=list)
+    color_pairs: list = dataclasses.field(default_factory=list)
 
 
 def joint_refine(
@@ -174,7 +177,7 @@ def joint_refine(
     views = {c: _View.build(np.asarray(clouds[c]), cfg, centres[c], ready[c]) for c in placed}
     pairs = _overlapping_pairs(views, poses, placed, cfg.distances[0], cfg.min_overlap)
     steps = {"accepted": 0, "tried": 0}
-    colour = cfg.colour_weight if all(v.intensity is not None for v in views.values()) else 0.0
+    colour = cfg.color_weight if all(v.intensity is not None for v in views.values()) else 0.0
     start = list(poses)
     coloured = []
     if pairs:
@@ -183,7 +186,7 @@ def joint_refine(
             # slid by centimetres mismatches texture, and the coarser stage has brought it in
             if colour > 0:
                 coloured = _agreeing_colour(
-                    views, poses, pairs, cfg.distances[-1], cfg.colour_spread
+                    views, poses, pairs, cfg.distances[-1], cfg.color_spread
                 )
             poses = _refine_at(
                 views, poses, pairs, reference, distance, cfg, colour, steps, coloured
@@ -203,7 +206,7 @@ def joint_refine(
         residual=residual,
         cost=(float(start_cost), float(final.cost)),
         steps=steps,
-        colour_pairs=coloured,
+        color_pairs=coloured,
     )
 
 
@@ -220,7 +223,7 @@ def measure_overlap(clouds, poses, *, distance: float = 0.02, max_points: int = 
       placed camera within ``distance``, and the RMS point-to-plane distance (metres) of those
       matches; None for an unplaced camera (or, for the residual, one without matches).
     """
-    cfg = JointConfig(distances=(distance,), max_points=max_points, colour_weight=0.0)
+    cfg = JointConfig(distances=(distance,), max_points=max_points, color_weight=0.0)
     placed = [c for c, p in enumerate(poses) if p is not None]
     views = {c: _View.build(np.asarray(clouds[c]), cfg) for c in placed}
     return _per_camera(views, poses, placed, distance)
@@ -294,7 +297,7 @@ class _View:
             _, neighbours = tree.query(xyz, k=k, workers=-1)
             normals = _normals(xyz - centre, neighbours)
         intensity = gradient = None
-        if cloud.shape[1] >= 6 and cfg.colour_weight > 0:
+        if cloud.shape[1] >= 6 and cfg.color_weight > 0:
             intensity = cloud[:, 3:6].mean(axis=1)
             gradient = _gradients(xyz, normals, intensity, neighbours)
         sources = np.arange(0, len(xyz), _stride(len(xyz), cfg.max_points))
@@ -361,7 +364,7 @@ class _Evaluation:
         poses,
         pairs,
         distance,
-        colour_weight=0.0,
+        color_weight=0.0,
         scale=None,
         stride=1,
         coloured=None,
@@ -419,10 +422,10 @@ class _Evaluation:
         geometric, photometric = _residuals(joined)
         unmatched = float(np.sum(missed_weight))
         cost = float(
-            (1.0 - colour_weight) * np.sum(weight * _tukey(geometric, scale))
-            + colour_weight * np.sum(weight * _tukey(photometric, _COLOUR_SCALE))
-            + unmatched * ((1.0 - colour_weight) * _tukey_max(scale))
-            + unmatched * colour_weight * _tukey_max(_COLOUR_SCALE)
+            (1.0 - color_weight) * np.sum(weight * _tukey(geometric, scale))
+            + color_weight * np.sum(weight * _tukey(photometric, _COLOUR_SCALE))
+            + unmatched * ((1.0 - color_weight) * _tukey_max(scale))
+            + unmatched * color_weight * _tukey_max(_COLOUR_SCALE)
         )
         return cls(**joined, weight=weight, cost=cost, matched=len(joined["x"]))
 
@@ -449,7 +452,7 @@ def _tukey_max(c):
 
 
 def _agreeing_colour(views, poses, pairs, distance, spread) -> list:
-    """The pairs whose matched points agree in colour (``JointConfig.colour_spread``)."""
+    """The pairs whose matched points agree in colour (``JointConfig.color_spread``)."""
     out = []
     for i, j in pairs:
         changes = []
@@ -522,7 +525,7 @@ def _per_camera(views, poses, placed, distance):
 
 
 @functools.partial(jax.jit, static_argnames=("n_cams",))
-def _normal_equations(x, q, n, d, colour, mask, cam_i, cam_j, distance, colour_weight, *, n_cams):
+def _normal_equations(x, q, n, d, colour, mask, cam_i, cam_j, distance, color_weight, *, n_cams):
     """The Gauss-Newton system of one step: H f32[6C, 6C], g f32[6C].
 
     x, q, n, d: f32[N, 3] source point, target point, target normal and intensity gradient
@@ -539,8 +542,8 @@ def _normal_equations(x, q, n, d, colour, mask, cam_i, cam_j, distance, colour_w
     def tukey_weight(r, c):
         return mask * (1.0 - jnp.minimum((r / c) ** 2, 1.0)) ** 2
 
-    w_geo = (1.0 - colour_weight) * tukey_weight(geometric, distance)
-    w_col = colour_weight * tukey_weight(photometric, _COLOUR_SCALE)
+    w_geo = (1.0 - color_weight) * tukey_weight(geometric, distance)
+    w_col = color_weight * tukey_weight(photometric, _COLOUR_SCALE)
     jac_geo = jnp.concatenate([jnp.cross(x, n), n], axis=1)  # f32[N, 6]
     jac_col = -jnp.concatenate([jnp.cross(x, d), d], axis=1)
     outer = (w_geo[:, None, None] * jac_geo[:, :, None] * jac_geo[:, None, :]) + (
@@ -559,7 +562,7 @@ def _padded(size):
     return max(1024, 1 << int(np.ceil(np.log2(max(size, 1)))))
 
 
-def _system(evaluation, n_cams, distance, centre, colour_weight):
+def _system(evaluation, n_cams, distance, centre, color_weight):
     size = evaluation.matched
     pad = _padded(size)
 
@@ -583,7 +586,7 @@ def _system(evaluation, n_cams, distance, centre, colour_weight):
         cam_i,
         cam_j,
         np.float32(distance),
-        np.float32(colour_weight),
+        np.float32(color_weight),
         n_cams=n_cams,
     )
     return np.asarray(hessian, np.float64), np.asarray(grad, np.float64)

@@ -11,6 +11,7 @@ import dataclasses
 
 import numpy as np
 
+from jaxgng._util.renamed import renamed_fields, warn_renamed
 from jaxgng.calibration.candidates import VerificationConfig
 from jaxgng.calibration.greedy import SCORES
 from jaxgng.calibration.joint import JointConfig
@@ -22,6 +23,7 @@ REPRESENTATIONS = ("gng", "voxel")
 POOLS = ("thread", "process")
 
 
+@renamed_fields(_RENAMED := {"min_colour_agreement": "min_color_agreement"})
 @dataclasses.dataclass(frozen=True)
 class MapOptions:
     """Options of ``build_map``, grouped by what they choose. Frozen and validated.
@@ -50,11 +52,11 @@ class MapOptions:
         (``"ransac"``, ``"open3d_ransac"`` or ``"fgr"``).
       icp: fine-tune every greedy merge with Colored ICP on the two merged maps.
       max_rounds: stop merging after this many rounds (None: C - 1, the most needed).
-      score: what ranks a group's accepted matches: ``"colour_fitness"`` (default: the fraction
+      score: what ranks a group's accepted matches: ``"color_fitness"`` (default: the fraction
         of source nodes matched within the evaluation distance *and* in colour, after the
         refinement), ``"fitness"`` (the same without the colour test) or ``"ransac_fitness"``
         (the paper: RANSAC's inliers over the source nodes, before the refinement).
-      min_colour_agreement: accept a registration only when at least this fraction of its
+      min_color_agreement: accept a registration only when at least this fraction of its
         geometric inliers also match in colour; 0 (default) turns the check off.
 
     The dense stage:
@@ -90,8 +92,8 @@ class MapOptions:
     method: str = "ransac"
     icp: bool = True
     max_rounds: int | None = None
-    score: str = "colour_fitness"
-    min_colour_agreement: float = 0.0
+    score: str = "color_fitness"
+    min_color_agreement: float = 0.0
     fine_voxel: float = 0.02
     joint: JointConfig = JointConfig()  # noqa: RUF009 (frozen, hashable)
     verification: VerificationConfig = VerificationConfig()  # noqa: RUF009 (frozen, hashable)
@@ -104,6 +106,9 @@ class MapOptions:
     pool: str = "thread"
 
     def __post_init__(self):
+        if self.score == "colour_fitness":  # the old spelling of the default
+            warn_renamed('score="colour_fitness"', 'score="color_fitness"', stacklevel=4)
+            object.__setattr__(self, "score", "color_fitness")
         choices = (
             ("refine", REFINES),
             ("representation", REPRESENTATIONS),
@@ -141,9 +146,9 @@ class MapOptions:
         value = self.cycle_near_miss
         if not (isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0):
             raise ValueError(f"cycle_near_miss must be a number >= 0; got {value!r}")
-        if not 0.0 <= float(self.min_colour_agreement) <= 1.0:
+        if not 0.0 <= float(self.min_color_agreement) <= 1.0:
             raise ValueError(
-                f"min_colour_agreement must lie in [0, 1]; got {self.min_colour_agreement!r}"
+                f"min_color_agreement must lie in [0, 1]; got {self.min_color_agreement!r}"
             )
         if self.max_rounds is not None and not (
             isinstance(self.max_rounds, (int, np.integer))
@@ -188,8 +193,8 @@ def resolve_options(options, changes) -> MapOptions:
     if options is None:
         options = MapOptions()
     elif not isinstance(options, MapOptions):
-        raise TypeError(f"options must be a jaxgng.calibration.build.MapOptions; got {options!r}")
-    unknown = sorted(set(changes) - set(OPTION_NAMES))
+        raise TypeError(f"options must be a jaxgng.MapOptions; got {options!r}")
+    unknown = sorted(set(changes) - set(OPTION_NAMES) - set(_RENAMED))
     if unknown:
         raise TypeError(
             f"build_map got unknown options {unknown}; MapOptions fields are {list(OPTION_NAMES)}"

@@ -15,10 +15,11 @@ import numpy as np
 
 from jaxgng._util.geometry import move, spacing
 from jaxgng._util.open3d import open3d
+from jaxgng._util.renamed import renamed_function
 from jaxgng.registration import node_spacing, refine_colored_icp, register, register_hypotheses
 
 
-def colour_fitness(source, target, transform, distance: float, *, tolerance: float = 0.1):
+def color_fitness(source, target, transform, distance: float, *, tolerance: float = 0.1):
     """How well a registration agrees in colour as well as in geometry.
 
     Args:
@@ -123,14 +124,14 @@ def _register_pair(register_fn, source_nodes, target_nodes, seed, hypotheses=1) 
     ransac_fitness = float(inliers) / len(source_nodes) if inliers else float(result.fitness)
     if finite:
         distance = getattr(result, "eval_distance", None) or spacing(target_nodes[:, :3])
-        score, agreement = colour_fitness(source_nodes, target_nodes, transform, distance)
+        score, agreement = color_fitness(source_nodes, target_nodes, transform, distance)
     return {
         "seed": int(seed),
         "transform": transform,
         "finite": finite,
         "fitness": float(result.fitness),
-        "colour_fitness": score,
-        "colour_agreement": agreement,
+        "color_fitness": score,
+        "color_agreement": agreement,
         "ransac_fitness": ransac_fitness,
         "inlier_rmse": float(result.inlier_rmse),
         "success": bool(result.success),
@@ -145,3 +146,6 @@ def default_refine():
         return refine_colored_icp(source, target, init, distance=gap, scales=(2.0, 1.0))
 
     return refine
+
+
+colour_fitness = renamed_function(color_fitness, "colour_fitness")  # the old spelling, deprecated

@@ -335,7 +335,7 @@ def _support(agreement) -> float:
     point it contradicts (a point in free space is evidence against, as strong as several
     matches are for: a rival pose just under the contradiction bound loses to one that
     contradicts nothing)."""
-    return agreement.colour_matched - REFUTE * agreement.contradicting
+    return agreement.color_matched - REFUTE * agreement.contradicting
 
 
 def _score_on(search, state, cameras) -> float:

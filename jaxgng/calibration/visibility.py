@@ -28,6 +28,7 @@ import dataclasses
 import numpy as np
 
 from jaxgng._util.geometry import transform_xyz
+from jaxgng._util.renamed import renamed_fields
 from jaxgng.calibration.joint import _normals
 
 # A point this far (or farther) off the view's mean direction is outside the range image.
@@ -42,6 +43,7 @@ NORMAL_AGREE = 0.5
 MIN_SEEN = 500
 
 
+@renamed_fields({"colour_tolerance": "color_tolerance"})
 @dataclasses.dataclass(frozen=True)
 class VisibilityConfig:
     """How two views are compared.
@@ -55,7 +57,7 @@ class VisibilityConfig:
       margin: metres a point must lie in front of the other view's surface to contradict it ...
       margin_fraction: ... plus this fraction of that surface's range (sensor noise grows with
         range: 1.4 cm steps at 2 m for a Kinect).
-      colour_tolerance: the RGB distance (colours in [0, 1]) within which two matched points agree
+      color_tolerance: the RGB distance (colours in [0, 1]) within which two matched points agree
         in colour, after the two views' median difference over their matched points is taken
         off (another exposure or white balance is no disagreement).
       edge_bins: the range image keeps, in each bin, the nearest range within this many bins:
@@ -70,7 +72,7 @@ class VisibilityConfig:
     bin_size: float = 0.006
     margin: float = 0.05
     margin_fraction: float = 0.03
-    colour_tolerance: float = 0.05
+    color_tolerance: float = 0.05
     edge_bins: int = 4
 
     def __post_init__(self):
@@ -78,7 +80,7 @@ class VisibilityConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 3:
                 raise ValueError(f"VisibilityConfig.{name} must be an int >= 3; got {value!r}")
-        for name in ("bin_size", "margin", "colour_tolerance"):
+        for name in ("bin_size", "margin", "color_tolerance"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
                 raise ValueError(
@@ -90,6 +92,7 @@ class VisibilityConfig:
             )
 
 
+@renamed_fields({"colour_matched": "color_matched"})
 @dataclasses.dataclass(frozen=True)
 class Agreement:
     """Counts of one comparison (source view's points moved into the target view).
@@ -97,7 +100,7 @@ class Agreement:
     Attributes:
       points: source points compared.
       matched: of them, with a target point within the distance whose normal agrees.
-      colour_matched: of the matched, within the colour tolerance (= matched without colour).
+      color_matched: of the matched, within the colour tolerance (= matched without colour).
       seen: source points that land where the target measured a range (inside its view).
       contradicting: source points in the target's free space (in front of its surface by more
         than the margin), or on a target surface whose normal faces the other way.
@@ -105,7 +108,7 @@ class Agreement:
 
     points: int = 0
     matched: int = 0
-    colour_matched: int = 0
+    color_matched: int = 0
     seen: int = 0
     contradicting: int = 0
 
@@ -132,7 +135,7 @@ class Agreement:
     @property
     def colour(self) -> float:
         """The fraction of matched points that agree in colour (1.0 when none matched)."""
-        return self.colour_matched / self.matched if self.matched else 1.0
+        return self.color_matched / self.matched if self.matched else 1.0
 
 
 class CameraView:
@@ -274,19 +277,19 @@ class CameraView:
             free = ranges < nearest_surface - target._margin(nearest_surface)
             contradicting[visible[free]] = True
             seen = len(visible)
-        colour_matched = len(matched)
+        color_matched = len(matched)
         if self.colours is not None and target.colours is not None and len(matched):
             difference = self.colours[index[matched]] - target.colours[nearest[matched]]
             # two cameras rarely share an exposure and white balance: their median difference
             # is no disagreement
             difference -= np.median(difference, axis=0)
-            colour_matched = int(
-                np.sum(np.linalg.norm(difference, axis=1) < self.config.colour_tolerance)
+            color_matched = int(
+                np.sum(np.linalg.norm(difference, axis=1) < self.config.color_tolerance)
             )
         return Agreement(
             points=len(index),
             matched=len(matched),
-            colour_matched=colour_matched,
+            color_matched=color_matched,
             seen=max(seen, int(np.sum(contradicting))),
             contradicting=int(np.sum(contradicting)),
         )

@@ -49,8 +49,8 @@ def read_ply_vertices(path, *, colors: bool = True) -> np.ndarray | None:
     types = dict(properties)
     if any(types.get(axis) not in ("f4", "f8") for axis in "xyz"):
         return None
-    has_colour = any(name in types for name in _COLOURS)
-    if has_colour and any(types.get(name) != "u1" for name in _COLOURS):
+    has_color = any(name in types for name in _COLOURS)
+    if has_color and any(types.get(name) != "u1" for name in _COLOURS):
         return None
     order = _ORDER[form]
     row = np.dtype([(name, order + code) for name, code in properties])
@@ -65,7 +65,7 @@ def read_ply_vertices(path, *, colors: bool = True) -> np.ndarray | None:
     xyz = np.stack([rows[axis] for axis in "xyz"], axis=1)
     dtype = np.float64 if wide and is_far(xyz) else np.float32
     columns = [xyz.astype(dtype, copy=False)]
-    if colors and has_colour:
+    if colors and has_color:
         rgb = [(rows[name] / 255.0).astype(np.float32) for name in _COLOURS]
         columns.append(np.stack(rgb, axis=1).astype(dtype))
     return np.concatenate(columns, axis=1) if len(columns) > 1 else columns[0]

@@ -16,7 +16,7 @@ from jaxgng.registration.inputs import (
     MIN_POINTS,
     check_cloud,
     check_viewpoint,
-    has_colour,
+    has_color,
     to_point_cloud,
 )
 
@@ -70,7 +70,7 @@ def estimate_normals_and_features(
         cloud, o3d.geometry.KDTreeSearchParamKNN(int(feature_neighbours))
     )
     features = np.asarray(fpfh.data).T
-    if has_colour(array):
+    if has_color(array):
         features = np.concatenate([features, color_weight * array[:, 3:6]], axis=1)
     return np.asarray(cloud.normals), features
 

@@ -48,7 +48,7 @@ def check_cloud(points, name: str = "points", *, min_points: int = MIN_POINTS) -
     if not np.all(np.isfinite(array)):
         bad = int(np.sum(~np.all(np.isfinite(array), axis=1)))
         raise ValueError(f"{name} has {bad} rows with NaN or Inf; drop them before registering")
-    if has_colour(array):
+    if has_color(array):
         colours = array[:, 3:]
         if colours.min() < 0.0 or colours.max() > 1.0:
             raise ValueError(
@@ -74,7 +74,7 @@ def check_pair(source, target, min_points: int = MIN_POINTS):
     )
 
 
-def has_colour(points) -> bool:
+def has_color(points) -> bool:
     """True for xyz + rgb [n, 6] points, False for xyz-only [n, 3]."""
     return np.shape(points)[1] == 6
 

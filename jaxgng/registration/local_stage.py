@@ -22,7 +22,7 @@ from jaxgng.registration.inputs import (
     check_pair,
     check_transform,
     check_viewpoint,
-    has_colour,
+    has_color,
     node_spacing,
     transform_points,
 )
@@ -265,7 +265,7 @@ def refine_colored_icp(
     """
     source, target = check_pair(source, target)
     init = check_transform(init)
-    coloured = has_colour(source)
+    coloured = has_color(source)
     refinement = resolve_refinement(refinement or ("colored_icp" if coloured else "gicp"), coloured)
     if not (isinstance(distance, (int, float)) and math.isfinite(distance) and distance > 0):
         raise ValueError(f"distance must be a positive number; got {distance!r}")

@@ -42,7 +42,7 @@ from jaxgng.registration.global_stage import (
 from jaxgng.registration.inputs import (
     check_pair,
     check_viewpoint,
-    has_colour,
+    has_color,
     node_spacing,
     to_point_cloud,
     voxel_downsample,
@@ -197,7 +197,7 @@ class _Pair:
         pair.cfg = cfg
         pair.times = {}
         pair.source, pair.target = check_pair(source, target)
-        pair.refinement = resolve_refinement(cfg.refinement, has_colour(pair.source))
+        pair.refinement = resolve_refinement(cfg.refinement, has_color(pair.source))
         pair.viewpoints = (
             check_viewpoint(source_viewpoint, "source_viewpoint"),
             check_viewpoint(target_viewpoint, "target_viewpoint"),
@@ -207,7 +207,7 @@ class _Pair:
             if not (isinstance(refine_on, (tuple, list)) and len(refine_on) == 2):
                 raise ValueError("refine_on must be a pair (source_cloud, target_cloud)")
             pair.refine_on = check_pair(*refine_on)
-            if has_colour(pair.refine_on[0]) != has_colour(pair.source):
+            if has_color(pair.refine_on[0]) != has_color(pair.source):
                 raise ValueError(
                     "refine_on clouds must have colour exactly when the maps do (both [n, 6] or "
                     f"both [n, 3]); got maps [n, {pair.source.shape[1]}], clouds "

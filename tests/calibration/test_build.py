@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxgng.calibration.build import build_map
-from jaxgng.calibration.pairs import colour_fitness, pair_seed
+from jaxgng.calibration.pairs import color_fitness, pair_seed
 from jaxgng.calibration.posegraph import optimise_pose_graph
 from tests.helpers import moved, oracle_register, random_pose, strip_cameras
 
@@ -86,11 +86,11 @@ def test_greedy_rounds_follow_fig11_bookkeeping():
 def test_colour_fitness_counts_only_matching_colours():
     rng = np.random.default_rng(0)
     points = np.concatenate([rng.uniform(size=(500, 3)), rng.uniform(size=(500, 3))], 1)
-    same = colour_fitness(points, points, np.eye(4), 1e-6)
+    same = color_fitness(points, points, np.eye(4), 1e-6)
     assert same == (1.0, 1.0)
     recoloured = points.copy()
     recoloured[:250, 3:] = 1 - recoloured[:250, 3:]
-    fitness, agreement = colour_fitness(points, recoloured, np.eye(4), 1e-6)
+    fitness, agreement = color_fitness(points, recoloured, np.eye(4), 1e-6)
     far = np.linalg.norm(points[:250, 3:] - recoloured[:250, 3:], axis=1) >= 0.1
     assert fitness == pytest.approx(1 - far.sum() / 500)
     assert agreement == pytest.approx(fitness)

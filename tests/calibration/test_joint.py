@@ -93,8 +93,8 @@ def test_joint_config_and_arguments_are_checked(room):
         JointConfig(distances=(0.02, -1))
     with pytest.raises(ValueError, match="iterations"):
         JointConfig(iterations=0)
-    with pytest.raises(ValueError, match="colour_weight"):
-        JointConfig(colour_weight=1.5)
+    with pytest.raises(ValueError, match="color_weight"):
+        JointConfig(color_weight=1.5)
     with pytest.raises(ValueError, match="reference"):
         joint_refine(fine, [None, truth[1], truth[2]], reference=0)
     with pytest.raises(ValueError, match="pair up"):

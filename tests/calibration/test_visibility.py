@@ -69,7 +69,7 @@ def test_a_surface_seen_from_its_back_contradicts_and_one_seen_from_the_front_ma
     back = CameraView(patch, viewpoint=[0.0, 0.0, 4.0], config=VisibilityConfig(max_points=100_000))
     agree = front.agreement(target, np.eye(4), 0.03)
     assert agree.matched == agree.points == len(patch) and agree.contradicting == 0
-    assert agree.colour_matched == agree.matched  # same grey
+    assert agree.color_matched == agree.matched  # same grey
     flipped = back.agreement(target, np.eye(4), 0.03)
     assert flipped.matched == 0 and flipped.contradicting == flipped.points == len(patch)
 
@@ -104,8 +104,8 @@ def test_a_cloud_not_seen_from_its_viewpoint_has_no_free_space():
 
 
 def test_agreement_adds_and_its_ratios():
-    a = Agreement(points=100, matched=40, colour_matched=30, seen=80, contradicting=8)
-    b = Agreement(points=50, matched=10, colour_matched=10, seen=20, contradicting=0)
+    a = Agreement(points=100, matched=40, color_matched=30, seen=80, contradicting=8)
+    b = Agreement(points=50, matched=10, color_matched=10, seen=20, contradicting=0)
     total = a + b
     assert dataclass_tuple(total) == (150, 50, 40, 100, 8)
     assert total.overlap == pytest.approx(50 / 150) and total.colour == pytest.approx(0.8)
@@ -124,7 +124,7 @@ def dataclass_tuple(agreement):
     return (
         agreement.points,
         agreement.matched,
-        agreement.colour_matched,
+        agreement.color_matched,
         agreement.seen,
         agreement.contradicting,
     )
