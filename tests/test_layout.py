@@ -2,8 +2,8 @@
 
 Layers, lowest first (docs/architecture.md): a module imports its own package and lower layers
 only. ``gng`` (the core) and ``registration`` never import each other; ``calibration`` joins
-them. Outside the command line (whose commands load the pictures and exports they use only
-when they run) no jaxgng import hides inside a function, so the graph below is the whole graph.
+them. No jaxgng import hides inside a function (Open3D and matplotlib are loaded on first use,
+by ``jaxgng._util.open3d`` and ``jaxgng.viz.render``), so the graph below is the whole graph.
 """
 
 import ast
@@ -86,11 +86,9 @@ def test_the_core_and_registration_are_independent(one, other):
         assert pair != {one, other}, f"{module} imports {name}"
 
 
-def test_no_deferred_jaxgng_imports_outside_the_command_line():
+def test_no_deferred_jaxgng_imports():
     hidden = [
-        f"{module} imports {name} inside a function"
-        for module, name, inner in imports()
-        if inner and package_of(module) != "cli"
+        f"{module} imports {name} inside a function" for module, name, inner in imports() if inner
     ]
     assert not hidden, "\n".join(hidden)
 

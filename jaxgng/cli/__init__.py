@@ -30,6 +30,7 @@ from jaxgng.cli.common import (
     UserError,
 )
 from jaxgng.cli.maps import command_fit, command_register
+from jaxgng.io.exports import FORMATS, check_frame
 from jaxgng.registration import METHODS, REFINEMENT, REFINEMENTS
 
 
@@ -79,8 +80,6 @@ def _reference(text):
 
 
 def _formats(text):
-    from jaxgng.io.exports import FORMATS
-
     if text == "all":
         return FORMATS
     if text == "none":
@@ -96,8 +95,6 @@ def _formats(text):
 
 
 def _frame(text, prefix=False):
-    from jaxgng.io.exports import check_frame
-
     if prefix and text == "":
         return text
     try:

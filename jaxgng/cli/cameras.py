@@ -9,7 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+import jaxgng.calibration.build
+import jaxgng.scenes.synthetic
+import jaxgng.viz.render
 from jaxgng._util.geometry import move
+from jaxgng.analysis.walkable import floor_frame, walkable_area
 from jaxgng.cli.common import (
     EXIT_OK,
     EXIT_PARTIAL,
@@ -26,13 +30,23 @@ from jaxgng.cli.common import (
     pose_errors,
     read_points,
 )
+from jaxgng.io import (
+    Intrinsics,
+    export_graph_ply,
+    read_depth,
+    read_gravity,
+    read_rgbd_frame,
+    save_map,
+    write_cloud,
+    write_json,
+)
+from jaxgng.io.exports import FORMATS, camera_frames, camera_rig, export_paths, write_exports
+from jaxgng.io.units import METRES_FROM, UNITS, cloud_extent, guess_units, to_metres
 
 
 def _read_rgbd_views(args):
     """The views' clouds, and per view its ``Intrinsics`` with the depth image's size."""
     import dataclasses
-
-    from jaxgng.io import Intrinsics, read_depth, read_rgbd_frame
 
     if args.intrinsics is None:
         raise UserError("--rgbd needs --intrinsics FILE (a 3x3 camera matrix) or FX,FY,CX,CY")
@@ -79,8 +93,6 @@ def _read_rgbd_views(args):
 def _check_units(clouds, views, args):
     """The clouds in metres: ``--units auto`` refuses one whose size says it is not; cm or mm
     convert (and refuse a result too small to be a scene); m takes them as they are."""
-    from jaxgng.io.units import METRES_FROM, UNITS, cloud_extent, guess_units, to_metres
-
     words = {"cm": "centimetres", "mm": "millimetres"}
     out = []
     for view, cloud in zip(views, clouds):
@@ -120,8 +132,6 @@ PICTURES = ("merged_cloud.png", "merged_map.png", "walkable.png", "calibration.p
 
 
 def _calibration_outputs(outdir: Path, args):
-    from jaxgng.io.exports import export_paths
-
     names = list(CALIBRATION_FILES) + ([] if args.no_png else list(PICTURES))
     return [outdir / name for name in names] + export_paths(outdir, args.export)
 
@@ -130,8 +140,6 @@ def _earlier_outputs(outdir: Path) -> list[Path]:
     """The files an earlier calibrate / demo wrote into ``outdir`` (found by its
     extrinsics.json), by the names jaxgng gives them; a user's other files are never listed."""
     import json
-
-    from jaxgng.io.exports import FORMATS, export_paths
 
     known = {*CALIBRATION_FILES, *PICTURES, *(p.name for p in export_paths(outdir, FORMATS))}
     try:
@@ -177,8 +185,6 @@ def _prepare_outdir(outdir: Path, args):
 def _frames(bases, args) -> list[str]:
     """Each camera's frame name (``--frame-prefix`` + its name), checked against
     ``--reference-frame`` before any work."""
-    from jaxgng.io.exports import camera_frames
-
     try:
         frames = camera_frames(bases, args.frame_prefix)
     except ValueError as error:
@@ -197,14 +203,8 @@ def _write_calibration(
 ):
     """Write every output of a calibration; returns ``(extrinsics dict, walkable area or None,
     an error message or None)`` (``--world floor`` with no floor found: no exports written)."""
-    from jaxgng.analysis.walkable import floor_frame
-    from jaxgng.io import export_graph_ply, save_map, write_cloud, write_json
-    from jaxgng.io.exports import camera_rig, write_exports
-
     walk = None
     try:
-        from jaxgng.analysis.walkable import walkable_area
-
         up = extra.get("up") if extra else None
         if len(result.merged_nodes) >= 4:
             walk = walkable_area(result.merged_nodes, result.merged_edges, up=up)
@@ -296,8 +296,6 @@ def _write_calibration(
             if args.export and rig is not None and problem is None:
                 write_exports(rig, outdir, formats=args.export, overwrite=True)
             if not args.no_png:
-                from jaxgng.viz.render import render_calibration, render_clouds, render_map
-
                 # drawn in the world frame (z up) when the floor was found, else along camera 0's -y
                 place = np.eye(4) if world is None else world
                 view = {} if world is None else {"up": (0.0, 0.0, 1.0)}
@@ -307,8 +305,10 @@ def _write_calibration(
                     if pose is not None
                 ]
                 nodes = move(result.merged_nodes, place)
-                render_clouds(outdir / "merged_cloud.png", maps, title="calibrated views", **view)
-                render_map(
+                jaxgng.viz.render.render_clouds(
+                    outdir / "merged_cloud.png", maps, title="calibrated views", **view
+                )
+                jaxgng.viz.render.render_map(
                     outdir / "merged_map.png",
                     nodes,
                     result.merged_edges,
@@ -316,7 +316,7 @@ def _write_calibration(
                     **view,
                 )
                 mask = walk.mask if walk is not None else np.zeros(len(result.merged_nodes), bool)
-                render_map(
+                jaxgng.viz.render.render_map(
                     outdir / "walkable.png",
                     nodes,
                     result.merged_edges,
@@ -324,7 +324,7 @@ def _write_calibration(
                     title="walkable area",
                     **view,
                 )
-                render_calibration(
+                jaxgng.viz.render.render_calibration(
                     outdir / "calibration.png",
                     result,
                     clouds,
@@ -362,8 +362,6 @@ def _camera_lines(names, result) -> list[str]:
 
 
 def command_calibrate(args) -> int:
-    from jaxgng.calibration.build import build_map
-
     if len(args.views) < 2:
         raise UserError("calibrate needs at least two views")
     if isinstance(args.reference, int) and args.reference >= len(args.views):
@@ -395,15 +393,13 @@ def command_calibrate(args) -> int:
     clouds = _check_units(clouds, args.views, args)
     extra = None
     if args.gravity:  # read before the fits: a bad file must not cost them
-        from jaxgng.io import read_gravity
-
         try:
             extra = {"up": -read_gravity(existing_file(args.gravity, "gravity file"))}
         except ValueError as error:
             raise UserError(f"--gravity: {error}") from None
     bar = Progress(not args.json)
     try:
-        result = build_map(
+        result = jaxgng.calibration.build.build_map(
             clouds,
             seed=args.seed,
             config=gng_config(args),
@@ -461,9 +457,6 @@ def command_calibrate(args) -> int:
 
 
 def command_demo(args) -> int:
-    from jaxgng.calibration.build import build_map
-    from jaxgng.scenes.synthetic import demo_scene
-
     outdir = Path(args.output)
     outputs = _prepare_outdir(outdir, args)
     names = [f"camera {c}" for c in range(args.cameras)]
@@ -471,10 +464,10 @@ def command_demo(args) -> int:
     start = time.perf_counter()
     if not args.json:
         print(f"rendering {args.cameras} virtual RGB-D cameras in a synthetic room ...")
-    scene = demo_scene(n_cameras=args.cameras, seed=args.seed)
+    scene = jaxgng.scenes.synthetic.demo_scene(n_cameras=args.cameras, seed=args.seed)
     bar = Progress(not args.json)
     try:
-        result = build_map(
+        result = jaxgng.calibration.build.build_map(
             scene["clouds"],
             seed=args.seed,
             config=gng_config(args),

@@ -11,7 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxgng.io import CLOUD_SUFFIXES
+import jaxgng
+from jaxgng.cli import process
+from jaxgng.gng.config import GNGConfig
+from jaxgng.io import CLOUD_SUFFIXES, load_map, read_cloud
+from jaxgng.io.atomic import OutputSet
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_PARTIAL = 0, 1, 2, 3
 MAX_SEED = 2**32 - 1
@@ -72,8 +76,6 @@ def fit_progress(bar: Progress, cfg):
 def check_interrupt():
     """Raise ``KeyboardInterrupt`` when a Ctrl-C came, even one Python swallowed
     (``jaxgng/cli/process.py``)."""
-    from jaxgng.cli import process
-
     process.check()
 
 
@@ -126,8 +128,6 @@ def check_writable(folder: Path, what: str) -> None:
     if not os.access(folder, os.W_OK | os.X_OK):
         problem = "check its permissions"
     else:
-        from jaxgng.cli import process
-
         # a Ctrl-C between making the file and deleting it would leave it behind: held back
         with process.deferred():
             try:
@@ -186,17 +186,12 @@ def output_unit():
     """The ``OutputSet`` every command writes its outputs in: all moved into place at the end,
     none when the command fails or is interrupted (a pending Ctrl-C is checked just before the
     moves, and held back while they run)."""
-    from jaxgng.cli import process
-    from jaxgng.io.atomic import OutputSet
-
     return OutputSet(before_commit=process.check, guard=process.deferred)
 
 
 def gng_config(args, max_nodes: int | None = None):
     """The ``GNGConfig`` of ``--max-nodes``; else of ``max_nodes`` (the capacity of fit's
     ``--init`` map); else the default config."""
-    from jaxgng.gng.config import GNGConfig
-
     chosen = max_nodes if args.max_nodes is None else args.max_nodes
     smallest = 2 * GNGConfig.n_starts  # a fit starts from this many nodes
     if chosen is not None and chosen < smallest:
@@ -217,8 +212,6 @@ def gng_config(args, max_nodes: int | None = None):
 
 
 def read_points(path: Path):
-    from jaxgng.io import read_cloud
-
     if path.suffix.lower() not in CLOUD_SUFFIXES:
         raise UserError(
             f"{path}: unknown cloud format {path.suffix!r}; use one of {', '.join(CLOUD_SUFFIXES)}"
@@ -243,9 +236,6 @@ def read_points(path: Path):
 
 def read_map_or_cloud(path: Path):
     """A saved map as ``("map", nodes, edges)``, or a cloud to fit as ``("cloud", cloud, None)``."""
-    import jaxgng
-    from jaxgng.io import load_map
-
     if path.suffix.lower() in MAP_SUFFIXES:
         try:
             state = load_map(path)
@@ -258,8 +248,6 @@ def read_map_or_cloud(path: Path):
 
 def nodes_of(read, args, bar):
     """The map's nodes, fitting the cloud first when ``read`` is one."""
-    import jaxgng
-
     kind, points, _ = read
     if kind == "map":
         return points

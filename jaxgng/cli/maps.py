@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+import jaxgng
+import jaxgng.viz.render
 from jaxgng.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
@@ -24,13 +26,13 @@ from jaxgng.cli.common import (
     read_map_or_cloud,
     read_points,
 )
-from jaxgng.io import CLOUD_SUFFIXES
+from jaxgng.gng.continuation import check_init
+from jaxgng.io import CLOUD_SUFFIXES, export_graph_ply, load_map, save_map, write_cloud
+from jaxgng.registration import register
+from jaxgng.registration.local_stage import GEOMETRIC
 
 
 def command_fit(args) -> int:
-    import jaxgng
-    from jaxgng.io import export_graph_ply, save_map
-
     source = existing_file(args.cloud, "cloud")
     output = Path(args.output)
     if output.suffix.lower() != ".npz":
@@ -58,8 +60,6 @@ def command_fit(args) -> int:
     cfg = gng_config(args, None if init is None else init.capacity)
     cloud = read_points(source)
     if init is not None:
-        from jaxgng.gng.continuation import check_init
-
         try:  # before any work: capacity, feature width, a map with an edge
             check_init(init, cfg, cloud.shape[1])
         except ValueError as error:
@@ -90,21 +90,17 @@ def command_fit(args) -> int:
         if args.ply:
             export_graph_ply(args.ply, nodes, edges, overwrite=args.force)
         if args.segments:
-            from jaxgng.io import write_cloud
-
             # each point takes the segment (connected component) of its nearest node
             colours = jaxgng.segment_colors(labels)
             points = np.hstack([cloud[:, :3], colours[owner]])
             write_cloud(args.segments, points, overwrite=args.force)
         if args.png:
-            from jaxgng.viz.render import render_map
-
             title = f"{source.name}: {len(nodes)} nodes"
             drawn = nodes
             if labels is not None:  # the nodes drawn in their segment's colour
                 drawn = np.hstack([nodes[:, :3], jaxgng.segment_colors(labels)])
                 title += f", {labels.max() + 1} segments"
-            render_map(args.png, drawn, edges, title=title, overwrite=args.force)
+            jaxgng.viz.render.render_map(args.png, drawn, edges, title=title, overwrite=args.force)
     summary = {
         "command": "fit",
         "cloud": str(source),
@@ -132,8 +128,6 @@ def command_fit(args) -> int:
 
 def _map_to_continue(name: str):
     """The ``GNGState`` saved in ``name`` (``fit --init``), or a ``UserError`` naming the fix."""
-    from jaxgng.io import load_map
-
     path = existing_file(name, "map to continue (--init)")
     if path.suffix.lower() != ".npz":
         raise UserError(f"--init {name}: give a map saved by jaxgng fit (.npz)")
@@ -144,8 +138,6 @@ def _map_to_continue(name: str):
 
 
 def command_register(args) -> int:
-    from jaxgng.registration import register
-
     source_path = existing_file(args.source, "source")
     target_path = existing_file(args.target, "target")
     # read (and check) both inputs before fitting either, so a bad second input costs no fit
@@ -188,8 +180,6 @@ def command_register(args) -> int:
 def _check_register_pair(widths, source_path: Path, target_path: Path, refinement: str) -> None:
     """Refuse, before the fits, a pair ``register`` cannot take: mixed colour, or Colored ICP
     on xyz-only input (``widths``: the two inputs' feature counts)."""
-    from jaxgng.registration.local_stage import GEOMETRIC
-
     if widths[0] != widths[1]:
         raise UserError(
             f"source and target must both have colours or both have none; {source_path.name} "
