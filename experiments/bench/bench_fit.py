@@ -39,7 +39,7 @@ import time
 from pathlib import Path
 
 from experiments._shared import ROOT
-from experiments._shared.results import peak_rss_gb, run_measured
+from experiments._shared.results import markdown_table, peak_rss_gb, run_measured
 
 # issue 30's targets (issue 11's were 2.0 and 0.7 s)
 TARGETS = {"7scenes_redkitchen_fused_world": 1.0, "frame-000999": 0.3}
@@ -307,12 +307,12 @@ def bench_cli(path: str, out: Path) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    lines = [
-        "| cloud | points | search | nodes | compile s | fit s (median) | target s | x full search "
-        "| QE (cm) | voxel QE (cm) | fallback share | where the time goes (s) | peak RSS GB "
-        "| compilations (first / later) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
+    header = [
+        "cloud", "points", "search", "nodes", "compile s", "fit s (median)", "target s",
+        "x full search", "QE (cm)", "voxel QE (cm)", "fallback share",
+        "where the time goes (s)", "peak RSS GB", "compilations (first / later)",
+    ]  # fmt: skip
+    cells = []
     for r in rows:
         full = r["runs"]["full search"]["fit_s"]
         for label, run in r["runs"].items():
@@ -320,14 +320,25 @@ def table(rows: list[dict]) -> str:
             stages = ", ".join(f"{k} {v:.2f}" for k, v in run["stages_s"].items())
             large = label.startswith("max_nodes")
             rss = r["peak_rss_gb_with_large_m"] if large else r["peak_rss_gb"]
-            lines.append(
-                f"| {r['cloud']} | {r['points']:,} | {label} | {run['nodes']} | "
-                f"{run['compile_s']:.1f} | {run['fit_s']:.2f} | {target} | "
-                f"{full / run['fit_s']:.2f} | {100 * run['qe']:.3f} | {100 * r['voxel_qe']:.3f} | "
-                f"{run['fallback_share']:.3f} | {stages} | {rss:.2f} | "
-                f"{run['compilations_first_fit']} / {run['compilations_later_fits']} |"
+            cells.append(
+                [
+                    r["cloud"],
+                    f"{r['points']:,}",
+                    label,
+                    run["nodes"],
+                    f"{run['compile_s']:.1f}",
+                    f"{run['fit_s']:.2f}",
+                    target,
+                    f"{full / run['fit_s']:.2f}",
+                    f"{100 * run['qe']:.3f}",
+                    f"{100 * r['voxel_qe']:.3f}",
+                    f"{run['fallback_share']:.3f}",
+                    stages,
+                    f"{rss:.2f}",
+                    f"{run['compilations_first_fit']} / {run['compilations_later_fits']}",
+                ]  # fmt: skip
             )
-    return "\n".join(lines)
+    return markdown_table(header, cells)
 
 
 def main():

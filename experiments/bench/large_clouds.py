@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from experiments._shared import ROOT
-from experiments._shared.results import peak_rss_gb
+from experiments._shared.results import markdown_table, peak_rss_gb
 
 SIZES = (300_000, 1_000_000, 3_000_000, 10_000_000)
 SAMPLES = (1_048_576, 1_310_720, 2_097_152)
@@ -114,19 +114,25 @@ def bench_size(size: int, seeds: int, smoke: bool) -> dict:
 
 
 def table(rows: list[dict]) -> str:
-    lines = [
-        "| points | learns from | fit s (median) | CPU s | QE (cm, mean) | QE / all points "
-        "| peak RSS GB (so far) | load |",
-        "|---|---|---|---|---|---|---|---|",
+    header = [
+        "points", "learns from", "fit s (median)", "CPU s", "QE (cm, mean)", "QE / all points",
+        "peak RSS GB (so far)", "load",
+    ]  # fmt: skip
+    cells = [
+        [
+            f"{r['points']:,}",
+            name,
+            f"{run['fit_s']:.2f}",
+            f"{run['fit_cpu_s']:.2f}",
+            f"{100 * run['qe_mean']:.4f}",
+            f"{run['qe_ratio']:.4f}",
+            f"{run['peak_rss_gb']:.2f}",
+            f"{r['load_start']:.1f}-{r['load_end']:.1f}",
+        ]  # fmt: skip
+        for r in rows
+        for name, run in r["runs"].items()
     ]
-    for r in rows:
-        for name, run in r["runs"].items():
-            lines.append(
-                f"| {r['points']:,} | {name} | {run['fit_s']:.2f} | {run['fit_cpu_s']:.2f} | "
-                f"{100 * run['qe_mean']:.4f} | {run['qe_ratio']:.4f} | "
-                f"{run['peak_rss_gb']:.2f} | {r['load_start']:.1f}-{r['load_end']:.1f} |"
-            )
-    return "\n".join(lines)
+    return markdown_table(header, cells)
 
 
 def main():
