@@ -105,15 +105,30 @@ def note_damaged(kind: str, path, cause: str) -> None:
     )
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and a rename, so that a
-    reader sees the whole file or none (a crash or a full disk leaves at most the temporary,
-    ``.NAME.RANDOM.tmp``, which is removed when the write fails). Raises OSError."""
+def _whole_temporary(path: Path, data: bytes) -> str:
+    """A temporary file beside ``path`` (``.NAME.RANDOM.tmp``, same folder: same file system)
+    holding all of ``data``; removed again if writing it fails. Raises OSError."""
     path.parent.mkdir(parents=True, exist_ok=True)
     handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(handle, "wb") as file:
             file.write(data)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+    return temporary
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` via a whole temporary file and a rename, so that a reader sees
+    the whole file or none (a crash or a full disk leaves at most the temporary, which is
+    removed when the write fails). Raises OSError.
+
+    The cache's writes (compiled code, stored programs); a user's outputs go through
+    ``jaxgng.io.atomic``, which also checks what a writer wrote, locks and moves outputs as one.
+    """
+    temporary = _whole_temporary(path, data)
+    try:
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
@@ -262,11 +277,8 @@ def _sha256(data: bytes) -> bytes:
 def _link_new(path: Path, data: bytes) -> bool:
     """Write ``data`` to ``path`` unless it exists: a whole temporary file, linked into place
     (renamed where links are not supported). Returns whether this call wrote it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    temporary = _whole_temporary(path, data)
     try:
-        with os.fdopen(handle, "wb") as file:
-            file.write(data)
         try:
             os.link(temporary, path)
         except FileExistsError:
