@@ -7,11 +7,12 @@ strategy uses), ``greedy`` (the paper's greedy merging), ``posegraph``, ``cycles
 """
 
 from jaxgng.calibration.build import build_map
-from jaxgng.calibration.options import METHODS, POOLS, REFINES, REPRESENTATIONS, MapOptions
+from jaxgng.calibration.options import POOLS, REFINES, REPRESENTATIONS, MapOptions
 from jaxgng.calibration.pairs import color_fitness, pair_seed
 from jaxgng.calibration.pairs import colour_fitness as colour_fitness  # deprecated spelling
 from jaxgng.calibration.posegraph import optimise_pose_graph, refine_dense
 from jaxgng.calibration.result import MultiViewResult
+from jaxgng.registration import METHODS
 
 __all__ = [
     "METHODS",

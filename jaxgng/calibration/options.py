@@ -16,7 +16,7 @@ from jaxgng.calibration.candidates import VerificationConfig
 from jaxgng.calibration.greedy import SCORES
 from jaxgng.calibration.joint import JointConfig
 from jaxgng.gng.config import GNGConfig
-from jaxgng.registration import METHODS
+from jaxgng.registration import GLOBAL_METHODS
 
 REFINES = ("verified", "joint", "cycles", "greedy", "posegraph")
 REPRESENTATIONS = ("gng", "voxel")
@@ -112,7 +112,7 @@ class MapOptions:
         choices = (
             ("refine", REFINES),
             ("representation", REPRESENTATIONS),
-            ("method", METHODS),
+            ("method", tuple(GLOBAL_METHODS)),
             ("score", SCORES),
             ("pool", POOLS),
         )

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from jaxgng.registration.global_stage import METHODS, RANSAC_DISTANCE
+from jaxgng.registration.global_stage import GLOBAL_METHODS, RANSAC_DISTANCE
 from jaxgng.registration.local_stage import ICP_SCALES, LAMBDA_GEOMETRIC, REFINEMENT, REFINEMENTS
 
 
@@ -75,8 +75,8 @@ class RegistrationConfig:
     distinct_shift: float = 5.0
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}; got {self.method!r}")
+        if self.method not in GLOBAL_METHODS:  # the table, read when the config is made
+            raise ValueError(f"method must be one of {tuple(GLOBAL_METHODS)}; got {self.method!r}")
         if self.refinement not in REFINEMENTS:
             raise ValueError(f"refinement must be one of {REFINEMENTS}; got {self.refinement!r}")
         for name in ("refine", "mutual"):

@@ -91,3 +91,35 @@ def test_plane_helpers():
 def test_bad_plane_search_input():
     with pytest.raises(ValueError, match="normals must be"):
         dominant_normal(np.zeros((0, 3)))
+
+
+def test_a_method_added_to_the_table_is_what_register_runs(monkeypatch):
+    """A new global method is one row of GLOBAL_METHODS: register, RegistrationConfig and
+    MapOptions take its name; register_hypotheses refuses a method that keeps one pose."""
+    from jaxgng import MapOptions, register, register_hypotheses
+    from jaxgng.registration import GLOBAL_METHODS, GlobalMethod, RegistrationConfig
+
+    calls = []
+    shift = turn(0.0, [0.05, -0.03, 0.02])
+
+    def known_shift(pair, distance, seed, config):
+        calls.append((pair.source.shape, pair.pairs.shape[1], distance > 0, seed, config.method))
+        return shift, 0, 0  # the true pose: the refinement keeps it
+
+    rng = np.random.default_rng(3)
+    xyz = l_shaped_room(rng, 1200)
+    source = np.c_[xyz, rng.uniform(0, 1, (len(xyz), 3))].astype(np.float32)
+    target = source.copy()
+    target[:, :3] = moved(source[:, :3], shift)
+    with pytest.raises(ValueError, match="method must be one of"):
+        RegistrationConfig(method="known_shift")
+    monkeypatch.setitem(GLOBAL_METHODS, "known_shift", GlobalMethod(known_shift, False, "test"))
+    assert RegistrationConfig(method="known_shift").method == "known_shift"
+    assert MapOptions(method="known_shift").method == "known_shift"
+    result = register(source, target, seed=7, method="known_shift")
+    assert calls == [((len(xyz), 6), 2, True, 7, "known_shift")]
+    assert result.method == "known_shift" and result.success
+    rotation, translation = errors(result.transform, shift)
+    assert rotation < 0.5 and translation < 0.01
+    with pytest.raises(ValueError, match='needs method="ransac"'):
+        register_hypotheses(source, target, method="known_shift")
