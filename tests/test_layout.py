@@ -188,3 +188,15 @@ def test_import_jaxgng_loads_neither_open3d_nor_the_pictures():
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout.strip() == "[]"
+
+
+def test_a_split_module_alias_reads_both_homes_and_names_a_missing_attribute():
+    import importlib
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        scale = importlib.import_module("jaxgng.scale")
+    assert scale.bucket_length is jaxgng.bucket_length  # from _compile.buckets
+    assert scale.fit_batch_distributed is jaxgng.fit_batch_distributed  # from gng.distributed
+    with pytest.raises(AttributeError, match="'jaxgng.scale' has no attribute 'nothing'"):
+        scale.nothing  # noqa: B018
