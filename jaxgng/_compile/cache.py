@@ -1,7 +1,8 @@
 """A persistent XLA compilation cache, on by default, so a second process compiles nothing.
 
-Every new Python process would otherwise compile the fit's programs again (10-15 s on a 2-core
-CPU, most of a command-line fit). On ``import jaxgng`` the cache is turned on in
+Every new Python process would otherwise compile the fit's programs again (10-15 s on the 2-core
+CPU VM, 2026-12-15, commit a82e457: most of a command-line fit). On ``import jaxgng`` the cache is
+turned on in
 
 - ``$JAXGNG_CACHE_DIR`` when set; ``off``, ``none``, ``0``, ``false``, ``no``, ``disable``,
   ``disabled`` (any case) or an empty value turn the cache off, so that none of them becomes a
@@ -18,12 +19,12 @@ tracing too.
 Damage. JAX's file cache writes an entry in place, never checks it, and never replaces an
 entry it failed to read: after a short write (a full disk) or a damaged byte every later
 process warned ``incomplete or truncated stream`` and compiled again (14-28 s instead of 4 s),
-for ever. In jaxgng's own folder (not in a cache the user configured for JAX) each entry is
-therefore written whole or not at all (a temporary file linked into place) with its SHA-256
-beside it in ``<entry>.sha256`` (``_CheckedCache``; the entry itself stays as JAX writes it, so
-an older jaxgng sharing the folder still reads it); an entry whose checksum does not match, or
-(without one) that does not decompress, is deleted and compiled again, which writes it anew,
-with one warning per process naming the cause (``note_damaged``).
+for ever (2026-12-20, commit f29eafb, the 2-core CPU VM). In jaxgng's own folder (not in a cache the
+user configured for JAX) each entry is therefore written whole or not at all (a temporary file
+linked into place) with its SHA-256 beside it in ``<entry>.sha256`` (``_CheckedCache``; the entry
+itself stays as JAX writes it, so an older jaxgng sharing the folder still reads it); an entry whose
+checksum does not match, or (without one) that does not decompress, is deleted and compiled again,
+which writes it anew, with one warning per process naming the cause (``note_damaged``).
 
 A folder that cannot be written (read-only, full, not ours) is read as it is; what cannot be
 stored is compiled in every process, and one short note per process says so

@@ -1,10 +1,9 @@
 """The fit's jitted programs traced once per machine, not once per process.
 
 The persistent compilation cache (``jaxgng/_compile/cache.py``) stores compiled code, but a new
-process must still trace and lower every program to find its entry: for a fit of a 293k-point frame
-that was about 7 s of a second process's 9.7 s first fit (measured with cProfile; the fit
-itself takes 2 s), when each of six phase programs traced ``learn`` once per slot bound (the
-four programs of a fit now trace in about 1.4 s on this CPU). ``jax.export``
+process must still trace and lower every program to find its entry: the four programs of a fit
+trace in about 1.4 s (2026-12-19, commit 3fcff73, the 2-core CPU VM), longer than a warm fit of
+a depth frame takes (docs/algorithm.md, "Measured"). ``jax.export``
 serialises a traced, lowered program; a later process deserialises it in milliseconds and
 compiles it, which the persistent cache answers. The maps are the same bit for bit: the
 program is the same StableHLO either way (``tests/compile/test_programs.py`` checks it).
@@ -17,16 +16,16 @@ process never leaves half a file.
 Integrity: a file is ``jaxgng-program 1\n``, the SHA-256 of the serialised program, then the
 program. ``jax.export`` checks nothing: one flipped bit changed a stored phase program's map
 without a word (edges 4033 -> 3527, QE 1.76 -> 1.86 cm) or crashed the process (exit 139), in
-every later run. A file whose checksum does not match (damaged, cut short, or of an older
-layout), that does not deserialise, or whose program does not compile for its inputs is
-discarded and exported again, which rewrites it; each process warns once
-(``cache.note_damaged``). A folder that cannot be written gives one note per process
+every later run (2026-12-20, commit f29eafb, the 2-core CPU VM). A file whose checksum does not
+match (damaged, cut short, or of an older layout), that does not deserialise, or whose program does
+not compile for its inputs is discarded and exported again, which rewrites it; each process warns
+once (``cache.note_damaged``). A folder that cannot be written gives one note per process
 (``cache.note_unwritable``) and the programs are used from memory.
 
 Key: a SHA-256 of the jaxgng sources (any code change gives new keys), the JAX and jaxlib
 versions, the JAX settings that change what is traced, the backend, the program's name, its
 static arguments and the shapes and dtypes of its inputs. Stale files are never used, and are
-not deleted either: a few hundred kilobytes each.
+not deleted either: a few hundred kilobytes each (2026-12-15, commit 026e64a, the 2-core CPU VM).
 
 When a program cannot be exported (``flatbuffers``, which ``jax.export`` serialises with, is
 missing, or exporting fails) or a fresh export does not compile, the call falls back to the
@@ -34,12 +33,12 @@ plain ``jax.jit`` with one warning naming that cause.
 
 Prefetch: a fit calls its four programs (order, initialise, shuffle, phase) one after another,
 and each first call waits for its program to compile (an empty cache) or to be read (XLA
-deserialises each executable in about 0.16 s on this CPU). ``StoredProgram.prefetch`` prepares
-a program for given inputs (arrays or ``jax.ShapeDtypeStruct``s) on a thread pool (one thread
-per core), so ``fit`` asks for all of them at its start and the cores prepare them side by
-side; each call then waits for its own. Programs not stored before are compiled one at a time
-(``_COMPILING``): XLA's compiler already uses every core, and two compilations at once only
-add their memory. The compiled program is the same either way (``Compiled`` of the same
+deserialises each executable in about 0.16 s: 2026-12-19, commit 6715686, the 2-core CPU VM).
+``StoredProgram.prefetch`` prepares a program for given inputs (arrays or ``jax.ShapeDtypeStruct``s)
+on a thread pool (one thread per core), so ``fit`` asks for all of them at its start and the cores
+prepare them side by side; each call then waits for its own. Programs not stored before are compiled
+one at a time (``_COMPILING``): XLA's compiler already uses every core, and two compilations at once
+only add their memory. The compiled program is the same either way (``Compiled`` of the same
 lowering).
 """
 
@@ -88,9 +87,9 @@ def _source_digest() -> str:
     return digest.hexdigest()
 
 
-# Read once at import (about 9 ms), when the code that will be traced is loaded: a digest read
-# at the first call could describe sources edited after the import, and store the old code's
-# program under the new code's key.
+# Read once at import (about 9 ms: 2026-12-15, commit 4061a96, the 2-core CPU VM), when the code
+# that will be traced is loaded: a digest read at the first call could describe sources edited
+# after the import, and store the old code's program under the new code's key.
 _source_digest()
 
 
@@ -323,8 +322,8 @@ def _short(error: Exception, limit: int = 240) -> str:
 # Held while a program not stored before is compiled. XLA's compiler already uses
 # every core, so compiling two at once does not finish sooner and adds their memory: the first
 # `jaxgng fit frame-000999.ply` of a new process peaked at 1.59-1.62 GB RSS compiled together,
-# 1.04-1.08 GB one at a time, in the same time within the machine's drift
-# (experiments/bench/bench_first_fit.py, docs/algorithm.md).
+# 1.04-1.08 GB one at a time, in the same time within the machine's drift (2026-12-19, commit
+# 7a89fdd, the 2-core CPU VM; experiments/bench/bench_first_fit.py, docs/algorithm.md).
 _COMPILING = threading.Lock()
 
 

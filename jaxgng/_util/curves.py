@@ -5,8 +5,9 @@ a space-filling curve and search each run of consecutive points (a chunk) among 
 its bounding box. On a Morton (Z-order) curve a run that crosses one of the curve's jumps has a
 box spanning the room and must search most nodes; the Hilbert curve has no jumps (consecutive
 cells are face neighbours), so its runs stay compact. Measured on the fused 7-Scenes cloud and a
-2000-node map, 256-point chunks: the nodes a chunk must search, median / 90th / 99th
-percentile, 18 / 67 / 499 in Morton order and 12 / 35 / 215 in Hilbert order.
+2000-node map, 256-point chunks (2026-12-15, commit 4c7f36e, the 2-core CPU VM): the nodes a chunk
+must search, median / 90th / 99th percentile, 18 / 67 / 499 in Morton order and 12 / 35 / 215 in
+Hilbert order.
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ def hilbert_codes(cells: list[jax.Array], bits: int = BITS) -> jax.Array:
     Skilling's transform (AIP Conf. Proc. 707, 2004): undo the excess work level by level,
     Gray-code, then interleave the bits (x most significant in each level). Elementwise
     ``where`` and ``xor`` only, so XLA fuses it into one pass (about 50 ms for a million
-    points on one CPU core). Consecutive codes are face-neighbouring cells (tested).
+    points on one core of the 2-core CPU VM: 2026-12-15, commit 4c7f36e). Consecutive codes are
+    face-neighbouring cells (tested).
     """
     x = list(cells)
     q = 1 << (bits - 1)
@@ -77,7 +79,8 @@ def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
 
     The code (``curves.hilbert_codes``) has 10 bits per axis on a grid spanning the valid
     rows' bounding box; equal codes keep their row order, so the order is a function of the
-    data. XLA:CPU sorts one array of 32-bit keys 15x faster than keys with a payload, so this
+    data. XLA:CPU sorts one array of 32-bit keys 15x faster than keys with a payload (2026-12-15,
+    commit 73b123c, the 2-core CPU VM), so this
     is a radix sort by one-array sorts: each pass sorts ``digit << b | position`` (``b`` bits
     for a row's position, ``32 - b`` bits of the code per pass, least significant digit first;
     the position makes each pass stable and says where each key came from).

@@ -13,7 +13,7 @@ Why whole metres, and why only far clouds:
   depth frames, local scans) is the one jaxgng always made, bit for bit. At 256 m float32 still
   resolves 31 um: a 7-Scenes frame (frame-000000, seed 0, 2000 nodes, QE 1.87 cm) moved 256 m
   out fitted at 1.003x its QE at the origin, 1.005x at 1024 and 4096 m, 1.10x at 16384 m and
-  2.46x at 1e5 m before this module.
+  2.46x at 1e5 m when fitted unshifted (2026-12-20, commit f29eafb, the 2-core CPU VM).
 * The shift is a whole number of metres, exact in float32 and float64 (to the nearest float32
   beyond 2^24 m), so subtracting it from float64 or float32 coordinates is exact wherever the
   difference is representable, and a cloud moved by whole metres (1e4, 1e6, a UTM offset) is

@@ -18,8 +18,9 @@ points in a small box, and each chunk searches only the nodes that can win one o
 The chunk size follows the points per node: about ``_POINTS_PER_NODE`` nodes' share of points,
 so that a chunk's box holds a few nodes. Over the fused 1.09M-point cloud and 2000 nodes this is
 4x fewer distances than one anchor node, 512-point chunks and tiers of 128 and 512 candidates
-(measured 0.93 s against 0.52-0.60 s); Hilbert order instead of Morton order made it 0.77 s
--> 0.58 s in one process (the chunks that cross a jump of the Morton curve are gone).
+(measured 0.93 s against 0.52-0.60 s: 2026-12-15, commit ed323d4, the 2-core CPU VM); Hilbert
+order takes 0.58 s where Morton order takes 0.77 s in one process (2026-12-15, commit 4c7f36e,
+the same VM): no chunk crosses a jump of the curve.
 
 The search is exact: every node that ties for the minimum is a candidate, candidates are taken
 in index order, and the first minimum wins, so a tie goes to the lower index as ``argmin``
@@ -208,7 +209,8 @@ def _nearest_block(points: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, n
     order = np.argsort(_curve_codes(points))
     # A chunk spans about _POINTS_PER_NODE nodes' share of the points: its box then holds a few
     # nodes, and its candidates are those and a ring around them (a 293k frame: 512 points;
-    # a 1 cm frame of 60k points against 2000 nodes: 128, 3x faster than 512).
+    # a 1 cm frame of 60k points against 2000 nodes: 128, 3x faster than 512; 2026-12-15,
+    # commit ed323d4, the 2-core CPU VM).
     size = next((c for c in _CHUNKS if c >= _POINTS_PER_NODE * n / m), _CHUNKS[-1])
     n_chunks = -(-n // size)
     ordered = np.empty((n_chunks * size, 3), np.float32)
@@ -349,7 +351,8 @@ def near_boxes(low, high, node_planes, bound) -> jax.Array:
 def _search_groups(groups, nodes, valid, candidates: int):
     """Nearest candidate node of every point of f32[g, G, C, 3], one group per step."""
     # The [G, M] work on one coordinate plane at a time: [G, M, 3] arrays with the 3 innermost
-    # do not vectorise on XLA:CPU (1.6x slower over the fused cloud).
+    # do not vectorise on XLA:CPU (1.6x slower over the fused cloud; 2026-12-15, commit
+    # ed323d4, the 2-core CPU VM).
     node_planes = [nodes[:, k] for k in range(3)]
     planes = [plane[None, :] for plane in node_planes]
 

@@ -40,7 +40,8 @@ def clusters(nodes, edges, *, min_size: int = 1) -> np.ndarray:
     m = len(nodes)
     if isinstance(min_size, bool) or not isinstance(min_size, (int, np.integer)) or min_size < 1:
         raise ValueError(f"min_size must be a positive int; got {min_size!r}")
-    # imported here: scipy.sparse costs 0.3-0.5 s of `import jaxgng` for users who never call this
+    # imported here: scipy.sparse costs 0.3-0.5 s of `import jaxgng` (2026-12-19, commit
+    # d6f4ab6, the 2-core CPU VM) for users who never call this
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 

@@ -136,10 +136,11 @@ def gng_step(c: StandardCarry, x: jax.Array, cfg: StandardGNGConfig) -> Standard
 
     Each [M, M] matrix gets exactly one small scatter per sample and is read only before it:
     XLA then updates it in place (two chained writes, or a column write, make XLA:CPU copy the
-    16 MB matrices at every sample, 500x slower). So at most ``EXPIRE_PER_SAMPLE`` edges of s1
-    (the oldest) are removed at one sample; an edge's age only grows, so any further expired
-    edge goes at the next win of either end. Edges age one by one, so more than one expiring at
-    the same sample needs equal ages (the numpy reference test removes all at once).
+    16 MB matrices at every sample, 500x slower: 2026-12-14, commit e6e51d7, the 2-core CPU VM). So
+    at most ``EXPIRE_PER_SAMPLE`` edges of s1 (the oldest) are removed at one sample; an edge's age
+    only grows, so any further expired edge goes at the next win of either end. Edges age one by
+    one, so more than one expiring at the same sample needs equal ages (the numpy reference test
+    removes all at once).
     """
     m = c.active.shape[0]
     d = jnp.sum((c.weights[:, :3] - x[None, :3]) ** 2, axis=1)

@@ -5,14 +5,14 @@ directions), and a plane sweep (``registration.global_stage.plane_sweep``) the b
 plane the best RANSAC pose matched, and about each camera's own main plane: in a room whose
 middle is symmetric the true pose is often among the sweep's and rarely among the feature
 RANSAC's (ICL-NUIM, one 5-camera set: 10 of 20 ordered pairs had it within 10 deg / 30 cm among
-the best 40 feature-RANSAC poses). Measured on 7 sets (62 pairs, noisy ICL-NUIM depth and
-7-Scenes): a candidate within 5 deg / 15 cm of the truth for 36 pairs without the sweep, 48 with
-it; a plane-kept 2-point RANSAC on the features added none. Every pose is checked densely
-(``jaxgng.calibration.visibility``: overlap, and points that land in the other camera's free
-space); the best few that nothing contradicts are refined by point-to-plane ICP on the dense clouds
-and checked again. What comes out is a short list of *candidates* per pair, each with its overlap,
-colour agreement and contradiction; the placement (``jaxgng.calibration.placement``) chooses among
-them with every camera at once.
+the best 40 feature-RANSAC poses; 2026-12-20, commit b9a7846). Measured (2026-12-20, commit b9a7846,
+the 2-core CPU VM) on 7 sets (62 pairs, noisy ICL-NUIM depth and 7-Scenes): a candidate within
+5 deg / 15 cm of the truth for 36 pairs without the sweep, 48 with it; a plane-kept 2-point
+RANSAC on the features added none. Every pose is checked densely (``jaxgng.calibration.visibility``:
+overlap, and points that land in the other camera's free space); the best few that nothing
+contradicts are refined by point-to-plane ICP on the dense clouds and checked again. What comes out
+is a short list of *candidates* per pair, each with its overlap, colour agreement and contradiction;
+the placement (``jaxgng.calibration.placement``) chooses among them with every camera at once.
 
 A ``register_fn`` given to ``build_map`` replaces the RANSAC stages and the ICP: its transforms
 (both directions) that pass its own verdict (``success``), and the hypotheses of its
@@ -43,7 +43,8 @@ from jaxgng.registration.global_stage import (
 from jaxgng.registration.inputs import node_spacing
 
 # The candidates' ICP distances, in fine-voxel sizes, coarse to fine: the first reaches a pose
-# that RANSAC left 10-20 cm slid along a mostly flat overlap (a floor, a table top).
+# that RANSAC left 10-20 cm slid along a mostly flat overlap (a floor, a table top; 2026-12-20,
+# commit ba81167, the 2-core CPU VM).
 ICP_SCALES = (6.0, 3.0, 1.5, 1.0)
 
 
@@ -55,12 +56,12 @@ class VerificationConfig:
       ransac_modes: distinct feature-RANSAC poses kept per direction of a pair.
       ransac_iterations: the most feature-RANSAC draws per direction of a pair. Between maps
         of two views 2-5 % of the feature matches are inliers, so the 0.999-confidence stop is
-        never reached and every run draws this many. 30,000 instead of RANSAC's usual
-        100,000 placed the same cameras on 15 ICL-NUIM and 8 7-Scenes trials of
-        ``experiments/studies/exact_truth.py`` (errors within 0.06 deg / 0.07 cm of the 100,000
-        draws' on ICL-NUIM, 0.13 deg / 0.55 cm on 7-Scenes, whose truth is good to 8 cm) in
-        under a third of the RANSAC time; the plane sweep finds the poses a symmetric middle
-        hides from the features.
+        never reached (2026-12-20, commit 883a7f3, the 2-core CPU VM, as below) and
+        every run draws this many. 30,000 instead of RANSAC's usual 100,000 placed the same cameras
+        on 15 ICL-NUIM and 8 7-Scenes trials of ``experiments/studies/exact_truth.py`` (errors
+        within 0.06 deg / 0.07 cm of the 100,000 draws' on ICL-NUIM, 0.13 deg / 0.55 cm on 7-Scenes,
+        whose truth is good to 8 cm) in under a third of the RANSAC time; the plane sweep finds the
+        poses a symmetric middle hides from the features.
       sweep_modes: the best turns of the plane sweep (``registration.global_stage.plane_sweep``)
       kept
         per pair (0 turns it off).

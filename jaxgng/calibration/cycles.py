@@ -21,12 +21,13 @@ ball and the room's sphere), or two near misses: its own hypothesis and a confir
 failed the verdict but matched at least ``NEAR_MISS_FITNESS`` of their nodes, and no accepted
 registration votes against it. A camera that overlaps the others weakly fails the verdict
 everywhere by a little (the slambook set's first view: 22-37 % of its nodes matched, the RMSE a
-hair above the bound, its registrations to two cameras within 5 degrees / 20 cm of the truth);
-a view unlike the scene matches few nodes (the unit test's ball: 10 %). Confirmed candidates are
-placed first. A
-camera with no such candidate stays unplaced (None): never a guessed pose. Three cameras whose
-three registrations disagree (one of them a flip) cannot say which one is wrong, and stay
-unplaced; a fourth camera, or the right pose among a pair's lower-ranked hypotheses, decides.
+hair above the bound, its registrations to two cameras within 5 degrees / 20 cm of the truth;
+2026-12-15, commits 955f86c and 9d3659b, the 2-core CPU VM);
+a view unlike the scene matches few nodes (the unit test's ball: 10 %; 2026-12-15, commit 955f86c,
+the 2-core CPU VM). Confirmed candidates are placed first. A camera with no such candidate stays
+unplaced (None): never a guessed pose. Three cameras whose three registrations disagree (one of them
+a flip) cannot say which one is wrong, and stay unplaced; a fourth camera, or the right pose among a
+pair's lower-ranked hypotheses, decides.
 """
 
 from __future__ import annotations

@@ -11,12 +11,13 @@ and a step is taken only when the truncated robust cost of *all* pairs falls and
 matched points) shrinks by at most ``overlap_loss`` (1 %) of what the distance started with;
 otherwise the damping grows and the step is retried.
 
-Convergence (measured on Table 7's registrations): ICP converges linearly, each step about
-0.85-0.9 of the one before, so a fixed 8 steps per distance stops slambook's cameras that start
-5 deg off short of the optimum, and "no matched point lost" rejects correct steps that lose
-20-60 of 30,000 matches at the clouds' edges. So: up to 16 steps per distance, an extrapolated
-step (the geometric tail of a shrinking step that keeps its direction) tried before the plain
-one, and a distance ends when no camera moves by more than ``min_step`` (1 mm / 1 mrad).
+Convergence (measured on Table 7's registrations; 2026-12-15, commit 74236ce, the 2-core CPU VM):
+ICP converges linearly, each step about 0.85-0.9 of the one before, so a fixed 8 steps per distance
+stops slambook's cameras that start 5 deg off short of the optimum, and "no matched point lost"
+rejects correct steps that lose 20-60 of 30,000 matches at the clouds' edges. So: up to 16 steps per
+distance, an extrapolated step (the geometric tail of a shrinking step that keeps its direction)
+tried before the plain one, and a distance ends when no camera moves by more than ``min_step``
+(1 mm / 1 mrad).
 
 Correspondences: each camera's cloud is held in a KD-tree in its own frame (built once); a step
 moves the other cameras' points into it. The normal equations of one step are one jitted JAX
@@ -61,7 +62,8 @@ class JointConfig:
         (after the pair's median offset) is at most this: two cameras that see a glossy room
         from opposite sides disagree in colour by more than any misalignment would explain
         (exact-truth ICL-NUIM: 0.004-0.014 for neighbouring views, 0.025-0.08 for opposite
-        ones, whose colour pulled the poses 1.5 deg / 5 cm off the truth).
+        ones, whose colour pulled the poses 1.5 deg / 5 cm off the truth; 2026-12-20, commit
+        ba81167, the 2-core CPU VM).
       noise_power: correspondences are weighted by the inverse of their expected depth noise,
         taken as range ** noise_power of each of the two points from its own camera (2: a
         structured-light sensor, whose depth noise grows as the square of the range; 0: all
@@ -313,7 +315,8 @@ def _stride(n_points, max_points):
 def _normals(xyz, neighbours):
     """f64[D, 3] PCA normals of each point's neighbours i64[D, k], turned to the origin."""
     local = xyz[neighbours] - xyz[neighbours].mean(axis=1, keepdims=True)
-    covariance = np.matmul(local.transpose(0, 2, 1), local)  # einsum: 2-3x slower
+    # einsum: 2-3x slower (2026-12-15, commit 74236ce, the 2-core CPU VM)
+    covariance = np.matmul(local.transpose(0, 2, 1), local)
     _, vectors = np.linalg.eigh(covariance)
     normals = vectors[:, :, 0]
     flip = np.einsum("ni,ni->n", normals, -xyz) < 0  # the camera sits at its frame's origin
@@ -667,10 +670,10 @@ def _steps_to_try(delta, previous):
     """The steps to evaluate for one Gauss-Newton step ``delta``, best guess first.
 
     ICP converges linearly: near an optimum the steps keep their direction and shrink by a
-    nearly constant ratio r (0.85-0.9 measured on the public sets), so the rest of the way is
-    about ``delta / (1 - r)``. When ``delta`` keeps the previous step's direction (cosine above
-    0.9) and is shorter, that extrapolation (at most 4 steps' worth) is tried first; the plain
-    step is the fallback.
+    nearly constant ratio r (0.85-0.9 measured on the public sets; 2026-12-15, commit 74236ce, the
+    2-core CPU VM), so the rest of the way is about ``delta / (1 - r)``. When ``delta`` keeps the
+    previous step's direction (cosine above 0.9) and is shorter, that extrapolation (at most 4
+    steps' worth) is tried first; the plain step is the fallback.
     """
     if previous is None:
         return (delta,)

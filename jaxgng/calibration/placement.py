@@ -40,7 +40,8 @@ from jaxgng.calibration.visibility import MIN_SEEN, Agreement
 SAME_POSE = (3.0, 0.10)  # degrees, metres
 # ... and within these the same mode (degrees, and metres between where the two put the camera's
 # own points, its view's centroid): not a rival placement but the same one less converged (a
-# pair ICP on a mostly flat overlap can stop 10-20 cm or 10 degrees apart; 10 degrees about a
+# pair ICP on a mostly flat overlap can stop 10-20 cm or 10 degrees apart, measured 2026-12-20,
+# commit b9a7846, the 2-core CPU VM; 10 degrees about a
 # table 2 m away moves the camera centre 35 cm, its view 5 cm). Symmetric flips are 60-180
 # degrees apart.
 SAME_MODE = (15.0, 0.30)

@@ -34,7 +34,8 @@ from jaxgng.calibration.joint import _normals
 # A point this far (or farther) off the view's mean direction is outside the range image.
 MAX_ANGLE_DEG = 75.0
 # Above this fraction of hidden points (behind another point of the same view along its ray)
-# the cloud is not a view from its viewpoint (measured: real and rendered RGB-D frames 0.2-3 %).
+# the cloud is not a view from its viewpoint (measured: real and rendered RGB-D frames 0.2-3 %;
+# 2026-12-20, commit ba81167, the 2-core CPU VM).
 MAX_HIDDEN = 0.10
 # Normals of two matched points within 60 degrees agree; beyond 120 they face each other: one
 # surface seen from its two sides, which an opaque surface does not allow.

@@ -43,7 +43,8 @@ def shuffle_regions(labels: jax.Array, per_region: jax.Array, key: jax.Array, n_
     sort of packed ``label, index`` keys), then every region's ``B = per_region`` slots are
     permuted by a keyed pseudo-random permutation of ``[0, B)`` (``region_permutation``), a
     different key per region and epoch: no sort of random tickets, which cost 0.3-1.4 s per
-    epoch on XLA:CPU (a multi-operand sort of every point). Rows past the regions (the
+    epoch on XLA:CPU (a multi-operand sort of every point; 2026-12-15, commit 73b123c, the
+    2-core CPU VM). Rows past the regions (the
     ``D mod n_regions`` leftovers and padding, label ``n_regions``) keep their index order
     at the end. Nothing random has the shape of the cloud, so a cloud padded with invalid rows
     is shuffled exactly as the same cloud alone.
@@ -170,7 +171,8 @@ def sort_by_key(keys: jax.Array, values: jax.Array, largest_key: int) -> jax.Arr
 
     ``values`` lie in ``[0, N)`` and ``keys`` in ``[0, largest_key]``. When both fit in 32 bits
     together this is one sort of packed ``key, value`` words: XLA:CPU sorts one array of
-    32-bit keys 15x faster than keys with a payload (see ``curves.spatial_order``).
+    32-bit keys 15x faster than keys with a payload (2026-12-15, commit 73b123c, the 2-core CPU
+    VM; see ``curves.spatial_order``).
     """
     value_bits = max(1, (values.shape[0] - 1).bit_length())
     if value_bits + largest_key.bit_length() <= 32:

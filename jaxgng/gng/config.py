@@ -32,7 +32,8 @@ class GNGConfig:
         ``alpha * sqrt(d^2 + error_eps)`` (the default, with ``error_eps = 0``: ``alpha * d``),
         or ``"squared"``, ``alpha * d^2`` as the paper prints it (d^2 the squared distance of
         eq. 16). The distance gave the lower quantization error on every real frame measured
-        (``experiments/studies/core_choices.py``; docs/algorithm.md, "Node error").
+        (2026-12-15, commit a87b26f, the 2-core CPU VM; ``experiments/studies/core_choices.py``;
+        docs/algorithm.md, "Node error").
       error_eps: with ``node_error="distance"``, added to d^2 under the square root; 1e-4 is
         the authors' 2-D DBL-GNG code (and jaxgng 0.1.0); unused with ``"squared"``.
       spare_new_nodes: whether the nodes inserted by the latest growth are exempt from the

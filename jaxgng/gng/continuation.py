@@ -14,19 +14,21 @@ size, and cutting them costs one pass, computed by the program that sorts the cl
 runs it too, so a continued fit compiles nothing a fresh fit does not). Running the
 initialisation's partition instead (50 starts, each a pass over the cloud) and dropping the
 nodes it placed gave the same QE on 20 pairs of 7-Scenes frames 50 apart (median 1.050x a fresh
-fit against 1.055x for curve runs, Z-order then) in 0.56x a fresh fit's time instead of 0.43x
-(CHANGELOG.md, issue 14). Grouping the points by their nearest node of the old map was rejected:
-it gives regions of unequal size, which the fixed-shape batches cannot take without another
-program, and a region the old map barely covers would get almost no points, the opposite of what
-a map catching up with new ground needs.
+fit against 1.055x for curve runs, measured in Z-order) in 0.56x a fresh fit's time against
+0.43x (2026-12-15, commit 582d2f0, the 2-core CPU VM; CHANGELOG.md, issue 14). Grouping the points
+by their nearest node of the old map was rejected: it gives regions of unequal size, which the
+fixed-shape batches cannot take without another program, and a region the old map barely covers
+would get almost no points, the opposite of what a map catching up with new ground needs.
 
 Which phases. A fresh map needs every phase: the small early batches spread its first nodes
 quickly, the last phase (half the cloud) refines them. A continued map is already in place, so
 each continued epoch runs only the middle phases ``L-3 .. L-1`` (3, 4, 5 of the paper's six),
 whose batches read 28 of the 64 blocks (44 %) of the cloud: on 7-Scenes frames ten apart
-that gives 1.02x the QE of a fresh fit (median) in 0.34x its time (these batches hold 2-5
-points per node: the winner search's node blocks prove their chunks), where the full epoch
-gains 2-4 % more QE for twice the time (experiments/studies/live_update.py, docs/algorithm.md).
+that gives 1.02x the QE of a fresh fit (median; 2026-12-15, commit 339c56b) in 0.34x its time
+(2026-12-20, commit 0421586; these batches hold 2-5 points per node: the winner search's node
+blocks prove their chunks), where the full epoch gains 2-4 % more QE for twice the time
+(2026-12-15, commit 339c56b; all on the 2-core CPU VM; experiments/studies/live_update.py,
+docs/algorithm.md).
 All six learnings run at the full capacity (the old nodes may sit in any slot).
 Far, disconnected new points (no existing edge leads there) are reached more slowly than by
 a fresh fit, since growth only splits existing edges.
@@ -48,7 +50,8 @@ point's nearest node, and
   point joined to its nearest node, until every sampled point is within that distance or the
   free slots run out.
 
-Measured on 12 pairs of 7-Scenes frames 10 apart (the frames where carried maps fell behind, and
+Measured (2026-12-15, commit 89a4873, the 2-core CPU VM; every figure of this paragraph)
+on 12 pairs of 7-Scenes frames 10 apart (the frames where carried maps fell behind, and
 others), the whole cloud instead of a sample: QE of the continued map against a fresh fit,
 median 1.033x without this step, 1.024x with it; frame 800 from 1.119x to 1.024x, frame 790 from
 1.056x to 1.029x; pairs that see no new ground unchanged (a few seeds). 2 edge lengths seeded
@@ -222,8 +225,9 @@ def refresh(state: GNGState, cloud: np.ndarray) -> tuple[GNGState, dict]:
     spacing = _median_edge_length(weights, edges, ids)
     # A KD-tree, not ``assign``'s exact search: which of two equally near nodes a point goes
     # to does not matter here, and the tree is faster on small sets (25 ms against 80 ms for
-    # a 60k-point frame).
-    # imported here: scipy.spatial costs 0.5 s of `import jaxgng` for users who never continue
+    # a 60k-point frame; 2026-12-15, commit 89a4873, the 2-core CPU VM).
+    # imported here: scipy.spatial costs 0.5 s of `import jaxgng` (2026-12-19, commit d6f4ab6,
+    # the 2-core CPU VM) for users who never continue
     from scipy.spatial import cKDTree
 
     distance, nearest = cKDTree(weights[ids, :3]).query(xyz, workers=-1)

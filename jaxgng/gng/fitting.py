@@ -174,7 +174,8 @@ def _each_camera(fn, in_axes):
     per camera instead) a ``lax.map``: the cameras run one after the other inside one program,
     each with the unbatched code of ``fit`` (XLA:CPU gains nothing from vectorising these
     loops across cameras, and its batched scatters and gathers are slower: ``jax.vmap`` made
-    one camera of a batch cost 1.4-1.9x a ``fit``, see docs/scale.md). On accelerators a
+    one camera of a batch cost 1.4-1.9x a ``fit``: 2026-12-14, commit 958ccf1, the 2-core CPU
+    VM; see docs/scale.md). On accelerators a
     ``jax.vmap``, which fills the wide hardware with every camera at once. Decided at trace
     time.
     """

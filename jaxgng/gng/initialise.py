@@ -32,8 +32,9 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
     bits (one scatter-add over ``D``) finds the bin holding the k-th smallest, a histogram of
     the low 16 bits of that bin's values the exact value: two passes over the data per ``k``
     where sorting ``D`` values, or bisecting on the value (~25 counting passes), costs 5-10x
-    more on XLA:CPU. Only values tied across the threshold need the running count that takes
-    the first of them, and that runs only when such a tie exists.
+    more on XLA:CPU (2026-12-15, commit 73b123c, the 2-core CPU VM). Only values tied across the
+    threshold need the running count that takes the first of them, and that runs only when such a
+    tie exists.
 
     Args:
       dist: f32[D] non-negative distances, ``+inf`` where a point must not be taken.
@@ -106,7 +107,8 @@ def mix32(x: jax.Array) -> jax.Array:
 # Clouds of at least this many rows (after bucketing) are compacted during the initialisation.
 # The compaction is one more loop body to compile (1.6 s -> 3.2 s for the fused cloud's bucket
 # of 1,310,720 rows), for about 25 % of the initialisation of large clouds (fused cloud 924 ->
-# 707 ms): worth it where a fit takes seconds, not for small clouds.
+# 707 ms; 2026-12-19, commit 956865f, the 2-core CPU VM): worth it where a fit takes seconds,
+# not for small clouds.
 COMPACT_ROWS = 1 << 18
 
 
@@ -116,7 +118,8 @@ def start_stages(n_starts: int) -> list[int]:
     After start t at most ``D (1 - t / n_starts) + t`` rows are left (``_left_bound``), so the
     second half of the starts reads half the rows. A second compaction three quarters in saved
     5 % more of the fused cloud's initialisation (675 against 707 ms, 195 against 204 ms for
-    frame-000999, the same maps) for 1.4 s more compiling: not worth it.
+    frame-000999, the same maps) for 1.4 s more compiling (2026-12-19, commit 956865f, the 2-core
+    CPU VM): not worth it.
     """
     return [n_starts // 2] if n_starts >= 2 else []
 

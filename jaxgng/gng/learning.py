@@ -87,9 +87,9 @@ def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
     Each is one copy of the learning step in the program (``fitting._phase``), and a learning
     searches the smallest that covers its ``slot_bounds``: the first epoch's map of 100-600
     nodes searches 512 slots, not 2000. Measured in one process per cloud, the same map every
-    time (docs/algorithm.md): against two bounds (M/4, M), three saved 7 % of the fused
-    cloud's warm fit (1.98 -> 1.84 s) for 0.5 s more compiling; four (M/8 too) saved nothing
-    more on either cloud for another 0.5 s.
+    time (2026-12-19, commit 3fcff73, the 2-core CPU VM; docs/algorithm.md): against two bounds
+    (M/4, M), three saved 7 % of the fused cloud's warm fit (1.98 -> 1.84 s) for 0.5 s more
+    compiling; four (M/8 too) saved nothing more on either cloud for another 0.5 s.
     """
     smallest = -(-cfg.max_nodes // (4 * block)) * block
     return tuple(sorted({min(cfg.max_nodes, smallest << k) for k in range(2)} | {cfg.max_nodes}))

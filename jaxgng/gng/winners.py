@@ -24,7 +24,8 @@ def squared_distances(points: jax.Array, nodes: jax.Array) -> jax.Array:
     three features, so it is not used.
     """
     # One plane per coordinate, so XLA fuses the whole [C, M] block into a single loop; the
-    # broadcast [C, M, 3] difference followed by a reduction runs 4x slower on XLA:CPU.
+    # broadcast [C, M, 3] difference followed by a reduction runs 4x slower on XLA:CPU
+    # (2026-12-14, commit 414bfad, the 2-core CPU VM).
     total = None
     for k in range(points.shape[1]):
         plane = (points[:, k, None] - nodes[None, :, k]) ** 2
@@ -70,9 +71,10 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(min, index of its first occurrence) along the last axis: ``argmin``'s answer.
 
     XLA:CPU lowers ``argmin`` to a (value, index) reduction that does not vectorise, 5-15x
-    slower than two plain ``min`` reductions: the minimum, then the smallest index holding it.
-    The index is reduced as a float32, which is exact below 2^24 (checked statically), since
-    integer reductions vectorise poorly too. A row of ``+inf`` gives index 0, as ``argmin``.
+    slower than two plain ``min`` reductions (2026-12-15, commit 73b123c, the 2-core CPU VM): the
+    minimum, then the smallest index holding it. The index is reduced as a float32, which is exact
+    below 2^24 (checked statically), since integer reductions vectorise poorly too. A row of
+    ``+inf`` gives index 0, as ``argmin``.
 
     Args:
       values: f32[..., n], no NaN.

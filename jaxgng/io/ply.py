@@ -1,13 +1,14 @@
 """Binary PLY vertices read with numpy, so that reading a cloud does not load Open3D.
 
 Importing Open3D costs about 1.5 s of a command-line fit (``jaxgng fit cloud.ply``), most of a
-second run's time outside the fit. Most clouds are binary PLY files whose first element is
-``vertex`` with scalar properties (Open3D, PCL, RealSense and this library write them so); for
-those the rows are one structured numpy read. Anything else (ASCII PLY, a vertex element after
-another element or holding a list property, coordinates or colours of another type) returns
-None and Open3D reads the file as before. What this gives is what Open3D's reader gives, bit
-for bit (``tests/io/test_ply.py`` compares them): float32 xyz, and 8-bit colours divided by 255;
-double coordinates of a cloud far from the origin stay float64 (``jaxgng._util.origin``).
+second run's time outside the fit (2026-12-19, commit 2f114b6, the 2-core CPU VM). Most clouds are
+binary PLY files whose first element is ``vertex`` with scalar properties (Open3D, PCL, RealSense
+and this library write them so); for those the rows are one structured numpy read. Anything else
+(ASCII PLY, a vertex element after another element or holding a list property, coordinates or
+colours of another type) returns None and Open3D reads the file. What this gives is what Open3D's
+reader gives, bit for bit (``tests/io/test_ply.py`` compares them): float32 xyz, and 8-bit colours
+divided by 255; double coordinates of a cloud far from the origin stay float64
+(``jaxgng._util.origin``).
 """
 
 from __future__ import annotations

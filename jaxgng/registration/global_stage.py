@@ -270,7 +270,8 @@ def plane_sweep(
     same mode. The truth is among the modes even when the symmetric middle of a room outscores
     it, because every turn is tried; a dense check tells them apart. Each mode's turn is then
     interpolated between the steps (a parabola through its score and its neighbours') and its
-    shift between the cells, at that turn: the steps alone would leave poses 2 deg / 10 cm off.
+    shift between the cells, at that turn: the steps alone would leave poses 2 deg / 10 cm off
+    (2026-12-20, commit b9a7846, the 2-core CPU VM).
 
     Args:
       source_xyz: f64[n, 3]; target_xyz: f64[m, 3] (e.g. two maps' nodes).
@@ -356,7 +357,8 @@ def plane_sweep(
     transforms = np.tile(np.eye(4), (len(chosen), 1, 1))
     for row, (_, index) in enumerate(chosen):
         # the turn to a fraction of a step (a parabola through the scores beside it), then the
-        # shift at that turn: the sweep's own steps would leave poses 2 deg / 10 cm off
+        # shift at that turn: the sweep's own steps would leave poses 2 deg / 10 cm off (2026-12-20,
+        # commit b9a7846, the 2-core CPU VM)
         around = scores[(index - 1) % len(turns)], scores[index], scores[(index + 1) % len(turns)]
         degrees = turns[index] + step_deg * _vertex(*around)
         _, shift = peak(degrees)
