@@ -31,6 +31,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -292,7 +293,7 @@ def bench_cli(path: str, out: Path) -> dict:
         for run in range(2):
             target = out / f"cli_map_{run}.npz"
             target.unlink(missing_ok=True)
-            command = ["jaxgng", "fit", path, "-o", str(target), "--force"]
+            command = [jaxgng_program(), "fit", path, "-o", str(target), "--force"]
             wall, peak, _ = run_measured(command, env)
             walls.append(wall)
             peaks.append(peak)
@@ -304,6 +305,15 @@ def bench_cli(path: str, out: Path) -> dict:
         "first_peak_rss_gb": peaks[0],
         "second_peak_rss_gb": peaks[1],
     }
+
+
+def jaxgng_program() -> str:
+    """The ``jaxgng`` program of this Python's environment (found beside ``sys.executable``, so
+    a run without the virtual environment activated measures the same install), else on PATH."""
+    found = shutil.which("jaxgng", path=str(Path(sys.executable).parent)) or shutil.which("jaxgng")
+    if found is None:
+        sys.exit("the jaxgng program is not installed here: pip install -e . first")
+    return found
 
 
 def table(rows: list[dict]) -> str:
