@@ -25,8 +25,11 @@ how far
 
 Scored per non-reference camera against the truth in the method's reference camera's frame:
 rotation error and camera-centre error. "wrong" counts cameras placed beyond 15 deg / 30 cm.
-Times are wall seconds per set after compilation (a warm-up set runs first, untimed). Writes
-exact_truth.md and exact_truth.json (after every trial, so a cut-short run keeps what it did).
+Times are wall seconds per set after compilation (a warm-up set runs first, untimed; a set
+that compiles programs of its own, for cloud sizes no earlier set had, is built a second time
+and that call is timed, the first call's time and programs kept in the JSON as ``first_call``).
+Writes exact_truth.md and exact_truth.json (after every trial, so a cut-short run keeps what it
+did).
 """
 
 from __future__ import annotations
@@ -251,9 +254,7 @@ def run_trial(name, frames, noisy, seed, methods, truth, root):
             }
         )
 
-    start = time.perf_counter()
-    result = jaxgng.build_map(clouds, seed=seed, viewpoints=viewpoints)
-    seconds = time.perf_counter() - start
+    result, seconds, first = warm_build_map(clouds, seed=seed, viewpoints=viewpoints)
     if "default" in methods:
         record(
             "default",
@@ -261,6 +262,7 @@ def run_trial(name, frames, noisy, seed, methods, truth, root):
             result.reference,
             seconds,
             {
+                "first_call": first,
                 "stages": {k: round(v, 3) for k, v in result.seconds.items()},
                 "status": [row["status"] for row in result.cameras],
                 "reasons": [row["reason"] for row in result.cameras],
@@ -285,6 +287,33 @@ def run_trial(name, frames, noisy, seed, methods, truth, root):
         floor = joint_refine(fine, truths, reference=reference)
         record("floor", floor.poses, reference, time.perf_counter() - start)
     return out
+
+
+def warm_build_map(clouds, **kwargs):
+    """``build_map`` timed after compilation: (result, wall s, the first call's record or None).
+
+    A set whose clouds fall in size buckets no earlier set used builds (or reads from the
+    persistent cache) the fit's programs for them; that set is built again and the second,
+    compiled call is the one timed (build_map is deterministic: the same result, bit for bit).
+    """
+    import jaxgng
+    from jaxgng._compile.buckets import count_compilations
+
+    with count_compilations() as programs:
+        start = time.perf_counter()
+        result = jaxgng.build_map(clouds, **kwargs)
+        seconds = time.perf_counter() - start
+    if not (programs.count or programs.loaded):
+        return result, seconds, None
+    first = {
+        "seconds": round(seconds, 3),
+        "programs_built": programs.count,
+        "programs_read": programs.loaded,
+        "compile_seconds": round(programs.seconds, 3),
+    }
+    start = time.perf_counter()
+    result = jaxgng.build_map(clouds, **kwargs)
+    return result, time.perf_counter() - start, first
 
 
 def within(camera, bounds) -> bool:

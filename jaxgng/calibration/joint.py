@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgng._util.geometry import transform_xyz
+from jaxgng._util.geometry import query_in_order, spatial_order, transform_xyz
 from jaxgng._util.renamed import renamed_fields
 
 
@@ -280,6 +280,14 @@ class _View:
     sources: np.ndarray  # i64[S] the subsample that acts as source
     tree: object
     ranges: np.ndarray  # f64[D] distance of each point from the camera centre
+    # stride -> the spatial order of sources[::stride] (KD-tree queries run faster in it)
+    orders: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
+
+    def order(self, stride: int) -> np.ndarray:
+        """i64[S]: ``spatial_order`` of the source points at ``stride`` (made when first asked)."""
+        if stride not in self.orders:
+            self.orders[stride] = spatial_order(self.points[self.sources[::stride]])
+        return self.orders[stride]
 
     @classmethod
     def build(cls, cloud, cfg, viewpoint=None, prepared=None):
@@ -296,7 +304,7 @@ class _View:
         else:
             tree = cKDTree(xyz)
             k = min(cfg.normal_neighbours, len(xyz))
-            _, neighbours = tree.query(xyz, k=k, workers=-1)
+            _, neighbours = query_in_order(tree, xyz, spatial_order(xyz), k=k, workers=-1)
             normals = _normals(xyz - centre, neighbours)
         intensity = gradient = None
         if cloud.shape[1] >= 6 and cfg.color_weight > 0:
@@ -384,8 +392,13 @@ class _Evaluation:
                 relative = np.linalg.inv(poses[t]) @ poses[s]
                 sources = source.sources[::stride]
                 moved = transform_xyz(source.points[sources], relative)
-                gap, index = target.tree.query(
-                    moved, k=1, distance_upper_bound=distance, workers=-1
+                gap, index = query_in_order(
+                    target.tree,
+                    moved,
+                    source.order(stride),
+                    k=1,
+                    distance_upper_bound=distance,
+                    workers=-1,
                 )
                 hit = np.isfinite(gap)
                 source_var = source.ranges[sources] ** (2.0 * noise_power)
@@ -462,7 +475,9 @@ def _agreeing_colour(views, poses, pairs, distance, spread) -> list:
         for s, t in ((i, j), (j, i)):
             relative = np.linalg.inv(poses[t]) @ poses[s]
             moved = transform_xyz(views[s].points[views[s].sources], relative)
-            gap, index = views[t].tree.query(moved, k=1, distance_upper_bound=distance)
+            gap, index = query_in_order(
+                views[t].tree, moved, views[s].order(1), k=1, distance_upper_bound=distance
+            )
             hit = np.isfinite(gap)
             change = views[s].intensity[views[s].sources[hit]] - views[t].intensity[index[hit]]
             if len(change):
@@ -481,7 +496,9 @@ def _overlapping_pairs(views, poses, placed, distance, min_overlap):
             for s, t in ((i, j), (j, i)):
                 relative = np.linalg.inv(poses[t]) @ poses[s]
                 moved = transform_xyz(views[s].points[views[s].sources], relative)
-                gap, _ = views[t].tree.query(moved, k=1, distance_upper_bound=distance)
+                gap, _ = query_in_order(
+                    views[t].tree, moved, views[s].order(1), k=1, distance_upper_bound=distance
+                )
                 fractions.append(float(np.mean(np.isfinite(gap))))
             if max(fractions) >= min_overlap:
                 pairs.append((i, j))

@@ -27,7 +27,7 @@ import dataclasses
 
 import numpy as np
 
-from jaxgng._util.geometry import transform_xyz
+from jaxgng._util.geometry import query_in_order, spatial_order, transform_xyz
 from jaxgng._util.renamed import renamed_fields
 from jaxgng.calibration.joint import _normals
 
@@ -168,7 +168,9 @@ class CameraView:
         self.points = cloud[:, :3]
         self.colours = cloud[:, 3:6] if cloud.shape[1] == 6 else None
         self.tree = cKDTree(self.points)
-        _, self.neighbours = self.tree.query(self.points, k=cfg.normal_neighbours)
+        _, self.neighbours = query_in_order(
+            self.tree, self.points, spatial_order(self.points), k=cfg.normal_neighbours
+        )
         self.normals = _normals(self.points - self.viewpoint, self.neighbours)
         self.sources = np.arange(0, len(cloud), max(1, -(-len(cloud) // cfg.max_points)))
         # the ICP's sources: as many of each normal direction as there are (normal-space
@@ -178,6 +180,15 @@ class CameraView:
         self._build_range_image(dense_xyz - self.viewpoint)
         if no_view:
             self.sees_free_space = False
+        self._orders = {}  # (rows, stride) -> their spatial order, made when first asked for
+
+    def query_order(self, rows: str, stride: int) -> np.ndarray:
+        """i64[S]: the spatial order (``spatial_order``) of the points ``rows`` (``"sources"``
+        or ``"icp_sources"``) at ``stride``, in which KD-tree queries of them run fastest."""
+        key = (rows, stride)
+        if key not in self._orders:  # two threads may both make it: the same array
+            self._orders[key] = spatial_order(self.points[getattr(self, rows)[::stride]])
+        return self._orders[key]
 
     # -- the range image --------------------------------------------------------------------
 
@@ -253,7 +264,8 @@ class CameraView:
           An ``Agreement``.
         """
         transform = np.asarray(transform, np.float64)
-        index = self.sources[::stride]
+        # in spatial order: the queries run faster, and every count below is order-free
+        index = self.sources[::stride][self.query_order("sources", stride)]
         moved = transform_xyz(self.points[index], transform)
         gap, nearest = target.tree.query(moved, distance_upper_bound=distance)
         hit = np.isfinite(gap)
@@ -321,7 +333,12 @@ def align(source: CameraView, target: CameraView, init, distances, iterations: i
         every = 2 if distance > 2.0 * finest else 1
         for _ in range(iterations):
             moved = transform_xyz(points[::every], transform)
-            gap, nearest = target.tree.query(moved, distance_upper_bound=distance)
+            gap, nearest = query_in_order(
+                target.tree,
+                moved,
+                source.query_order("icp_sources", every),
+                distance_upper_bound=distance,
+            )
             hit = np.flatnonzero(np.isfinite(gap))
             turned = normals[::every][hit] @ transform[:3, :3].T
             cosine = np.einsum("ij,ij->i", turned, target.normals[nearest[hit]])
