@@ -22,14 +22,17 @@ would get almost no points, the opposite of what a map catching up with new grou
 
 Which phases. A fresh map needs every phase: the small early batches spread its first nodes
 quickly, the last phase (half the cloud) refines them. A continued map is already in place, so
-each continued epoch runs only the middle phases ``L-3 .. L-1`` (3, 4, 5 of the paper's six),
-whose batches read 28 of the 64 blocks (44 %) of the cloud: on 7-Scenes frames ten apart
-that gives 1.02x the QE of a fresh fit (median; 2026-12-15, commit 339c56b) in 0.34x its time
-(2026-12-20, commit 0421586; these batches hold 2-5 points per node: the winner search's node
-blocks prove their chunks), where the full epoch gains 2-4 % more QE for twice the time
-(2026-12-15, commit 339c56b; all on the 2-core CPU VM; experiments/studies/live_update.py,
-docs/algorithm.md).
-All six learnings run at the full capacity (the old nodes may sit in any slot).
+each continued epoch runs only the middle phases, with the one before the last twice: ``L-3,
+L-2, L-2, L-1`` (3, 4, 4, 5 of the paper's six), whose batches read 36 of the 64 blocks (56 %)
+of the cloud. On the 7-Scenes stream (experiments/studies/live_update.py, the 2-core CPU VM,
+2026-12-24, commit b950c0c) that gives 1.008x the QE of a fresh fit (median of the 100 pairs
+of frames 10 apart; max 1.022x) and 1.009x on the 50 pairs 20 apart (max 1.021x), where
+3, 4, 5 gave 1.017x (max 1.043x) and 1.021x (max 1.052x): the second phase-4 batch moves the
+nodes the first one left short of the new cloud, at about a fifth more time. 3, 3, 4, 5
+(1.018x, max 1.034x) and, earlier (2026-12-20, commit 0421586), 4, 4, 5 (max 1.066x: phase 3's
+smaller batches are what moves nodes onto new ground) and 3, 4, 5, 4 (1.030x) were worse. With
+fewer than four middle phases (``n_phases`` below 5) they run once each.
+All these learnings run at the full capacity (the old nodes may sit in any slot).
 Far, disconnected new points (no existing edge leads there) are reached more slowly than by
 a fresh fit, since growth only splits existing edges.
 
@@ -104,9 +107,13 @@ def continued_epoch(epoch: int, cfg: GNGConfig) -> int:
 
 
 def continued_phases(cfg: GNGConfig) -> list[int]:
-    """The 1-based phases each epoch of a continued fit runs: ``L-3 .. L-1`` (at least phase 1)."""
+    """The 1-based phases each epoch of a continued fit runs: ``L-3, L-2, L-2, L-1`` (module
+    docstring), or ``L-3 .. L-1`` once each (at least phase 1) when that is fewer than three."""
     last = max(1, cfg.n_phases - 1)
-    return list(range(max(1, cfg.n_phases - 3), last + 1))
+    phases = list(range(max(1, cfg.n_phases - 3), last + 1))
+    if len(phases) == 3:
+        phases.insert(2, phases[1])
+    return phases
 
 
 def check_init(init, cfg: GNGConfig, n_features: int, n_cams: int | None = None) -> GNGState:

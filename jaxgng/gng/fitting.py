@@ -258,9 +258,12 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
     if init is None:
         points, valid, state, labels, per_region = _start_jit(points, valid, key, cfg=cfg)
     else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
+        # refreshed on another thread while this one sorts and shuffles the cloud (numpy and a
+        # KD-tree there, XLA here: each lets the other run)
+        refreshing = _refresh_pool().submit(refresh, init, cloud)
         points, valid, labels, per_region = _order_jit(points, valid, n_regions=cfg.n_starts)
         _prefetch_learning(_shuffle_jit, _phase_jit, points, key, cfg)
-        state = init  # refreshed once the first shuffle is dispatched
+        state = init
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     if report is not None:
         report(state, epoch=0, phase=0, stage="initialised")
@@ -269,8 +272,7 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
         number = epoch if init is None else continued_epoch(epoch, cfg)
         rows = _shuffle_jit(labels, per_region, key, number, cfg=cfg)
         if init is not None and epoch == 1:
-            # on the host while XLA sorts and shuffles the cloud (dispatch does not wait)
-            state, _ = refresh(init, cloud)
+            state, _ = refreshing.result()
         inputs = (points, rows, per_region, key, number)
         for phase in phases:  # one program for every phase
             state = _phase_jit(state, *inputs, phase, cfg=cfg)
@@ -324,7 +326,7 @@ def fit(
         growth goes on up to ``max_nodes``. The regions of the balanced batches are runs of
         the new cloud's Hilbert order (``continuation.curve_regions``). Epochs run as
         in a fresh fit (at least one, until the map is full), each running only the phases
-        ``L-3 .. L-1`` (``continuation.continued_phases``); nothing new is compiled. The map
+        ``L-3, L-2, L-2, L-1`` (``continuation.continued_phases``); nothing new is compiled. The map
         keeps its ``origin`` while the new cloud's mean lies within 256 m of it; a cloud
         farther away moves it to the new cloud's own origin (``jaxgng._util.origin``).
 
@@ -612,6 +614,12 @@ class _CameraEvents:
                 nodes = [(e[k] if len(e) > k else e[-1])["nodes"] for e in self.events]
                 self.sent += 1
             self.progress({**{n: v for n, v in first.items() if n != "nodes"}, "nodes": nodes})
+
+
+@functools.cache
+def _refresh_pool() -> ThreadPoolExecutor:
+    """The threads continued fits refresh their old maps on (``continuation.refresh``)."""
+    return ThreadPoolExecutor(_cores(), thread_name_prefix="jaxgng-refresh")
 
 
 def _cores() -> int:

@@ -194,6 +194,7 @@ def test_refresh_stops_seeding_when_the_map_is_full():
 
 
 def test_continued_phases():
-    assert continued_phases(jaxgng.GNGConfig()) == [3, 4, 5]
+    assert continued_phases(jaxgng.GNGConfig()) == [3, 4, 4, 5]
+    assert continued_phases(jaxgng.GNGConfig(n_phases=4, n_starts=8)) == [1, 2, 2, 3]
     assert continued_phases(SMALL) == [1, 2]
     assert continued_phases(jaxgng.GNGConfig(n_phases=1, n_starts=2, max_nodes=8)) == [1]
