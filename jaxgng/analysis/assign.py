@@ -108,6 +108,9 @@ _MARGIN = 1e-5  # relative slack on the box test, far above float32 rounding of 
 _BLOCK = 1 << 21
 
 
+_HOST_CANDIDATES = 4  # nodes ``assign_on_host`` compares per point: ties of up to four
+
+
 def assign(points, nodes) -> tuple[np.ndarray, np.ndarray]:
     """The nearest node of every point: which node each point belongs to.
 
@@ -129,6 +132,47 @@ def assign(points, nodes) -> tuple[np.ndarray, np.ndarray]:
     counts are padded to size buckets, so clouds of similar sizes share the compiled programs.
     """
     return nearest_nodes(check_xyz(points, "points"), check_nodes(nodes, "nodes"))
+
+
+def assign_on_host(points, nodes) -> tuple[np.ndarray, np.ndarray]:
+    """``assign`` by a KD-tree on the host (scipy): no program to compile, for one-shot work.
+
+    A new process's first ``assign`` compiles its programs (5.2 s for frame-000999, where this
+    takes 0.3 s; 2026-12-24, commit 6c5cc00, the 2-core CPU VM), so the ``jaxgng fit`` command,
+    which calls it once, uses this. Points and nodes are moved and cast as ``assign`` does;
+    the tree gives each point its ``_HOST_CANDIDATES`` nearest nodes (in float64), and of those
+    the one at the smallest float32 ``sum((p - w)^2)``, ties to the lower index, wins:
+    ``assign``'s nodes (for every one of frame-000999's 293,525 points, and of the same cloud
+    4,500 km from the origin), unless more than ``_HOST_CANDIDATES`` nodes lie within float32
+    rounding of a point's nearest distance. The distances are within one float32 rounding of
+    ``assign``'s (11 % of them differ in the last bit: XLA fuses the sum of squares into
+    multiply-adds), so their mean is the quantization error to about 1e-7 of itself.
+
+    Args and returns: as ``assign``.
+    """
+    from scipy.spatial import cKDTree  # here: scipy.spatial costs 0.5 s of `import jaxgng`
+
+    points, nodes = check_xyz(points, "points"), check_nodes(nodes, "nodes")
+    origin = choose_origin(nodes)
+    nodes = shift(nodes, origin)
+    tree = cKDTree(nodes.astype(np.float64))
+    k = min(_HOST_CANDIDATES, len(nodes))
+    n = len(points)
+    index = np.empty(n, np.int32)
+    distance = np.empty(n, np.float32)
+    for start in range(0, n, _BLOCK):  # bounded memory, as ``assign``
+        block = shift(points[start : start + _BLOCK], origin)
+        _, near = tree.query(block.astype(np.float64), k=k, workers=-1)
+        near = near.reshape(len(block), k)
+        gap = block[:, None, :] - nodes[near]  # float32, as the search computes it
+        squared = (gap[..., 0] ** 2 + gap[..., 1] ** 2) + gap[..., 2] ** 2
+        # the lowest squared distance; of nodes tied there the lowest index (the tree's order
+        # among equals is its own)
+        best = squared.min(axis=1)
+        tied = np.where(squared == best[:, None], near, np.iinfo(near.dtype).max)
+        index[start : start + _BLOCK] = tied.min(axis=1)
+        distance[start : start + _BLOCK] = np.sqrt(best)
+    return index, distance
 
 
 def check_xyz(array, name: str) -> np.ndarray:

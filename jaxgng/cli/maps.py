@@ -9,6 +9,7 @@ import numpy as np
 
 import jaxgng
 import jaxgng.viz.render
+from jaxgng.analysis.assign import assign_on_host
 from jaxgng.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
@@ -78,7 +79,8 @@ def command_fit(args) -> int:
     seconds = time.perf_counter() - start
     check_interrupt()
     nodes, edges = jaxgng.export_graph(state)
-    owner, distance = jaxgng.assign(cloud, nodes)
+    # on the host: a new process would compile assign's programs for this one call (5 s)
+    owner, distance = assign_on_host(cloud, nodes)
     qe = float(np.mean(distance, dtype=np.float64))
     labels = jaxgng.clusters(nodes, edges) if args.segments else None
     meta = {"source": str(source), "seed": args.seed, "max_nodes": cfg.max_nodes}

@@ -128,3 +128,43 @@ def test_quantization_error_matches_brute_force():
     assert jaxgng.quantization_error(points, nodes) == pytest.approx(want, rel=1e-5)
     with pytest.raises(ValueError, match="empty"):
         jaxgng.quantization_error(points, nodes[:0])
+
+
+@pytest.mark.parametrize(
+    "n_points, n_nodes, spread", [(1, 1, 1.0), (5000, 40, 1.0), (3000, 2, 0.05)]
+)
+def test_assign_on_host_gives_assigns_nodes(n_points, n_nodes, spread):
+    rng = np.random.default_rng(n_points + n_nodes + 1)
+    points = rng.normal(0, spread, (n_points, 3)) + rng.uniform(-3, 3, (n_points, 1))
+    points = np.c_[points, rng.uniform(0, 1, (n_points, 3))].astype(np.float32)
+    nodes = points[rng.choice(n_points, n_nodes, replace=n_nodes > n_points), :3] + 0.01
+    index, distance = assign_module.assign_on_host(points, nodes)
+    want_index, want_distance = jaxgng.assign(points, nodes)
+    assert index.dtype == np.int32 and distance.dtype == np.float32
+    np.testing.assert_array_equal(index, want_index)
+    np.testing.assert_allclose(distance, want_distance, rtol=1e-6)  # XLA's multiply-adds
+
+
+def test_assign_on_host_ties_go_to_the_lower_index():
+    grid = np.stack(np.meshgrid(*[np.arange(4.0)] * 3), -1).reshape(-1, 3)
+    nodes = np.concatenate([grid, grid, grid + 0.5]).astype(np.float32)  # exact duplicates
+    points = np.concatenate([grid, grid + 0.25]).astype(np.float32)  # on nodes, and 3-way ties
+    index, distance = assign_module.assign_on_host(points, nodes)
+    want_index, want_distance = brute_force(points, nodes)
+    np.testing.assert_array_equal(index, want_index)
+    np.testing.assert_allclose(distance, want_distance, rtol=1e-6)
+
+
+def test_assign_on_host_far_from_the_origin_and_bad_input():
+    rng = np.random.default_rng(7)
+    offset = np.array([5e5, 4.5e6, 100.0])
+    points = rng.uniform(-2, 2, (4000, 3))
+    nodes = points[::50] + 0.003
+    index, distance = assign_module.assign_on_host(points + offset, nodes + offset)
+    want_index, want_distance = brute_force(points, nodes)  # the same cloud at the origin
+    np.testing.assert_array_equal(index, want_index)
+    np.testing.assert_allclose(distance, want_distance, rtol=1e-4)
+    with pytest.raises(ValueError, match="empty"):
+        assign_module.assign_on_host(points, np.zeros((0, 3), np.float32))
+    with pytest.raises(ValueError, match=r"\[N, 3\] or \[N, 6\]"):
+        assign_module.assign_on_host(np.zeros((10, 2), np.float32), nodes)
