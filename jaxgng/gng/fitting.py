@@ -260,7 +260,7 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
     else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
         # refreshed on another thread while this one sorts and shuffles the cloud (numpy and a
         # KD-tree there, XLA here: each lets the other run)
-        refreshing = _refresh_pool().submit(refresh, init, cloud)
+        refreshed = _on_a_thread(refresh, init, cloud)
         points, valid, labels, per_region = _order_jit(points, valid, n_regions=cfg.n_starts)
         _prefetch_learning(_shuffle_jit, _phase_jit, points, key, cfg)
         state = init
@@ -272,7 +272,7 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
         number = epoch if init is None else continued_epoch(epoch, cfg)
         rows = _shuffle_jit(labels, per_region, key, number, cfg=cfg)
         if init is not None and epoch == 1:
-            state, _ = refreshing.result()
+            state, _ = refreshed()
         inputs = (points, rows, per_region, key, number)
         for phase in phases:  # one program for every phase
             state = _phase_jit(state, *inputs, phase, cfg=cfg)
@@ -616,10 +616,28 @@ class _CameraEvents:
             self.progress({**{n: v for n, v in first.items() if n != "nodes"}, "nodes": nodes})
 
 
-@functools.cache
-def _refresh_pool() -> ThreadPoolExecutor:
-    """The threads continued fits refresh their old maps on (``continuation.refresh``)."""
-    return ThreadPoolExecutor(_cores(), thread_name_prefix="jaxgng-refresh")
+def _on_a_thread(fn, *args) -> Callable[[], object]:
+    """Start ``fn(*args)`` on a thread of its own; the returned call waits for its result (or
+    raises its error). A thread per call, not a pool: nothing is left behind for a forked
+    process to wait on."""
+    out = {}
+
+    def run():
+        try:
+            out["value"] = fn(*args)
+        except BaseException as error:  # handed to the caller, who decides
+            out["error"] = error
+
+    thread = threading.Thread(target=run, name="jaxgng-refresh", daemon=True)
+    thread.start()
+
+    def result():
+        thread.join()
+        if "error" in out:
+            raise out["error"]
+        return out["value"]
+
+    return result
 
 
 def _cores() -> int:

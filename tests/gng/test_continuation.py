@@ -198,3 +198,16 @@ def test_continued_phases():
     assert continued_phases(jaxgng.GNGConfig(n_phases=4, n_starts=8)) == [1, 2, 2, 3]
     assert continued_phases(SMALL) == [1, 2]
     assert continued_phases(jaxgng.GNGConfig(n_phases=1, n_starts=2, max_nodes=8)) == [1]
+
+
+def test_refresh_runs_on_a_thread_and_its_error_reaches_the_caller():
+    from jaxgng.gng.fitting import _on_a_thread
+
+    assert _on_a_thread(lambda a, b: a * b, 6, 7)() == 42
+
+    def fails():
+        raise ValueError("refresh failed")
+
+    result = _on_a_thread(fails)
+    with pytest.raises(ValueError, match="refresh failed"):
+        result()
