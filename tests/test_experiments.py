@@ -38,6 +38,32 @@ def run_module(module, out, *args, writes=()):
     return json.loads((Path(out) / writes[0]).read_text()) if writes else None
 
 
+def test_exact_truth_times_a_set_after_its_compilation(monkeypatch):
+    """A set whose build compiles programs is built again and the compiled call is timed."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxgng
+    from experiments.studies.exact_truth import warm_build_map
+
+    calls = []
+    program = jax.jit(lambda x: x * 3.0 + 1.0)
+
+    def build(clouds, **kwargs):  # compiles a new program on its first call only
+        calls.append(kwargs)
+        return program(jnp.asarray(clouds[0]))
+
+    monkeypatch.setattr(jaxgng, "build_map", build)
+    cloud = np.arange(7, dtype=np.float32) + 0.5  # a shape no other test compiles for
+    result, seconds, first = warm_build_map([cloud], seed=4)
+    assert len(calls) == 2 and calls[0] == calls[1] == {"seed": 4}
+    assert first["programs_built"] + first["programs_read"] >= 1 and seconds > 0
+    np.testing.assert_allclose(np.asarray(result), cloud * 3.0 + 1.0)
+    calls.clear()
+    _, _, again = warm_build_map([cloud], seed=4)  # nothing new to compile: built once
+    assert len(calls) == 1 and again is None
+
+
 @pytest.mark.slow  # over 30 s: in `python -m pytest -q -n 2 -m slow` (README)
 @pytest.mark.parametrize(
     "module, outputs",
