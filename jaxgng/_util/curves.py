@@ -7,7 +7,7 @@ box spanning the room and must search most nodes; the Hilbert curve has no jumps
 cells are face neighbours), so its runs stay compact. Measured on the fused 7-Scenes cloud and a
 2000-node map, 256-point chunks (2026-12-15, commit 4c7f36e, the 2-core CPU VM): the nodes a chunk
 must search, median / 90th / 99th percentile, 18 / 67 / 499 in Morton order and 12 / 35 / 215 in
-Hilbert order.
+Hilbert order. ``host_z_order`` is a plain Z-order in numpy, for the host's KD-tree queries.
 """
 
 from __future__ import annotations
@@ -99,3 +99,28 @@ def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
         keys = (digit << position_bits) | jnp.arange(n_rows, dtype=jnp.uint32)
         order = order[(jnp.sort(keys) & position_mask).astype(jnp.int32)]
     return order
+
+
+def host_z_order(xyz, bits: int = BITS) -> np.ndarray:
+    """i64[n]: an order of the points f[n, 3] along a Z-order (Morton) curve of their bounding box,
+    in numpy on the host (``spatial_order`` is a compiled program, for the fits).
+
+    For KD-tree queries (``geometry.query_in_order``), where a jump of the curve costs a few
+    cache misses, not a wide box: neighbouring points come one after another, so the queries
+    walk the same branches while they are in cache, 25-30 % faster for a 2 cm camera cloud
+    than in the voxel grid's hash order (2026-12-24, commit 610f328, the 2-core CPU VM). A
+    rigid move keeps neighbours neighbours, so the order of a view's points serves its moved
+    copies too.
+    """
+    xyz = np.asarray(xyz, np.float64)
+    if len(xyz) == 0:
+        return np.zeros(0, np.int64)
+    low = xyz.min(axis=0)
+    extent = float(np.max(xyz.max(axis=0) - low))
+    scale = ((1 << bits) - 1) / extent if extent > 0 else 0.0
+    cells = np.floor((xyz - low) * scale).astype(np.uint64)
+    key = np.zeros(len(xyz), np.uint64)
+    for bit in range(bits):
+        for axis in range(3):
+            key |= ((cells[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    return np.argsort(key, kind="stable")

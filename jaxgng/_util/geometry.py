@@ -61,30 +61,8 @@ def spacing(xyz):
     return float(np.median(distances[:, 1]))
 
 
-def spatial_order(xyz, bits: int = 10) -> np.ndarray:
-    """i64[n]: an order of the points f[n, 3] along a Z-order (Morton) curve of their bounding box.
-
-    Neighbouring points come one after another, so KD-tree queries made in this order walk the
-    same branches while they are in cache: 25-30 % faster for a 2 cm camera cloud than in the
-    voxel grid's hash order (2026-12-24, commit 610f328, the 2-core CPU VM). A rigid move keeps
-    neighbours neighbours, so the order of a view's points serves its moved copies too.
-    """
-    xyz = np.asarray(xyz, np.float64)
-    if len(xyz) == 0:
-        return np.zeros(0, np.int64)
-    low = xyz.min(axis=0)
-    extent = float(np.max(xyz.max(axis=0) - low))
-    scale = ((1 << bits) - 1) / extent if extent > 0 else 0.0
-    cells = np.floor((xyz - low) * scale).astype(np.uint64)
-    key = np.zeros(len(xyz), np.uint64)
-    for bit in range(bits):
-        for axis in range(3):
-            key |= ((cells[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
-    return np.argsort(key, kind="stable")
-
-
 def query_in_order(tree, xyz, order, **kwargs):
-    """``tree.query(xyz, **kwargs)``, made in ``order`` (i64[n], e.g. ``spatial_order``) and
+    """``tree.query(xyz, **kwargs)``, made in ``order`` (i64[n], e.g. ``curves.host_z_order``) and
     returned in ``xyz``'s own order: the same ``(distances, indices)``, bit for bit, sooner."""
     distances, indices = tree.query(xyz[order], **kwargs)
     out_distances, out_indices = np.empty_like(distances), np.empty_like(indices)

@@ -33,7 +33,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgng._util.geometry import query_in_order, spatial_order, transform_xyz
+from jaxgng._util.curves import host_z_order
+from jaxgng._util.geometry import query_in_order, transform_xyz
 from jaxgng._util.renamed import renamed_fields
 
 
@@ -284,9 +285,9 @@ class _View:
     orders: dict = dataclasses.field(default_factory=dict, compare=False, repr=False)
 
     def order(self, stride: int) -> np.ndarray:
-        """i64[S]: ``spatial_order`` of the source points at ``stride`` (made when first asked)."""
+        """i64[S]: ``host_z_order`` of the source points at ``stride`` (made when first asked)."""
         if stride not in self.orders:
-            self.orders[stride] = spatial_order(self.points[self.sources[::stride]])
+            self.orders[stride] = host_z_order(self.points[self.sources[::stride]])
         return self.orders[stride]
 
     @classmethod
@@ -304,7 +305,7 @@ class _View:
         else:
             tree = cKDTree(xyz)
             k = min(cfg.normal_neighbours, len(xyz))
-            _, neighbours = query_in_order(tree, xyz, spatial_order(xyz), k=k, workers=-1)
+            _, neighbours = query_in_order(tree, xyz, host_z_order(xyz), k=k, workers=-1)
             normals = _normals(xyz - centre, neighbours)
         intensity = gradient = None
         if cloud.shape[1] >= 6 and cfg.color_weight > 0:

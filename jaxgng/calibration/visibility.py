@@ -27,7 +27,8 @@ import dataclasses
 
 import numpy as np
 
-from jaxgng._util.geometry import query_in_order, spatial_order, transform_xyz
+from jaxgng._util.curves import host_z_order
+from jaxgng._util.geometry import query_in_order, transform_xyz
 from jaxgng._util.renamed import renamed_fields
 from jaxgng.calibration.joint import _normals
 
@@ -169,7 +170,7 @@ class CameraView:
         self.colours = cloud[:, 3:6] if cloud.shape[1] == 6 else None
         self.tree = cKDTree(self.points)
         _, self.neighbours = query_in_order(
-            self.tree, self.points, spatial_order(self.points), k=cfg.normal_neighbours
+            self.tree, self.points, host_z_order(self.points), k=cfg.normal_neighbours
         )
         self.normals = _normals(self.points - self.viewpoint, self.neighbours)
         self.sources = np.arange(0, len(cloud), max(1, -(-len(cloud) // cfg.max_points)))
@@ -183,11 +184,11 @@ class CameraView:
         self._orders = {}  # (rows, stride) -> their spatial order, made when first asked for
 
     def query_order(self, rows: str, stride: int) -> np.ndarray:
-        """i64[S]: the spatial order (``spatial_order``) of the points ``rows`` (``"sources"``
+        """i64[S]: the spatial order (``host_z_order``) of the points ``rows`` (``"sources"``
         or ``"icp_sources"``) at ``stride``, in which KD-tree queries of them run fastest."""
         key = (rows, stride)
         if key not in self._orders:  # two threads may both make it: the same array
-            self._orders[key] = spatial_order(self.points[getattr(self, rows)[::stride]])
+            self._orders[key] = host_z_order(self.points[getattr(self, rows)[::stride]])
         return self._orders[key]
 
     # -- the range image --------------------------------------------------------------------

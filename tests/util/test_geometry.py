@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from jaxgng._util.geometry import query_in_order, spatial_order
+from jaxgng._util.curves import host_z_order
+from jaxgng._util.geometry import query_in_order
 
 
 def cloud(n=4000, seed=0):
@@ -13,9 +14,9 @@ def cloud(n=4000, seed=0):
     return rng.uniform(-2.0, 2.0, (n, 3)) * np.array([1.0, 0.5, 0.1])
 
 
-def test_spatial_order_is_a_permutation_that_keeps_neighbours_together():
+def test_host_z_order_is_a_permutation_that_keeps_neighbours_together():
     xyz = cloud()
-    order = spatial_order(xyz)
+    order = host_z_order(xyz)
     assert order.dtype == np.int64
     np.testing.assert_array_equal(np.sort(order), np.arange(len(xyz)))
     # consecutive points along the curve are far closer than in the given (random) order
@@ -25,8 +26,8 @@ def test_spatial_order_is_a_permutation_that_keeps_neighbours_together():
 
 
 @pytest.mark.parametrize("xyz", [np.zeros((0, 3)), np.ones((5, 3)), np.array([[1.0, 2.0, 3.0]])])
-def test_spatial_order_of_empty_or_one_place(xyz):
-    np.testing.assert_array_equal(np.sort(spatial_order(xyz)), np.arange(len(xyz)))
+def test_host_z_order_of_empty_or_one_place(xyz):
+    np.testing.assert_array_equal(np.sort(host_z_order(xyz)), np.arange(len(xyz)))
 
 
 @pytest.mark.parametrize("kwargs", [dict(distance_upper_bound=0.05), dict(k=4), dict(k=1)])
@@ -34,7 +35,7 @@ def test_query_in_order_answers_as_the_plain_query(kwargs):
     points, queries = cloud(seed=1), cloud(1500, seed=2)
     tree = cKDTree(points)
     expected = tree.query(queries, **kwargs)
-    got = query_in_order(tree, queries, spatial_order(queries), **kwargs)
+    got = query_in_order(tree, queries, host_z_order(queries), **kwargs)
     for e, g in zip(expected, got):
         assert e.dtype == g.dtype and e.shape == g.shape
         np.testing.assert_array_equal(e, g)
