@@ -108,6 +108,14 @@ _MARGIN = 1e-5  # relative slack on the box test, far above float32 rounding of 
 _BLOCK = 1 << 21
 
 
+# Points ``assign_on_host`` queries at a time: its temporaries (the tree's float64 answers, the
+# float32 gaps) cost about 150 bytes a point, 160 MB for the fused 7-Scenes cloud in one block,
+# which made the QE report the peak of a `jaxgng fit` of that cloud (1.02 GB, against 0.86 GB
+# for the fit); 2^17 points hold them to 20 MB, in the same time (2026-12-24, commit 9bad0e5,
+# the 2-core CPU VM).
+_HOST_BLOCK = 1 << 17
+
+
 _HOST_CANDIDATES = 4  # nodes ``assign_on_host`` compares per point: ties of up to four
 
 
@@ -160,8 +168,8 @@ def assign_on_host(points, nodes) -> tuple[np.ndarray, np.ndarray]:
     n = len(points)
     index = np.empty(n, np.int32)
     distance = np.empty(n, np.float32)
-    for start in range(0, n, _BLOCK):  # bounded memory, as ``assign``
-        block = shift(points[start : start + _BLOCK], origin)
+    for start in range(0, n, _HOST_BLOCK):  # bounded memory
+        block = shift(points[start : start + _HOST_BLOCK], origin)
         _, near = tree.query(block.astype(np.float64), k=k, workers=-1)
         near = near.reshape(len(block), k)
         gap = block[:, None, :] - nodes[near]  # float32, as the search computes it
@@ -170,8 +178,8 @@ def assign_on_host(points, nodes) -> tuple[np.ndarray, np.ndarray]:
         # among equals is its own)
         best = squared.min(axis=1)
         tied = np.where(squared == best[:, None], near, np.iinfo(near.dtype).max)
-        index[start : start + _BLOCK] = tied.min(axis=1)
-        distance[start : start + _BLOCK] = np.sqrt(best)
+        index[start : start + _HOST_BLOCK] = tied.min(axis=1)
+        distance[start : start + _HOST_BLOCK] = np.sqrt(best)
     return index, distance
 
 

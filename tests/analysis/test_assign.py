@@ -145,6 +145,29 @@ def test_assign_on_host_gives_assigns_nodes(n_points, n_nodes, spread):
     np.testing.assert_allclose(distance, want_distance, rtol=1e-6)  # XLA's multiply-adds
 
 
+def test_assign_on_host_reads_a_large_cloud_block_by_block(monkeypatch):
+    """The host search queries ``_HOST_BLOCK`` points at a time (its float64 temporaries made
+    the QE report the peak of a `jaxgng fit` of the fused cloud) with the one-block answer."""
+    rng = np.random.default_rng(11)
+    points = rng.uniform(-1, 1, (10_000, 3))  # float64: each block is moved and cast alone
+    nodes = rng.uniform(-1, 1, (40, 3)).astype(np.float32)
+    whole = assign_module.assign_on_host(points, nodes)
+    queried = []
+    real = assign_module.shift
+
+    def watched(block, origin):
+        queried.append(len(block))
+        return real(block, origin)
+
+    monkeypatch.setattr(assign_module, "shift", watched)
+    monkeypatch.setattr(assign_module, "_HOST_BLOCK", 4096)
+    index, distance = assign_module.assign_on_host(points, nodes)
+    assert queried[1:] == [4096, 4096, 1808]  # after the nodes' own move
+    np.testing.assert_array_equal(index, whole[0])
+    np.testing.assert_array_equal(distance, whole[1])
+    np.testing.assert_array_equal(index, brute_force(points, nodes)[0])
+
+
 def test_assign_on_host_ties_go_to_the_lower_index():
     grid = np.stack(np.meshgrid(*[np.arange(4.0)] * 3), -1).reshape(-1, 3)
     nodes = np.concatenate([grid, grid, grid + 0.5]).astype(np.float32)  # exact duplicates
