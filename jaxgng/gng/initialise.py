@@ -108,8 +108,9 @@ def mix32(x: jax.Array) -> jax.Array:
 # The compaction is one more loop body to compile (1.6 s -> 3.2 s for the fused cloud's bucket
 # of 1,310,720 rows), for about 25 % of the initialisation of large clouds (fused cloud 924 ->
 # 707 ms; 2026-12-19, commit 956865f, the 2-core CPU VM): worth it where a fit takes seconds,
-# not for small clouds.
-COMPACT_ROWS = 1 << 18
+# not for a depth frame (at most 307,200 points, a 327,680-row bucket), where it saved 13 ms
+# of an 0.1 s initialisation for 0.9 s more compiling (2026-12-24, commit 9bad0e5, the same VM).
+COMPACT_ROWS = 1 << 19
 
 
 def start_stages(n_starts: int) -> list[int]:
