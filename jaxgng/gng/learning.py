@@ -234,14 +234,15 @@ def learn_rows(
     sum_x, n_won, error, pairs, full = lax.fori_loop(0, n_steps, learn_step, sums)
 
     weights = state.weights
-    adjacency = state.edges.astype(jnp.float32)
-    # Sums of the points won by each node's neighbours. HIGHEST: accelerators would otherwise
+    # Sums of the points won by each node's neighbours: one product for both sums, so the
+    # matrix is read once, and only over the first ``slots`` slots, where every node and so
+    # every edge lies (the other rows and columns are zeros: the same sums, bit for bit, for
+    # a sixteenth of the [M, M] work at M / 4). HIGHEST: accelerators would otherwise
     # multiply in TF32/bf16 (10-bit mantissas: millimetres lost on metre coordinates).
-    highest = lax.Precision.HIGHEST
-    # one product for both sums: the [M, M] matrix is read once
-    near = jnp.matmul(
-        adjacency, jnp.concatenate([sum_x, n_won[:, None]], axis=1), precision=highest
-    )
+    adjacency = state.edges[:slots, :slots].astype(jnp.float32)
+    won = jnp.concatenate([sum_x, n_won[:, None]], axis=1)[:slots]
+    near = jnp.matmul(adjacency, won, precision=lax.Precision.HIGHEST)
+    near = jnp.pad(near, ((0, m - slots), (0, 0)))
     near_sum, near_count = near[:, :n_features], near[:, n_features]
     return Accumulators(
         delta_winner=cfg.alpha * (sum_x - n_won[:, None] * weights),

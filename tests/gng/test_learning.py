@@ -42,6 +42,36 @@ def test_learn_matches_reference(seed, node_error, candidates):
     np.testing.assert_array_equal(got.pair_edges, want["pair_edges"])
 
 
+@pytest.mark.parametrize("candidates", [0, 128])
+def test_learn_within_a_slot_bound_equals_all_slots(candidates):
+    """``slots`` searches and sums over the first slots only (the neighbour product too): with
+    every node below the bound, the accumulators are those of all M slots, bit for bit."""
+    rng = np.random.default_rng(9)
+    m, n_active, bound = 2000, 400, 512
+    active = np.zeros(m, bool)
+    active[rng.choice(bound, n_active, replace=False)] = True  # every node below the bound
+    weights = np.where(active[:, None], rng.uniform(0, 1, (m, 6)), 0).astype(np.float32)
+    upper = np.triu(rng.uniform(size=(m, m)) < 0.02, 1)
+    edges = (upper | upper.T) & active[:, None] & active[None, :]
+    state = jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.asarray(active, jnp.float32),
+        active=jnp.asarray(active),
+        edges=jnp.asarray(edges),
+        fresh=jnp.zeros(m, bool),
+    )
+    batch = rng.uniform(0, 1, (5000, 6)).astype(np.float32)
+    valid = rng.uniform(size=5000) < 0.95
+    cfg = dataclasses.replace(SMALL, max_nodes=m, candidates=candidates)
+    run = jax.jit(learn, static_argnames=("cfg", "slots"))
+    bounded = run(state, batch, valid, cfg=cfg, slots=bound)
+    full = run(state, batch, valid, cfg=cfg)
+    assert float(jnp.sum(full.count_neighbour)) > 0  # the neighbour sums are exercised
+    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
+        np.testing.assert_array_equal(getattr(bounded, name), getattr(full, name), err_msg=name)
+    np.testing.assert_array_equal(bounded.pair_edges, full.pair_edges)
+
+
 @pytest.mark.parametrize("seed", range(4))
 @pytest.mark.parametrize("prune", [False, True])
 @pytest.mark.parametrize("spare", [False, True])
