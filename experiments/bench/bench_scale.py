@@ -96,8 +96,8 @@ def phase_memory(points, valid, seeds, config, mesh) -> int:
         put = lambda x: jax.device_put(x, camera_sharding(mesh))
         padded, masks, keys = put(padded), put(masks), put(keys)
     start = fitting._start_batch(padded, masks, keys, cfg=config, mesh=mesh)
-    padded, masks, state, labels, per_region = start
-    rows = fitting._shuffle_batch(labels, per_region, keys, 1, cfg=config, mesh=mesh)
+    padded, masks, state, regions, per_region = start
+    rows = fitting._shuffle_batch(regions, per_region, keys, 1, cfg=config, mesh=mesh)
     done = jnp.zeros(keys.shape, bool)
     if mesh is not None:
         done = jax.device_put(done, camera_sharding(mesh))

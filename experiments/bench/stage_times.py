@@ -38,12 +38,12 @@ def stages(points, cfg, seed) -> tuple[list[tuple[str, float]], jaxgng.GNGState]
         rows.append((name, time.perf_counter() - start))
         return out
 
-    points_j, valid, state, labels, per_region = timed(
+    points_j, valid, state, regions, per_region = timed(
         "initialise", fitting._start_jit, points_j, valid, key, cfg=cfg
     )
     for epoch in range(1, cfg.max_epochs + 1):
         batch_rows = timed(
-            f"epoch {epoch} shuffle", fitting._shuffle_jit, labels, per_region, key, epoch, cfg=cfg
+            f"epoch {epoch} shuffle", fitting._shuffle_jit, regions, per_region, key, epoch, cfg=cfg
         )
         for phase in range(1, cfg.n_phases + 1):
             state = timed(

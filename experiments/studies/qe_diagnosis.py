@@ -91,10 +91,10 @@ def trace_ours(cloud, seed, cfg, extra_epochs):
     key = jax.random.key(seed)
     padded, mask = pad_clouds([cloud], length=bucket_length(len(cloud)))
     points, valid = jnp.asarray(padded[0]), jnp.asarray(mask[0])
-    points, valid, state, labels, per_region = _start_jit(points, valid, key, cfg=cfg)
+    points, valid, state, regions, per_region = _start_jit(points, valid, key, cfg=cfg)
     phases, stop_epoch, seen = [], None, 0
     for epoch in range(1, cfg.max_epochs + 1 + extra_epochs):
-        rows = _shuffle_jit(labels, per_region, key, epoch, cfg=cfg)
+        rows = _shuffle_jit(regions, per_region, key, epoch, cfg=cfg)
         for phase in range(1, cfg.n_phases + 1):
             n = int(phase_span(phase, per_region, cfg)[1]) * cfg.learnings_per_phase
             state = _phase_jit(state, points, rows, per_region, key, epoch, phase, cfg=cfg)

@@ -36,28 +36,47 @@ def phase_groups(phase: int, cfg: GNGConfig) -> tuple[int, int]:
     return 2 ** (phase - 1), 2 ** (phase - 1)
 
 
-def shuffle_regions(labels: jax.Array, per_region: jax.Array, key: jax.Array, n_regions: int):
-    """i32[D]: point indices sorted by region, in random order inside each region.
+def region_order(labels: jax.Array, n_regions: int) -> jax.Array:
+    """i32[D]: point indices sorted by region, in index order inside each region.
 
-    The points are put in region order once (their index order inside a region, a one-array
-    sort of packed ``label, index`` keys), then every region's ``B = per_region`` slots are
-    permuted by a keyed pseudo-random permutation of ``[0, B)`` (``region_permutation``), a
-    different key per region and epoch: no sort of random tickets, which cost 0.3-1.4 s per
-    epoch on XLA:CPU (a multi-operand sort of every point; 2026-12-15, commit 73b123c, the
-    2-core CPU VM). Rows past the regions (the
-    ``D mod n_regions`` leftovers and padding, label ``n_regions``) keep their index order
-    at the end. Nothing random has the shape of the cloud, so a cloud padded with invalid rows
-    is shuffled exactly as the same cloud alone.
+    The order ``permute_regions`` shuffles: it depends on the regions only, so a fit sorts it
+    once (a one-array sort of packed ``label, index`` keys, ``sort_by_key``: 13 ms for a depth
+    frame's 327,680 rows, 56 ms for the fused cloud's 1,310,720 on the 2-core CPU VM,
+    2026-12-24), not once per epoch. Rows past the regions (label ``n_regions``: the
+    ``D mod n_regions`` leftovers and padding) come last, in index order.
 
     Args:
       labels: i32[D] each point's region (``initialise``), ``n_regions`` for none.
+      n_regions: static, ``GNGConfig.n_starts``.
+    """
+    index = jnp.arange(labels.shape[0], dtype=jnp.int32)
+    return sort_by_key(labels, index, n_regions)
+
+
+def shuffle_regions(labels: jax.Array, per_region: jax.Array, key: jax.Array, n_regions: int):
+    """i32[D]: point indices sorted by region, in random order inside each region:
+    ``permute_regions(region_order(labels, n_regions), ...)``."""
+    return permute_regions(region_order(labels, n_regions), per_region, key, n_regions)
+
+
+def permute_regions(by_region: jax.Array, per_region: jax.Array, key: jax.Array, n_regions: int):
+    """i32[D]: the points of ``region_order``, in random order inside each region.
+
+    Every region's ``B = per_region`` slots are permuted by a keyed pseudo-random permutation
+    of ``[0, B)`` (``region_permutation``), a different key per region and epoch: no sort of
+    random tickets, which cost 0.3-1.4 s per epoch on XLA:CPU (a multi-operand sort of every
+    point; 2026-12-15, commit 73b123c, the 2-core CPU VM). Rows past the regions keep their
+    index order at the end. Nothing random has the shape of the cloud, so a cloud padded with
+    invalid rows is shuffled exactly as the same cloud alone.
+
+    Args:
+      by_region: i32[D] from ``region_order``.
       per_region: i32[] B, the points of every region.
       key: the epoch's shuffle key.
       n_regions: static, ``GNGConfig.n_starts``.
     """
-    n_points = labels.shape[0]
+    n_points = by_region.shape[0]
     index = jnp.arange(n_points, dtype=jnp.int32)
-    by_region = sort_by_key(labels, index, n_regions)
     size = jnp.maximum(per_region, 1)
     region, inside = index // size, index % size
     words = jax.random.bits(key, (n_regions, 4), jnp.uint32)

@@ -21,7 +21,7 @@ from jaxgng._util.checks import check_points
 from jaxgng._util.curves import spatial_order
 from jaxgng._util.open3d import as_points
 from jaxgng._util.origin import choose_origin, is_far, rebase, shift, state_origin
-from jaxgng.gng.batches import phase_rows, phase_span, shuffle_regions
+from jaxgng.gng.batches import permute_regions, phase_rows, phase_span, region_order
 from jaxgng.gng.cameras import camera_sharding, check_mesh, over_cameras
 from jaxgng.gng.config import GNGConfig
 from jaxgng.gng.continuation import (
@@ -66,18 +66,25 @@ def _order(points, valid, n_regions: int):
 
     Sorting the cloud once lets every phase put its mini-batch in Hilbert order with a sort of
     indices (``batches.phase_batch``), which the candidate winner search needs. The regions
-    (``continuation.curve_regions``) cost one pass; a fresh fit replaces them by the
+    (``continuation.curve_regions``) are consecutive runs of the sorted cloud, so their
+    ``batches.region_order`` is the index order itself; a fresh fit replaces them by the
     initialisation's.
+
+    Returns:
+      points f32[D, F], valid bool[D], the region order i32[D] and the region size i32[].
     """
     order = spatial_order(points[:, :3], valid)
     points, valid = points[order], valid[order]
-    return (points, valid, *curve_regions(valid, n_regions))
+    _, per_region = curve_regions(valid, n_regions)
+    return points, valid, jnp.arange(points.shape[0], dtype=jnp.int32), per_region
 
 
 def _initialise(points, valid, key, cfg: GNGConfig):
-    """The initial map, regions and region size of a cloud in Hilbert order (Alg. 1)."""
+    """The initial map, region order (``batches.region_order``) and region size of a cloud in
+    Hilbert order (Alg. 1): the order is sorted here once, and each epoch only permutes it."""
     init_key, _ = jax.random.split(key)
-    return initialise(points, valid, init_key, cfg)
+    state, labels, per_region = initialise(points, valid, init_key, cfg)
+    return state, region_order(labels, cfg.n_starts), per_region
 
 
 def _epoch_keys(key, epoch):
@@ -86,10 +93,11 @@ def _epoch_keys(key, epoch):
     return jax.random.split(epoch_key, 2)
 
 
-def _shuffle(labels, per_region, key, epoch, cfg: GNGConfig):
-    """i32[D]: the epoch's rows of every phase, phase after phase (``batches.phase_rows``)."""
+def _shuffle(regions, per_region, key, epoch, cfg: GNGConfig):
+    """i32[D]: the epoch's rows of every phase, phase after phase (``batches.phase_rows``), from
+    the region order (``batches.region_order``) the initialisation or ``_order`` gave."""
     shuffle_key, _ = _epoch_keys(key, epoch)
-    order = shuffle_regions(labels, per_region, shuffle_key, cfg.n_starts)
+    order = permute_regions(regions, per_region, shuffle_key, cfg.n_starts)
     return phase_rows(order, per_region, cfg)
 
 
@@ -204,9 +212,9 @@ def _initialise_cameras(points, valid, keys, cfg, mesh=None):
     return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
 
 
-def _shuffle_cameras(labels, per_region, keys, epoch, cfg, mesh=None):
+def _shuffle_cameras(regions, per_region, keys, epoch, cfg, mesh=None):
     shuffle = _each_camera(functools.partial(_shuffle, cfg=cfg), (0, 0, 0, None))
-    return over_cameras(shuffle, mesh, (True, True, True, False))(labels, per_region, keys, epoch)
+    return over_cameras(shuffle, mesh, (True, True, True, False))(regions, per_region, keys, epoch)
 
 
 def _phase_cameras(state, points, rows, per_region, keys, epoch, done, phase, cfg, mesh=None):
@@ -256,12 +264,12 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
     """
     points, valid = jnp.asarray(points), jnp.asarray(valid)
     if init is None:
-        points, valid, state, labels, per_region = _start_jit(points, valid, key, cfg=cfg)
+        points, valid, state, regions, per_region = _start_jit(points, valid, key, cfg=cfg)
     else:  # the old map, learning by Hilbert-order regions (continuation.curve_regions)
         # refreshed on another thread while this one sorts and shuffles the cloud (numpy and a
         # KD-tree there, XLA here: each lets the other run)
         refreshed = _on_a_thread(refresh, init, cloud)
-        points, valid, labels, per_region = _order_jit(points, valid, n_regions=cfg.n_starts)
+        points, valid, regions, per_region = _order_jit(points, valid, n_regions=cfg.n_starts)
         _prefetch_learning(_shuffle_jit, _phase_jit, points, key, cfg)
         state = init
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
@@ -270,7 +278,7 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
     epoch = 0
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
-        rows = _shuffle_jit(labels, per_region, key, number, cfg=cfg)
+        rows = _shuffle_jit(regions, per_region, key, number, cfg=cfg)
         if init is not None and epoch == 1:
             state, _ = refreshed()
         inputs = (points, rows, per_region, key, number)
@@ -489,11 +497,11 @@ def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, cloud
     )
     points_j, valid_j, keys = place(padded), place(masks), place(keys)
     if not continued:
-        points_j, valid_j, state, labels, per_region = _start_batch(
+        points_j, valid_j, state, regions, per_region = _start_batch(
             points_j, valid_j, keys, cfg=cfg, mesh=mesh
         )
     else:  # the old maps, learning by Hilbert-order regions
-        points_j, valid_j, labels, per_region = _order_batch(
+        points_j, valid_j, regions, per_region = _order_batch(
             points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
         )
         _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
@@ -508,7 +516,7 @@ def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, cloud
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if not continued else continued_epoch(epoch, cfg)
-        rows = _shuffle_batch(labels, per_region, keys, number, cfg=cfg, mesh=mesh)
+        rows = _shuffle_batch(regions, per_region, keys, number, cfg=cfg, mesh=mesh)
         epochs[~done] = epoch
         inputs = (points_j, rows, per_region, keys, number, place(done))
         for phase in phases:  # one program for every phase

@@ -7,13 +7,16 @@ import pytest
 
 import jaxgng
 from jaxgng.gng.batches import (
+    permute_regions,
     phase_batch,
     phase_groups,
     phase_rows,
     phase_span,
+    region_order,
     shuffle_regions,
     sort_by_key,
 )
+from jaxgng.gng.continuation import curve_regions
 from jaxgng.gng.initialise import initialise
 from tests.helpers import SMALL
 
@@ -81,6 +84,25 @@ def test_phase_reading_never_passes_the_data():
     spans = [phase_groups(phase, cfg) for phase in range(1, 7)]
     assert spans == [(0, 1), (2, 2), (4, 4), (8, 8), (16, 16), (32, 32)]
     assert max(first + count for first, count in spans) == cfg.group_count
+
+
+def test_region_order_is_a_stable_sort_by_region_sorted_once_per_fit():
+    """The order each epoch permutes: indices by region, index order inside a region (numpy's
+    stable argsort); a fit sorts it once, and the shuffle of it is ``shuffle_regions``'s."""
+    labels = np.random.default_rng(5).permutation(np.repeat(np.arange(6), [300] * 5 + [17]))
+    labels = jnp.asarray(labels.astype(np.int32))
+    order = np.asarray(region_order(labels, 5))
+    np.testing.assert_array_equal(order, np.argsort(np.asarray(labels), kind="stable"))
+    key = jax.random.key(2)
+    np.testing.assert_array_equal(
+        permute_regions(jnp.asarray(order), jnp.int32(300), key, 5),
+        shuffle_regions(labels, jnp.int32(300), key, 5),
+    )
+    # A continued fit's regions are runs of the sorted cloud: their order is the index order,
+    # which fitting._order gives without sorting.
+    valid = jnp.asarray(np.arange(2000) < 1703)
+    runs, _ = curve_regions(valid, 5)
+    np.testing.assert_array_equal(region_order(runs, 5), np.arange(2000))
 
 
 @pytest.mark.parametrize("partitionable", [True, False])

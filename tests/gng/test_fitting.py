@@ -68,12 +68,12 @@ def test_phase_traces_once():
     traced = chex.assert_max_traces(fit_module._phase, n=1)
     jitted = jax.jit(traced, static_argnames=("cfg",))
     points = jnp.asarray(cloud(4, n=3072))
-    points, _, state, labels, per_region = fit_module._start_jit(
+    points, _, state, regions, per_region = fit_module._start_jit(
         points, jnp.ones(3072, bool), jax.random.key(0), cfg=SMALL
     )
     # Epochs 1, 2 and 3 pick other slot bounds, but the epoch is traced: no retrace.
     for epoch in (1, 2, 3):
-        rows = fit_module._shuffle_jit(labels, per_region, jax.random.key(0), epoch, cfg=SMALL)
+        rows = fit_module._shuffle_jit(regions, per_region, jax.random.key(0), epoch, cfg=SMALL)
         for phase in range(1, SMALL.n_phases + 1):
             state = jitted(state, points, rows, per_region, jax.random.key(0), epoch, phase, SMALL)
     chex.clear_trace_counter()
@@ -251,10 +251,10 @@ def test_a_batch_too_small_for_the_map_is_not_learned():
         max_nodes=200, n_starts=5, n_phases=6, chunk_size=128, min_batch_ratio=6.0
     )
     key = jax.random.key(0)
-    points, _, state, labels, per_region = fitting._start_jit(
+    points, _, state, regions, per_region = fitting._start_jit(
         points, jnp.ones(3200, bool), key, cfg=cfg
     )
-    rows = fitting._shuffle_jit(labels, per_region, key, 1, cfg=cfg)
+    rows = fitting._shuffle_jit(regions, per_region, key, 1, cfg=cfg)
     after = fitting._phase_jit(state, points, rows, per_region, key, 1, phase=1, cfg=cfg)
     for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(state)):
         np.testing.assert_array_equal(a, b)

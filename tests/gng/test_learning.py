@@ -237,7 +237,7 @@ def test_slot_bounds_hold_during_a_fit():
     assert bounds[0][0][0] == 2 * cfg.n_starts
     points = jnp.asarray(cloud(12, n=20000))
     key = jax.random.key(0)
-    points, _, state, labels, per_region = fitting._start_jit(
+    points, _, state, regions, per_region = fitting._start_jit(
         points, jnp.ones(20000, bool), key, cfg=cfg
     )
 
@@ -246,7 +246,7 @@ def test_slot_bounds_hold_during_a_fit():
         return grow(update(state, learn(state, batch, valid, cfg), step_key, cfg), cfg)
 
     for epoch, epoch_bounds in enumerate(bounds, start=1):
-        rows = fitting._shuffle_jit(labels, per_region, key, epoch, cfg=cfg)
+        rows = fitting._shuffle_jit(regions, per_region, key, epoch, cfg=cfg)
         for phase in range(1, cfg.n_phases + 1):
             start, length = (int(v) for v in phase_span(jnp.int32(phase), per_region, cfg))
             batch = points[rows[start : start + length]]
