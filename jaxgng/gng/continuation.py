@@ -255,8 +255,14 @@ def refresh(state: GNGState, cloud: np.ndarray) -> tuple[GNGState, dict]:
     owner = ids[nearest[far]]  # the node each uncovered point is nearest to
     free = np.flatnonzero(~active)
     seeded = 0
-    while seeded < len(free) and len(far) and gap.max() > limit:
+    # In place, into buffers made once: the loop runs once per seed (hundreds after a large
+    # move) and its temporaries cost more than its arithmetic.
+    offset = np.empty_like(far_xyz)
+    to_seed = np.empty(len(far), np.float32)
+    while seeded < len(free) and len(far):
         pick = int(np.argmax(gap))
+        if not gap[pick] > limit:
+            break
         slot, anchor = free[seeded], int(owner[pick])
         point = far[pick]
         weights[slot] = cloud[point]
@@ -264,11 +270,11 @@ def refresh(state: GNGState, cloud: np.ndarray) -> tuple[GNGState, dict]:
         error[slot] = 0.0
         edges[slot, anchor] = edges[anchor, slot] = True
         seeded += 1
-        offset = far_xyz - xyz[point]
-        to_seed = np.sqrt(np.einsum("ij,ij->i", offset, offset))
-        closer = to_seed < gap
-        gap = np.where(closer, to_seed, gap)
-        owner = np.where(closer, slot, owner)
+        np.subtract(far_xyz, xyz[point], out=offset)
+        np.einsum("ij,ij->i", offset, offset, out=to_seed)
+        np.sqrt(to_seed, out=to_seed)
+        owner[to_seed < gap] = slot
+        np.minimum(gap, to_seed, out=gap)  # the nearer of the two: where(closer, to_seed, gap)
     # Fresh device arrays of exactly the dtypes the phases were compiled for.
     new = GNGState(
         weights=jnp.asarray(weights, jnp.float32),
