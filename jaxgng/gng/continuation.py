@@ -241,8 +241,11 @@ def refresh(state: GNGState, cloud: np.ndarray) -> tuple[GNGState, dict]:
     wins = np.bincount(nearest, minlength=len(ids))
     dead = ids[wins == 0]
     active[dead] = False
-    edges[dead, :] = False
-    edges[:, dead] = False
+    alive = np.ones(len(active), bool)
+    alive[dead] = False
+    # two passes over the matrix, not a scattered write of every dead column in every row
+    np.logical_and(edges, alive[:, None], out=edges)
+    np.logical_and(edges, alive[None, :], out=edges)
     error[dead] = 0.0
     live = ids[wins > 0]
     _join_isolated(weights, edges, live)
@@ -304,7 +307,7 @@ def _join_isolated(weights, edges, live) -> None:
     """Join each node of ``live`` that has no edge to its nearest other node of ``live``."""
     if len(live) < 2:
         return
-    for node in live[~edges[live].any(axis=1)]:
+    for node in live[~edges.any(axis=1)[live]]:
         d = np.sum((weights[live, :3] - weights[node, :3]) ** 2, axis=1)
         d[live == node] = np.inf
         other = live[int(np.argmin(d))]
