@@ -82,17 +82,20 @@ def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
 
 
 def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
-    """The slot bounds ``fit``'s phase program is compiled for, ascending: about M/4, M/2 and M.
+    """The slot bounds ``fit``'s phase program is compiled for, ascending: about M/4, and M.
 
     Each is one copy of the learning step in the program (``fitting._phase``), and a learning
     searches the smallest that covers its ``slot_bounds``: the first epoch's map of 100-600
-    nodes searches 512 slots, not 2000. Measured in one process per cloud, the same map every
-    time (2026-12-19, commit 3fcff73, the 2-core CPU VM; docs/algorithm.md): against two bounds
-    (M/4, M), three saved 7 % of the fused cloud's warm fit (1.98 -> 1.84 s) for 0.5 s more
-    compiling; four (M/8 too) saved nothing more on either cloud for another 0.5 s.
+    nodes searches 512 slots, not 2000. A third bound at M/2 (for the second epoch's first
+    phases) saved 7 % of the fused cloud's warm fit before the node index (2026-12-19, commit
+    3fcff73); with it, fits in one process alternating the two programs, 7 each, the same maps
+    (2026-12-24, commit aa8a3d8, the 2-core CPU VM, load 1.4-1.6): fused 1.418 s with M/2 and
+    1.410 s without, frame-000999 0.408 / 0.409 s, its 56,716-point voxel cloud 0.144 / 0.149
+    s, while the phase program compiled 0.5-1.2 s longer (frame 3.0-3.1 against 2.5-2.6 s,
+    fused 3.4-3.6 against 2.3-2.9 s; new processes, cache off): no longer worth it.
     """
     smallest = -(-cfg.max_nodes // (4 * block)) * block
-    return tuple(sorted({min(cfg.max_nodes, smallest << k) for k in range(2)} | {cfg.max_nodes}))
+    return tuple(sorted({min(cfg.max_nodes, smallest), cfg.max_nodes}))
 
 
 # Points per chunk of the candidate search: a run of 32 points in Hilbert order has a box a few
