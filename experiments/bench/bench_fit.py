@@ -76,7 +76,7 @@ def _fallback_share(points, state, config) -> float:
     key = jax.random.key(0)
     start = fitting._start_jit(points_j, valid_j, key, cfg=config)
     points_j, valid_j, _, regions, per_region = start
-    rows = fitting._shuffle_jit(regions, per_region, key, 2, cfg=config)
+    rows, _ = fitting._epoch_inputs(regions, per_region, key, 2, config)
     first, length = phase_span(config.n_phases, per_region, config)
     # the chunks the phase program searches the last phase in, against all M slots
     learn_last = jax.jit(learn_rows, static_argnames=("cfg",))

@@ -42,14 +42,14 @@ def stages(points, cfg, seed) -> tuple[list[tuple[str, float]], jaxgng.GNGState]
         "initialise", fitting._start_jit, points_j, valid, key, cfg=cfg
     )
     for epoch in range(1, cfg.max_epochs + 1):
-        batch_rows = timed(
-            f"epoch {epoch} shuffle", fitting._shuffle_jit, regions, per_region, key, epoch, cfg=cfg
+        batch_rows, prune = timed(
+            f"epoch {epoch} shuffle", fitting._epoch_inputs, regions, per_region, key, epoch, cfg
         )
         for phase in range(1, cfg.n_phases + 1):
             state = timed(
                 f"epoch {epoch} phase {phase}",
                 fitting._phase_jit,
-                *(state, points_j, batch_rows, per_region, key, epoch, phase),
+                *(state, points_j, batch_rows, per_region, prune, epoch, phase),
                 cfg=cfg,
             )
         if int(state.n_active()) >= cfg.max_nodes:

@@ -31,7 +31,7 @@ from jaxgng._compile.buckets import bucket_length
 from jaxgng.baselines import StandardGNGConfig, voxel_downsample
 from jaxgng.baselines import standard as std
 from jaxgng.gng.batches import phase_span
-from jaxgng.gng.fitting import _phase_jit, _shuffle_jit, _start_jit, pad_clouds
+from jaxgng.gng.fitting import _epoch_inputs, _phase_jit, _start_jit, pad_clouds
 
 FRAMES = ("frame-000000", "frame-000450", "frame-000950")
 
@@ -94,10 +94,10 @@ def trace_ours(cloud, seed, cfg, extra_epochs):
     points, valid, state, regions, per_region = _start_jit(points, valid, key, cfg=cfg)
     phases, stop_epoch, seen = [], None, 0
     for epoch in range(1, cfg.max_epochs + 1 + extra_epochs):
-        rows = _shuffle_jit(regions, per_region, key, epoch, cfg=cfg)
+        rows, prune = _epoch_inputs(regions, per_region, key, epoch, cfg)
         for phase in range(1, cfg.n_phases + 1):
             n = int(phase_span(phase, per_region, cfg)[1]) * cfg.learnings_per_phase
-            state = _phase_jit(state, points, rows, per_region, key, epoch, phase, cfg=cfg)
+            state = _phase_jit(state, points, rows, per_region, prune, epoch, phase, cfg=cfg)
             seen += n
             phases.append(
                 dict(

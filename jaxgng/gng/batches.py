@@ -55,15 +55,22 @@ def region_order(labels: jax.Array, n_regions: int) -> jax.Array:
 
 def shuffle_regions(labels: jax.Array, per_region: jax.Array, key: jax.Array, n_regions: int):
     """i32[D]: point indices sorted by region, in random order inside each region:
-    ``permute_regions(region_order(labels, n_regions), ...)``."""
-    return permute_regions(region_order(labels, n_regions), per_region, key, n_regions)
+    ``permute_regions(region_order(labels, n_regions), per_region, region_words(key, ...))``."""
+    words = region_words(key, n_regions)
+    return permute_regions(region_order(labels, n_regions), per_region, words)
 
 
-def permute_regions(by_region: jax.Array, per_region: jax.Array, key: jax.Array, n_regions: int):
+def region_words(key: jax.Array, n_regions: int) -> jax.Array:
+    """u32[n_regions, 4]: the key words of every region's permutation in one epoch."""
+    return jax.random.bits(key, (n_regions, 4), jnp.uint32)
+
+
+def permute_regions(by_region: jax.Array, per_region: jax.Array, words: jax.Array):
     """i32[D]: the points of ``region_order``, in random order inside each region.
 
     Every region's ``B = per_region`` slots are permuted by a keyed pseudo-random permutation
-    of ``[0, B)`` (``region_permutation``), a different key per region and epoch: no sort of
+    of ``[0, B)`` (``region_permutation``), a different key per region and epoch (``words``,
+    drawn by ``region_words``, or for a fit beforehand, with its other random numbers): no sort of
     random tickets, which cost 0.3-1.4 s per epoch on XLA:CPU (a multi-operand sort of every
     point; 2026-12-15, commit 73b123c, the 2-core CPU VM). Rows past the regions keep their
     index order at the end. Nothing random has the shape of the cloud, so a cloud padded with
@@ -72,14 +79,13 @@ def permute_regions(by_region: jax.Array, per_region: jax.Array, key: jax.Array,
     Args:
       by_region: i32[D] from ``region_order``.
       per_region: i32[] B, the points of every region.
-      key: the epoch's shuffle key.
-      n_regions: static, ``GNGConfig.n_starts``.
+      words: u32[n_regions, 4] from ``region_words``; n_regions is ``GNGConfig.n_starts``.
     """
+    n_regions = words.shape[0]
     n_points = by_region.shape[0]
     index = jnp.arange(n_points, dtype=jnp.int32)
     size = jnp.maximum(per_region, 1)
     region, inside = index // size, index % size
-    words = jax.random.bits(key, (n_regions, 4), jnp.uint32)
     own_words = words[jnp.minimum(region, n_regions - 1)]
     moved = region_permutation(inside.astype(jnp.uint32), size, own_words)
     source = jnp.where(region < n_regions, region * size + moved.astype(jnp.int32), index)

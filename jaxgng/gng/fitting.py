@@ -21,7 +21,13 @@ from jaxgng._util.checks import check_points
 from jaxgng._util.curves import spatial_order
 from jaxgng._util.open3d import as_points
 from jaxgng._util.origin import choose_origin, is_far, rebase, shift, state_origin
-from jaxgng.gng.batches import permute_regions, phase_rows, phase_span, region_order
+from jaxgng.gng.batches import (
+    permute_regions,
+    phase_rows,
+    phase_span,
+    region_order,
+    region_words,
+)
 from jaxgng.gng.cameras import camera_sharding, check_mesh, over_cameras
 from jaxgng.gng.config import GNGConfig
 from jaxgng.gng.continuation import (
@@ -31,8 +37,8 @@ from jaxgng.gng.continuation import (
     curve_regions,
     refresh,
 )
-from jaxgng.gng.initialise import initialise
-from jaxgng.gng.learning import grow, learn_rows, search_slots, slot_bounds, update
+from jaxgng.gng.initialise import initialise, start_salts
+from jaxgng.gng.learning import grow, learn_rows, search_slots, slot_bounds, update_with
 from jaxgng.gng.state import GNGState, empty_state, select
 
 Progress = Callable[[dict], None]
@@ -79,11 +85,11 @@ def _order(points, valid, n_regions: int):
     return points, valid, jnp.arange(points.shape[0], dtype=jnp.int32), per_region
 
 
-def _initialise(points, valid, key, cfg: GNGConfig):
+def _initialise(points, valid, salts, cfg: GNGConfig):
     """The initial map, region order (``batches.region_order``) and region size of a cloud in
-    Hilbert order (Alg. 1): the order is sorted here once, and each epoch only permutes it."""
-    init_key, _ = jax.random.split(key)
-    state, labels, per_region = initialise(points, valid, init_key, cfg)
+    Hilbert order (Alg. 1): the order is sorted here once, and each epoch only permutes it.
+    ``salts`` u32[n_starts] from ``_randoms``."""
+    state, labels, per_region = initialise(points, valid, None, cfg, salts=salts)
     return state, region_order(labels, cfg.n_starts), per_region
 
 
@@ -93,24 +99,56 @@ def _epoch_keys(key, epoch):
     return jax.random.split(epoch_key, 2)
 
 
-def _shuffle(regions, per_region, key, epoch, cfg: GNGConfig):
+def _randoms(key, epoch, cfg: GNGConfig):
+    """Every random number a fit draws from ``key`` for the start and for epoch ``epoch``.
+
+    One small program draws them all, so that no large program holds a threefry call site:
+    each one is a large kernel to compile (a program of the shuffle's key derivations alone
+    compiled in 0.46 s, the phase program's in 0.28 s, the initialisation's in 0.18 s;
+    2026-12-24, the 2-core CPU VM). Its inputs do not depend on the cloud, so it compiles
+    once per machine and config. The draws are those the programs made themselves, bit for
+    bit.
+
+    Returns:
+      salts: u32[n_starts] the initialisation's (``initialise.start_salts``), the same every
+        epoch; words: u32[n_starts, 4] the epoch's region shuffle (``batches.region_words``);
+        prune: bool[n_phases, learnings_per_phase] whether each update of the epoch deletes
+        the nodes that won no point (eq. 29, probability ``prune_probability``).
+    """
+    init_key, _ = jax.random.split(key)
+    shuffle_key, update_key = _epoch_keys(key, epoch)
+    # an update's key is folded from its phase (1-based) and learning, as the phases count
+    steps = (
+        jnp.arange(1, cfg.n_phases + 1, dtype=jnp.int32)[:, None] * cfg.learnings_per_phase
+        + jnp.arange(cfg.learnings_per_phase, dtype=jnp.int32)[None, :]
+    )
+    draw = lambda step: jax.random.uniform(jax.random.fold_in(update_key, step))  # noqa: E731
+    prune = jax.vmap(jax.vmap(draw))(steps) < cfg.prune_probability
+    return (
+        start_salts(init_key, cfg.n_starts),
+        region_words(shuffle_key, cfg.n_starts),
+        prune,
+    )
+
+
+def _shuffle(regions, per_region, words, cfg: GNGConfig):
     """i32[D]: the epoch's rows of every phase, phase after phase (``batches.phase_rows``), from
-    the region order (``batches.region_order``) the initialisation or ``_order`` gave."""
-    shuffle_key, _ = _epoch_keys(key, epoch)
-    order = permute_regions(regions, per_region, shuffle_key, cfg.n_starts)
+    the region order (``batches.region_order``) the initialisation or ``_order`` gave and the
+    epoch's ``words`` (``_randoms``)."""
+    order = permute_regions(regions, per_region, words)
     return phase_rows(order, per_region, cfg)
 
 
-def _phase(state, points, rows, per_region, key, epoch, phase, cfg: GNGConfig):
+def _phase(state, points, rows, per_region, prune, epoch, phase, cfg: GNGConfig):
     """One learning phase: its mini-batch learned ``learnings_per_phase`` times (Alg. 2).
 
     ``epoch`` and ``phase`` are traced: one program serves every phase of every epoch, as the
     mini-batch is a run of ``rows`` (``batches.phase_span``) whose length is a number, not a
     shape. The winner search covers the smallest of ``learning.search_slots`` that bounds
     this learning's slots (``slot_bounds``): a switch of one learning step per bound.
+    ``prune`` bool[n_phases, learnings_per_phase]: the epoch's deletions (``_randoms``).
     """
     start, length = phase_span(phase, per_region, cfg)
-    _, update_key = _epoch_keys(key, epoch)
     # Slot bounds per [epoch][phase][learning]; the last row, all M, serves every later epoch.
     table = slot_bounds(cfg)
     table.append([[cfg.max_nodes] * cfg.learnings_per_phase] * cfg.n_phases)
@@ -122,12 +160,11 @@ def _phase(state, points, rows, per_region, key, epoch, phase, cfg: GNGConfig):
 
     def learning(repeat, state):
         # A loop, not an unrolled sequence, so each phase compiles its step once.
-        step_key = jax.random.fold_in(update_key, phase * cfg.learnings_per_phase + repeat)
         which = jnp.sum(jnp.asarray(variants[:-1], jnp.int32) < bounds[repeat])
 
         def step(state):
             acc = lax.switch(which, branches, state, points, rows, start, length)
-            return grow(update(state, acc, step_key, cfg), cfg)
+            return grow(update_with(state, acc, prune[phase - 1, repeat], cfg), cfg)
 
         large = n_batch >= cfg.min_batch_ratio * state.n_active().astype(jnp.float32)
         return lax.cond(large, step, lambda state: state, state)
@@ -137,26 +174,36 @@ def _phase(state, points, rows, per_region, key, epoch, phase, cfg: GNGConfig):
 
 # Stored programs: a later process reads them instead of tracing them again (programs.py).
 _order_jit = StoredProgram(_order, "order", static_argnames=("n_regions",))
+_randoms_jit = StoredProgram(_randoms, "randoms", static_argnames=("cfg",))
 _initialise_jit = StoredProgram(_initialise, "initialise", static_argnames=("cfg",))
 _shuffle_jit = StoredProgram(_shuffle, "shuffle", static_argnames=("cfg",))
 _phase_jit = StoredProgram(_phase, "phase", static_argnames=("cfg",))
 
 
+def _epoch_inputs(regions, per_region, key, epoch, cfg: GNGConfig):
+    """``(rows, prune)`` of one epoch: its draws (``_randoms``), then its rows (``_shuffle``)."""
+    _, words, prune = _randoms_jit(key, epoch, cfg=cfg)
+    return _shuffle_jit(regions, per_region, words, cfg=cfg), prune
+
+
 def _start_jit(points, valid, key, cfg: GNGConfig):
     """A fresh fit's start: the cloud in Hilbert order, its initial map, regions and region size."""
     # The sorted cloud has the input's shapes, so its program can be prepared alongside.
-    _initialise_jit.prefetch(points, valid, key, cfg=cfg)
+    _randoms_jit.prefetch(key, 1, cfg=cfg)
+    salts = jax.ShapeDtypeStruct((cfg.n_starts,), jnp.uint32)
+    _initialise_jit.prefetch(points, valid, salts, cfg=cfg)
     points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
-    _prefetch_learning(_shuffle_jit, _phase_jit, points, key, cfg)
-    return (points, valid, *_initialise_jit(points, valid, key, cfg=cfg))
+    _prefetch_learning(_shuffle_jit, _phase_jit, points, cfg)
+    salts, _, _ = _randoms_jit(key, 1, cfg=cfg)
+    return (points, valid, *_initialise_jit(points, valid, salts, cfg=cfg))
 
 
-def _prefetch_learning(shuffle, phase, points, keys, cfg: GNGConfig, **statics) -> None:
+def _prefetch_learning(shuffle, phase, points, cfg: GNGConfig, **statics) -> None:
     """Prepare an epoch's two programs (``programs.StoredProgram.prefetch``) from shapes alone.
 
     They are needed once the map is initialised; preparing them now reads them from the
     cache side by side with the start's programs (or queues their compilation behind them).
-    ``points`` f32[..., D, F] and ``keys`` (one key, or C keys) give the shapes.
+    ``points`` f32[..., D, F] gives the shapes (its leading axis, if any, the cameras).
     """
     lead = points.shape[:-2]  # () for one cloud, (C,) for a batch
     rows = jax.ShapeDtypeStruct((*lead, points.shape[-2]), jnp.int32)
@@ -165,9 +212,11 @@ def _prefetch_learning(shuffle, phase, points, keys, cfg: GNGConfig, **statics) 
     state = jax.tree_util.tree_map(
         lambda a: jax.ShapeDtypeStruct((*lead, *a.shape), a.dtype), state
     )
-    shuffle.prefetch(rows, per_region, keys, 1, cfg=cfg, **statics)
+    words = jax.ShapeDtypeStruct((*lead, cfg.n_starts, 4), jnp.uint32)
+    prune = jax.ShapeDtypeStruct((*lead, cfg.n_phases, cfg.learnings_per_phase), bool)
+    shuffle.prefetch(rows, per_region, words, cfg=cfg, **statics)
     extra = (jax.ShapeDtypeStruct(lead, bool),) if lead else ()  # fit_batch's ``done``
-    phase.prefetch(state, points, rows, per_region, keys, 1, *extra, 1, cfg=cfg, **statics)
+    phase.prefetch(state, points, rows, per_region, prune, 1, *extra, 1, cfg=cfg, **statics)
 
 
 # The batched units. Each applies the one-cloud unit to every camera (``_each_camera``) and,
@@ -207,30 +256,36 @@ def _order_cameras(points, valid, n_regions, mesh=None):
     return over_cameras(order, mesh, (True, True))(points, valid)
 
 
-def _initialise_cameras(points, valid, keys, cfg, mesh=None):
+def _randoms_cameras(keys, epoch, cfg, mesh=None):
+    draw = _each_camera(functools.partial(_randoms, cfg=cfg), (0, None))
+    return over_cameras(draw, mesh, (True, False))(keys, epoch)
+
+
+def _initialise_cameras(points, valid, salts, cfg, mesh=None):
     start = _each_camera(functools.partial(_initialise, cfg=cfg), (0, 0, 0))
-    return over_cameras(start, mesh, (True, True, True))(points, valid, keys)
+    return over_cameras(start, mesh, (True, True, True))(points, valid, salts)
 
 
-def _shuffle_cameras(regions, per_region, keys, epoch, cfg, mesh=None):
-    shuffle = _each_camera(functools.partial(_shuffle, cfg=cfg), (0, 0, 0, None))
-    return over_cameras(shuffle, mesh, (True, True, True, False))(regions, per_region, keys, epoch)
+def _shuffle_cameras(regions, per_region, words, cfg, mesh=None):
+    shuffle = _each_camera(functools.partial(_shuffle, cfg=cfg), (0, 0, 0))
+    return over_cameras(shuffle, mesh, (True, True, True))(regions, per_region, words)
 
 
-def _phase_cameras(state, points, rows, per_region, keys, epoch, done, phase, cfg, mesh=None):
-    def phase_one(state, points, rows, per_region, key, epoch, done, phase):
+def _phase_cameras(state, points, rows, per_region, prune, epoch, done, phase, cfg, mesh=None):
+    def phase_one(state, points, rows, per_region, prune, epoch, done, phase):
         # A camera that has finished keeps its map, so it never depends on its batch-mates.
-        new = _phase(state, points, rows, per_region, key, epoch, phase, cfg=cfg)
+        new = _phase(state, points, rows, per_region, prune, epoch, phase, cfg=cfg)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(done, a, b), state, new)
 
     phase_all = _each_camera(phase_one, (0, 0, 0, 0, 0, None, 0, None))
     batched = (True, True, True, True, True, False, True, False)
     return over_cameras(phase_all, mesh, batched)(
-        state, points, rows, per_region, keys, epoch, done, phase
+        state, points, rows, per_region, prune, epoch, done, phase
     )
 
 
 _order_batch = StoredProgram(_order_cameras, "order_batch", static_argnames=("n_regions", "mesh"))
+_randoms_batch = StoredProgram(_randoms_cameras, "randoms_batch", static_argnames=("cfg", "mesh"))
 _initialise_batch = StoredProgram(
     _initialise_cameras, "initialise_batch", static_argnames=("cfg", "mesh")
 )
@@ -240,10 +295,13 @@ _phase_batch = StoredProgram(_phase_cameras, "phase_batch", static_argnames=("cf
 
 def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
     """``_start_jit`` of every camera."""
-    _initialise_batch.prefetch(points, valid, keys, cfg=cfg, mesh=mesh)
+    _randoms_batch.prefetch(keys, 1, cfg=cfg, mesh=mesh)
+    salts = jax.ShapeDtypeStruct((len(keys), cfg.n_starts), jnp.uint32)
+    _initialise_batch.prefetch(points, valid, salts, cfg=cfg, mesh=mesh)
     points, valid, _, _ = _order_batch(points, valid, n_regions=cfg.n_starts, mesh=mesh)
-    _prefetch_learning(_shuffle_batch, _phase_batch, points, keys, cfg, mesh=mesh)
-    return (points, valid, *_initialise_batch(points, valid, keys, cfg=cfg, mesh=mesh))
+    _prefetch_learning(_shuffle_batch, _phase_batch, points, cfg, mesh=mesh)
+    salts, _, _ = _randoms_batch(keys, 1, cfg=cfg, mesh=mesh)
+    return (points, valid, *_initialise_batch(points, valid, salts, cfg=cfg, mesh=mesh))
 
 
 def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report=None):
@@ -270,7 +328,7 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
         # KD-tree there, XLA here: each lets the other run)
         refreshed = _on_a_thread(refresh, init, cloud)
         points, valid, regions, per_region = _order_jit(points, valid, n_regions=cfg.n_starts)
-        _prefetch_learning(_shuffle_jit, _phase_jit, points, key, cfg)
+        _prefetch_learning(_shuffle_jit, _phase_jit, points, cfg)
         state = init
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     if report is not None:
@@ -278,10 +336,10 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
     epoch = 0
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if init is None else continued_epoch(epoch, cfg)
-        rows = _shuffle_jit(regions, per_region, key, number, cfg=cfg)
+        rows, prune = _epoch_inputs(regions, per_region, key, number, cfg)
         if init is not None and epoch == 1:
             state, _ = refreshed()
-        inputs = (points, rows, per_region, key, number)
+        inputs = (points, rows, per_region, prune, number)
         for phase in phases:  # one program for every phase
             state = _phase_jit(state, *inputs, phase, cfg=cfg)
             if report is not None:
@@ -504,7 +562,7 @@ def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, cloud
         points_j, valid_j, regions, per_region = _order_batch(
             points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
         )
-        _prefetch_learning(_shuffle_batch, _phase_batch, points_j, keys, cfg, mesh=mesh)
+        _prefetch_learning(_shuffle_batch, _phase_batch, points_j, cfg, mesh=mesh)
         # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its map)
         refreshed = [refresh(inits[c], clouds[c])[0] for c in range(n_cams)]
         refreshed += [refreshed[0]] * (n_total - n_cams)
@@ -516,9 +574,10 @@ def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, cloud
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if not continued else continued_epoch(epoch, cfg)
-        rows = _shuffle_batch(regions, per_region, keys, number, cfg=cfg, mesh=mesh)
+        _, words, prune = _randoms_batch(keys, number, cfg=cfg, mesh=mesh)
+        rows = _shuffle_batch(regions, per_region, words, cfg=cfg, mesh=mesh)
         epochs[~done] = epoch
-        inputs = (points_j, rows, per_region, keys, number, place(done))
+        inputs = (points_j, rows, per_region, prune, number, place(done))
         for phase in phases:  # one program for every phase
             state = _phase_batch(state, *inputs, phase, cfg=cfg, mesh=mesh)
             _report(progress, state, epoch=epoch, phase=phase, stage="phase", n_cams=n_cams)
@@ -549,9 +608,11 @@ def _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress):
     # Ask for the four programs once, from this thread, before the cameras race to them.
     points0, valid0, key0 = jnp.asarray(padded[0]), jnp.asarray(masks[0]), keys[0]
     _order_jit.prefetch(points0, valid0, n_regions=cfg.n_starts)
+    _randoms_jit.prefetch(key0, 1, cfg=cfg)
     if all(init is None for init in inits):
-        _initialise_jit.prefetch(points0, valid0, key0, cfg=cfg)
-    _prefetch_learning(_shuffle_jit, _phase_jit, points0, key0, cfg)
+        salts = jax.ShapeDtypeStruct((cfg.n_starts,), jnp.uint32)
+        _initialise_jit.prefetch(points0, valid0, salts, cfg=cfg)
+    _prefetch_learning(_shuffle_jit, _phase_jit, points0, cfg)
     events = None if progress is None else _CameraEvents(progress, n_cams)
 
     def one(c):

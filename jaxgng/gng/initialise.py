@@ -136,13 +136,25 @@ def _left_bound(n_rows: int, done: int, n_starts: int) -> int:
     return min(n_rows, -(-bound // 1024) * 1024)
 
 
+def start_salts(key: jax.Array, n_starts: int) -> jax.Array:
+    """u32[n_starts]: the random word each start's tickets are hashed with (``initialise``).
+
+    Kept apart from ``initialise`` so that a fit can draw them in a small program of its own:
+    every threefry call site is one more large kernel to compile (``fitting._randoms``).
+    """
+    return jax.vmap(lambda t: jax.random.bits(jax.random.fold_in(key, t), (), jnp.uint32))(
+        jnp.arange(n_starts, dtype=jnp.int32)
+    )
+
+
 def initialise(
     points: jax.Array,
     valid: jax.Array,
-    key: jax.Array,
+    key: jax.Array | None,
     cfg: GNGConfig,
     *,
     compact_rows: int = COMPACT_ROWS,
+    salts: jax.Array | None = None,
 ):
     """Place ``n_starts`` pairs of nodes spread over the cloud and split it into regions.
 
@@ -163,9 +175,11 @@ def initialise(
     Args:
       points: f32[D, F].
       valid: bool[D] which rows are points (False rows are padding and never used).
-      key: the random key of the initialisation.
+      key: the random key of the initialisation (None when ``salts`` are given).
       cfg: static config.
       compact_rows: static; compact clouds of at least this many rows (``COMPACT_ROWS``).
+      salts: u32[n_starts], ``start_salts(key, cfg.n_starts)`` drawn beforehand; default:
+        drawn here from ``key``.
 
     Returns:
       state: the initial network, ``2 * n_starts`` nodes.
@@ -175,6 +189,8 @@ def initialise(
     """
     n_points, n_features = points.shape
     eta = cfg.n_starts
+    if salts is None:
+        salts = start_salts(key, eta)
     n_valid = jnp.sum(valid, dtype=jnp.int32)
     per_region = n_valid // eta
     state = empty_state(cfg.max_nodes, n_features)
@@ -183,8 +199,7 @@ def initialise(
         weights, edges, labels, remaining, candidates = carry
         # A uniform pick among the candidates: the largest hashed ticket, the hash seeded by one
         # random word per start (threefry for every point would cost more than the selection).
-        salt = jax.random.bits(jax.random.fold_in(key, t), (), jnp.uint32)
-        first = pick_candidate(candidates, mix32(rows.astype(jnp.uint32) ^ salt))
+        first = pick_candidate(candidates, mix32(rows.astype(jnp.uint32) ^ salts[t]))
         dist = sum((plane - plane[first]) ** 2 for plane in planes)
         # The start is rank 0; drop it and the next ranks below neighbour_rank.
         dist = jnp.where(remaining, dist, jnp.inf)

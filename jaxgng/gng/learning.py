@@ -281,12 +281,19 @@ def _without_isolated(state: GNGState) -> GNGState:
 
 
 def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -> GNGState:
+    """``update_with`` the deletion of eq. 29 drawn from ``key`` (probability
+    ``prune_probability``)."""
+    return update_with(state, acc, jax.random.uniform(key) < cfg.prune_probability, cfg)
+
+
+def update_with(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNGConfig) -> GNGState:
     """Apply one mini-batch's accumulators (eqs. 25-29).
 
     Moves every node by its averaged winner and neighbour deltas, replaces the edges by the
     batch's first/second-winner pairs, deletes isolated nodes, discounts all errors by delta, and
-    with probability ``prune_probability`` deletes every node that won no point (except nodes
-    inserted by the growth just before, see ``GNGState.fresh``). A deletion can leave a
+    where ``prune`` (drawn with probability ``prune_probability``) deletes every node that won
+    no point (except nodes inserted by the growth just before, see ``GNGState.fresh``). A
+    deletion can leave a
     neighbour without edges; such nodes are deleted too, so that the network never holds an
     isolated node (the paper does not say; Alg. 4 deletes isolated nodes before the inactive
     ones).
@@ -294,7 +301,7 @@ def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -
     Args:
       state: the network the accumulators were learned on.
       acc: from ``learn``.
-      key: decides whether inactive nodes are deleted in this update.
+      prune: bool[], whether the nodes that won no point are deleted in this update.
       cfg: static config.
     """
     weights = (
@@ -309,7 +316,6 @@ def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -
     )
     state = _without_isolated(state)
     state = dataclasses.replace(state, error=state.error * cfg.delta)
-    prune = jax.random.uniform(key) < cfg.prune_probability
     spared = state.fresh if cfg.spare_new_nodes else jnp.zeros_like(state.fresh)
     keep = (acc.count_winner > 0) | spared
 

@@ -101,7 +101,8 @@ def test_a_second_process_compiles_nothing(tmp_path):
     folder, hits, misses, digest = run()
     assert folder == str(tmp_path / "xla") and misses > 0 and hits == 0
     programs = sorted(stored.glob("*.jaxexport"))
-    assert {p.name.split("-")[0] for p in programs} == {"order", "initialise", "shuffle", "phase"}
+    names = {p.name.split("-")[0] for p in programs}
+    assert names == {"order", "randoms", "initialise", "shuffle", "phase"}
     before = {p: p.stat().st_mtime_ns for p in programs}
     folder, hits, misses, again = run()
     # The second process reads the stored programs (none written again) and compiles nothing.
@@ -153,10 +154,10 @@ def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_stor
     jax.tree.map(np.testing.assert_array_equal, jaxgng.assign(cloud, nodes), assigned)
     files = sorted(tmp_path.glob("*.jaxexport"))
     names = sorted(path.name.split("-")[0] for path in files)
-    # the start (order, initialise), shuffle, one phase program for all phases, and assign's
-    # search of >= 1 tier: each prepared once, the prefetched ones under the same key
+    # the start (order, initialise), the draws, shuffle, one phase program for all phases, and
+    # assign's search of >= 1 tier: each prepared once, the prefetched ones under the same key
     assert "search_groups" in names
-    for name in ("order", "initialise", "shuffle", "phase"):
+    for name in ("order", "randoms", "initialise", "shuffle", "phase"):
         assert names.count(name) == 1, names
     jax.tree.map(np.testing.assert_array_equal, stored, reference)
     for path in files:  # a damaged file is exported again, never trusted

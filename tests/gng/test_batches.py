@@ -13,6 +13,7 @@ from jaxgng.gng.batches import (
     phase_rows,
     phase_span,
     region_order,
+    region_words,
     shuffle_regions,
     sort_by_key,
 )
@@ -95,7 +96,7 @@ def test_region_order_is_a_stable_sort_by_region_sorted_once_per_fit():
     np.testing.assert_array_equal(order, np.argsort(np.asarray(labels), kind="stable"))
     key = jax.random.key(2)
     np.testing.assert_array_equal(
-        permute_regions(jnp.asarray(order), jnp.int32(300), key, 5),
+        permute_regions(jnp.asarray(order), jnp.int32(300), region_words(key, 5)),
         shuffle_regions(labels, jnp.int32(300), key, 5),
     )
     # A continued fit's regions are runs of the sorted cloud: their order is the index order,

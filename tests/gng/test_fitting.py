@@ -73,9 +73,9 @@ def test_phase_traces_once():
     )
     # Epochs 1, 2 and 3 pick other slot bounds, but the epoch is traced: no retrace.
     for epoch in (1, 2, 3):
-        rows = fit_module._shuffle_jit(regions, per_region, jax.random.key(0), epoch, cfg=SMALL)
+        rows, prune = fit_module._epoch_inputs(regions, per_region, jax.random.key(0), epoch, SMALL)
         for phase in range(1, SMALL.n_phases + 1):
-            state = jitted(state, points, rows, per_region, jax.random.key(0), epoch, phase, SMALL)
+            state = jitted(state, points, rows, per_region, prune, epoch, phase, SMALL)
     chex.clear_trace_counter()
 
 
@@ -242,6 +242,28 @@ def test_small_cloud_reaches_max_nodes():
         assert bool(info.reached_capacity) and int(state.n_active()) == 200
 
 
+@pytest.mark.parametrize("epoch", [1, 3, 9])
+def test_randoms_are_the_draws_each_program_made_itself(epoch):
+    """``_randoms`` draws in one small program what the initialisation, the shuffle and each
+    update drew from the key themselves (a threefry call site per draw): the same bits."""
+    from jaxgng.gng import fitting
+
+    cfg = jaxgng.GNGConfig(n_starts=7, n_phases=5, learnings_per_phase=3, prune_probability=0.4)
+    key = jax.random.key(21)
+    salts, words, prune = fitting._randoms_jit(key, epoch, cfg=cfg)
+    init_key, _ = jax.random.split(key)
+    for t in range(7):
+        assert salts[t] == jax.random.bits(jax.random.fold_in(init_key, t), (), jnp.uint32)
+    shuffle_key, update_key = fitting._epoch_keys(key, epoch)
+    np.testing.assert_array_equal(words, jax.random.bits(shuffle_key, (7, 4), jnp.uint32))
+    assert prune.shape == (5, 3) and prune.dtype == bool
+    for phase in range(1, 6):
+        for repeat in range(3):
+            step_key = jax.random.fold_in(update_key, phase * 3 + repeat)
+            assert bool(prune[phase - 1, repeat]) == bool(jax.random.uniform(step_key) < 0.4)
+    assert 0 < int(np.sum(prune)) < 15  # some updates delete, some do not
+
+
 def test_a_batch_too_small_for_the_map_is_not_learned():
     from jaxgng.gng import fitting
 
@@ -254,8 +276,8 @@ def test_a_batch_too_small_for_the_map_is_not_learned():
     points, _, state, regions, per_region = fitting._start_jit(
         points, jnp.ones(3200, bool), key, cfg=cfg
     )
-    rows = fitting._shuffle_jit(regions, per_region, key, 1, cfg=cfg)
-    after = fitting._phase_jit(state, points, rows, per_region, key, 1, phase=1, cfg=cfg)
+    rows, prune = fitting._epoch_inputs(regions, per_region, key, 1, cfg)
+    after = fitting._phase_jit(state, points, rows, per_region, prune, 1, phase=1, cfg=cfg)
     for a, b in zip(jax.tree_util.tree_leaves(after), jax.tree_util.tree_leaves(state)):
         np.testing.assert_array_equal(a, b)
     learned = fitting._phase_jit(
@@ -263,7 +285,7 @@ def test_a_batch_too_small_for_the_map_is_not_learned():
         points,
         rows,
         per_region,
-        key,
+        prune,
         1,
         phase=1,
         cfg=dataclasses.replace(cfg, min_batch_ratio=0.0),

@@ -246,7 +246,7 @@ def test_slot_bounds_hold_during_a_fit():
         return grow(update(state, learn(state, batch, valid, cfg), step_key, cfg), cfg)
 
     for epoch, epoch_bounds in enumerate(bounds, start=1):
-        rows = fitting._shuffle_jit(regions, per_region, key, epoch, cfg=cfg)
+        rows, _ = fitting._epoch_inputs(regions, per_region, key, epoch, cfg)
         for phase in range(1, cfg.n_phases + 1):
             start, length = (int(v) for v in phase_span(jnp.int32(phase), per_region, cfg))
             batch = points[rows[start : start + length]]
