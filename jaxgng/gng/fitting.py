@@ -605,7 +605,7 @@ def _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress):
     Returns ``(state with a leading camera axis, i32[C] epochs)``.
     """
     n_cams = len(padded)
-    # Ask for the four programs once, from this thread, before the cameras race to them.
+    # Ask for the programs once, from this thread, before the cameras race to them.
     points0, valid0, key0 = jnp.asarray(padded[0]), jnp.asarray(masks[0]), keys[0]
     _order_jit.prefetch(points0, valid0, n_regions=cfg.n_starts)
     _randoms_jit.prefetch(key0, 1, cfg=cfg)
