@@ -38,7 +38,14 @@ from jaxgng.gng.continuation import (
     refresh,
 )
 from jaxgng.gng.initialise import initialise, start_salts
-from jaxgng.gng.learning import grow, learn_rows, search_slots, slot_bounds, update_with
+from jaxgng.gng.learning import (
+    grow,
+    learn_rows,
+    prune_drawn,
+    search_slots,
+    slot_bounds,
+    update_with,
+)
 from jaxgng.gng.state import GNGState, empty_state, select
 
 Progress = Callable[[dict], None]
@@ -122,8 +129,8 @@ def _randoms(key, epoch, cfg: GNGConfig):
         jnp.arange(1, cfg.n_phases + 1, dtype=jnp.int32)[:, None] * cfg.learnings_per_phase
         + jnp.arange(cfg.learnings_per_phase, dtype=jnp.int32)[None, :]
     )
-    draw = lambda step: jax.random.uniform(jax.random.fold_in(update_key, step))  # noqa: E731
-    prune = jax.vmap(jax.vmap(draw))(steps) < cfg.prune_probability
+    draw = lambda step: prune_drawn(jax.random.fold_in(update_key, step), cfg)  # noqa: E731
+    prune = jax.vmap(jax.vmap(draw))(steps)
     return (
         start_salts(init_key, cfg.n_starts),
         region_words(shuffle_key, cfg.n_starts),
@@ -180,18 +187,30 @@ _shuffle_jit = StoredProgram(_shuffle, "shuffle", static_argnames=("cfg",))
 _phase_jit = StoredProgram(_phase, "phase", static_argnames=("cfg",))
 
 
-def _epoch_inputs(regions, per_region, key, epoch, cfg: GNGConfig):
-    """``(rows, prune)`` of one epoch: its draws (``_randoms``), then its rows (``_shuffle``)."""
-    _, words, prune = _randoms_jit(key, epoch, cfg=cfg)
-    return _shuffle_jit(regions, per_region, words, cfg=cfg), prune
+def _epoch_inputs(regions, per_region, key, epoch, cfg: GNGConfig, programs=None, **statics):
+    """``(rows, prune)`` of one epoch: its draws (``_randoms``), then its rows (``_shuffle``).
+
+    ``programs``: the (draws, shuffle) programs to run, ``fit``'s by default (``fit_batch``'s
+    batched ones take C keys and the ``mesh`` in ``statics``).
+    """
+    randoms, shuffle = programs or (_randoms_jit, _shuffle_jit)
+    _, words, prune = randoms(key, epoch, cfg=cfg, **statics)
+    return shuffle(regions, per_region, words, cfg=cfg, **statics), prune
+
+
+@functools.cache
+def _draw_shapes(cfg: GNGConfig, lead: tuple[int, ...] = ()):
+    """``jax.ShapeDtypeStruct``s of ``_randoms``'s (salts, words, prune), with ``lead`` axes
+    (the cameras) in front: what the programs that take the draws are prepared for."""
+    shapes = jax.eval_shape(functools.partial(_randoms, cfg=cfg), jax.random.key(0), 1)
+    return tuple(jax.ShapeDtypeStruct((*lead, *a.shape), a.dtype) for a in shapes)
 
 
 def _start_jit(points, valid, key, cfg: GNGConfig):
     """A fresh fit's start: the cloud in Hilbert order, its initial map, regions and region size."""
     # The sorted cloud has the input's shapes, so its program can be prepared alongside.
     _randoms_jit.prefetch(key, 1, cfg=cfg)
-    salts = jax.ShapeDtypeStruct((cfg.n_starts,), jnp.uint32)
-    _initialise_jit.prefetch(points, valid, salts, cfg=cfg)
+    _initialise_jit.prefetch(points, valid, _draw_shapes(cfg)[0], cfg=cfg)
     points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
     _prefetch_learning(_shuffle_jit, _phase_jit, points, cfg)
     salts, _, _ = _randoms_jit(key, 1, cfg=cfg)
@@ -212,8 +231,7 @@ def _prefetch_learning(shuffle, phase, points, cfg: GNGConfig, **statics) -> Non
     state = jax.tree_util.tree_map(
         lambda a: jax.ShapeDtypeStruct((*lead, *a.shape), a.dtype), state
     )
-    words = jax.ShapeDtypeStruct((*lead, cfg.n_starts, 4), jnp.uint32)
-    prune = jax.ShapeDtypeStruct((*lead, cfg.n_phases, cfg.learnings_per_phase), bool)
+    _, words, prune = _draw_shapes(cfg, lead)
     shuffle.prefetch(rows, per_region, words, cfg=cfg, **statics)
     extra = (jax.ShapeDtypeStruct(lead, bool),) if lead else ()  # fit_batch's ``done``
     phase.prefetch(state, points, rows, per_region, prune, 1, *extra, 1, cfg=cfg, **statics)
@@ -296,7 +314,7 @@ _phase_batch = StoredProgram(_phase_cameras, "phase_batch", static_argnames=("cf
 def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
     """``_start_jit`` of every camera."""
     _randoms_batch.prefetch(keys, 1, cfg=cfg, mesh=mesh)
-    salts = jax.ShapeDtypeStruct((len(keys), cfg.n_starts), jnp.uint32)
+    salts = _draw_shapes(cfg, (len(keys),))[0]
     _initialise_batch.prefetch(points, valid, salts, cfg=cfg, mesh=mesh)
     points, valid, _, _ = _order_batch(points, valid, n_regions=cfg.n_starts, mesh=mesh)
     _prefetch_learning(_shuffle_batch, _phase_batch, points, cfg, mesh=mesh)
@@ -574,8 +592,8 @@ def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, cloud
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if not continued else continued_epoch(epoch, cfg)
-        _, words, prune = _randoms_batch(keys, number, cfg=cfg, mesh=mesh)
-        rows = _shuffle_batch(regions, per_region, words, cfg=cfg, mesh=mesh)
+        batched = (_randoms_batch, _shuffle_batch)
+        rows, prune = _epoch_inputs(regions, per_region, keys, number, cfg, batched, mesh=mesh)
         epochs[~done] = epoch
         inputs = (points_j, rows, per_region, prune, number, place(done))
         for phase in phases:  # one program for every phase
@@ -610,8 +628,7 @@ def _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress):
     _order_jit.prefetch(points0, valid0, n_regions=cfg.n_starts)
     _randoms_jit.prefetch(key0, 1, cfg=cfg)
     if all(init is None for init in inits):
-        salts = jax.ShapeDtypeStruct((cfg.n_starts,), jnp.uint32)
-        _initialise_jit.prefetch(points0, valid0, salts, cfg=cfg)
+        _initialise_jit.prefetch(points0, valid0, _draw_shapes(cfg)[0], cfg=cfg)
     _prefetch_learning(_shuffle_jit, _phase_jit, points0, cfg)
     events = None if progress is None else _CameraEvents(progress, n_cams)
 

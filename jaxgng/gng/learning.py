@@ -280,10 +280,15 @@ def _without_isolated(state: GNGState) -> GNGState:
     return _without(state, jnp.any(state.edges, axis=1))
 
 
+def prune_drawn(key: jax.Array, cfg: GNGConfig) -> jax.Array:
+    """bool[]: whether an update deletes the nodes that won no point (eq. 29), drawn from
+    ``key`` with probability ``prune_probability``."""
+    return jax.random.uniform(key) < cfg.prune_probability
+
+
 def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -> GNGState:
-    """``update_with`` the deletion of eq. 29 drawn from ``key`` (probability
-    ``prune_probability``)."""
-    return update_with(state, acc, jax.random.uniform(key) < cfg.prune_probability, cfg)
+    """``update_with`` the deletion of eq. 29 drawn from ``key`` (``prune_drawn``)."""
+    return update_with(state, acc, prune_drawn(key, cfg), cfg)
 
 
 def update_with(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNGConfig) -> GNGState:
@@ -291,9 +296,8 @@ def update_with(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNGCo
 
     Moves every node by its averaged winner and neighbour deltas, replaces the edges by the
     batch's first/second-winner pairs, deletes isolated nodes, discounts all errors by delta, and
-    where ``prune`` (drawn with probability ``prune_probability``) deletes every node that won
-    no point (except nodes inserted by the growth just before, see ``GNGState.fresh``). A
-    deletion can leave a
+    where ``prune`` (``prune_drawn``) deletes every node that won no point (except nodes
+    inserted by the growth just before, see ``GNGState.fresh``). A deletion can leave a
     neighbour without edges; such nodes are deleted too, so that the network never holds an
     isolated node (the paper does not say; Alg. 4 deletes isolated nodes before the inactive
     ones).
