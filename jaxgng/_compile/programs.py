@@ -77,12 +77,20 @@ def program_dir() -> Path | None:
     return Path(cache) / _FOLDER if cache else None
 
 
+_PACKAGE = Path(__file__).resolve().parent.parent  # jaxgng/, above this layer's folder
+
+
+def source_files() -> list[Path]:
+    """Every module of the jaxgng package, in a fixed order: what ``_source_digest`` hashes."""
+    return sorted(_PACKAGE.rglob("*.py"))
+
+
 @functools.cache
 def _source_digest() -> str:
     """SHA-256 of every jaxgng module, so that a changed library never reads an old program."""
     digest = hashlib.sha256()
-    for path in sorted(Path(__file__).parent.rglob("*.py")):
-        digest.update(path.relative_to(Path(__file__).parent).as_posix().encode())
+    for path in source_files():
+        digest.update(path.relative_to(_PACKAGE).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()
 

@@ -22,6 +22,18 @@ def store(tmp_path, monkeypatch):
     return tmp_path
 
 
+def test_the_source_digest_covers_every_module_of_the_package():
+    """A program stored by one version of jaxgng is never read by another: the key hashes the
+    modules of every layer (it once hashed only ``jaxgng/_compile``, so a changed fitting module
+    read the old code's programs)."""
+    from pathlib import Path
+
+    package = Path(jaxgng.__file__).resolve().parent
+    files = {path.relative_to(package).as_posix() for path in programs.source_files()}
+    assert files == {path.relative_to(package).as_posix() for path in package.rglob("*.py")}
+    assert {"gng/fitting.py", "gng/learning.py", "_compile/programs.py"} <= files
+
+
 SCALE = np.float32(2.75)  # 0x40300000; one flipped bit (0x30 -> 0x70) makes it 3.75
 
 
