@@ -97,8 +97,9 @@ def phase_memory(points, valid, seeds, config, mesh) -> int:
         padded, masks, keys = put(padded), put(masks), put(keys)
     start = fitting._start_batch(padded, masks, keys, cfg=config, mesh=mesh)
     padded, masks, state, regions, per_region = start
-    _, words, prune = fitting._randoms_batch(keys, 1, cfg=config, mesh=mesh)
-    rows = fitting._shuffle_batch(regions, per_region, words, cfg=config, mesh=mesh)
+    rows, prune = fitting._epoch_inputs(
+        regions, per_region, keys, 1, config, fitting._BATCH, mesh=mesh
+    )
     done = jnp.zeros(keys.shape, bool)
     if mesh is not None:
         done = jax.device_put(done, camera_sharding(mesh))

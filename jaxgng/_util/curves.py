@@ -16,6 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgng._util.sorting import sort_by_key
+
 BITS = 10  # bits per axis: a 1024^3 grid over the points' bounding box
 
 
@@ -74,31 +76,27 @@ def hilbert_codes(cells: list[jax.Array], bits: int = BITS) -> jax.Array:
     return (spread_bits(x[0]) << 2) | (spread_bits(x[1]) << 1) | spread_bits(x[2])
 
 
-def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
-    """i32[N]: the rows sorted by their Hilbert code, the invalid rows last.
+INVALID_CODE = 1 << 30  # above every Hilbert code: the invalid rows sort last
 
-    The code (``curves.hilbert_codes``) has 10 bits per axis on a grid spanning the valid
-    rows' bounding box; equal codes keep their row order, so the order is a function of the
-    data. XLA:CPU sorts one array of 32-bit keys 15x faster than keys with a payload (2026-12-15,
-    commit 73b123c, the 2-core CPU VM), so this
-    is a radix sort by one-array sorts: each pass sorts ``digit << b | position`` (``b`` bits
-    for a row's position, ``32 - b`` bits of the code per pass, least significant digit first;
-    the position makes each pass stable and says where each key came from).
+
+def order_codes(xyz: jax.Array, valid: jax.Array) -> jax.Array:
+    """u32[N]: the key ``spatial_order`` sorts by, at most ``INVALID_CODE``: each valid row's
+    Hilbert code on a grid spanning the valid rows' box, ``INVALID_CODE`` for the others.
+
+    A fit sorts these on the host where it runs on CPU (``sorting.sort_pairs``).
     """
-    n_rows = xyz.shape[0]
     code = hilbert_codes(grid_cells(xyz, valid))
-    code = jnp.where(valid, code, np.uint32(1 << 30))  # 31 bits: invalid rows after any code
-    position_bits = max(1, (n_rows - 1).bit_length())
-    digit_bits = 32 - position_bits
-    if digit_bits < 1:
-        raise ValueError(f"spatial_order sorts at most 2**31 rows; got {n_rows}")
-    order = jnp.arange(n_rows, dtype=jnp.int32)
-    position_mask = np.uint32((1 << position_bits) - 1)
-    for shift in range(0, 31, digit_bits):
-        digit = (code[order] >> shift) & np.uint32((1 << min(digit_bits, 31 - shift)) - 1)
-        keys = (digit << position_bits) | jnp.arange(n_rows, dtype=jnp.uint32)
-        order = order[(jnp.sort(keys) & position_mask).astype(jnp.int32)]
-    return order
+    return jnp.where(valid, code, np.uint32(INVALID_CODE))
+
+
+def spatial_order(xyz: jax.Array, valid: jax.Array) -> jax.Array:
+    """i32[N]: the rows sorted by their Hilbert code (``order_codes``), the invalid rows last.
+
+    The code has 10 bits per axis on a grid spanning the valid rows' bounding box; equal codes
+    keep their row order, so the order is a function of the data. Traceable: a stable argsort
+    (``sorting.sort_by_key``, a radix sort of one-array sorts on XLA:CPU).
+    """
+    return sort_by_key(order_codes(xyz, valid), None, INVALID_CODE)
 
 
 def host_z_order(xyz, bits: int = BITS) -> np.ndarray:

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxgng._util.sorting import sort_by_key
 from jaxgng.gng.config import GNGConfig
 from jaxgng.gng.initialise import mix32
 
@@ -165,15 +166,24 @@ def phase_rows(order: jax.Array, per_region: jax.Array, cfg: GNGConfig) -> jax.A
 
     Phase ``l``'s batch is the run ``[phase_span(l)]`` of the result: the points
     ``phase_batch`` gathers for it (the same rows in the same order, without its padding).
-    One sort per epoch of packed ``phase, row`` keys replaces a sort per phase, and lets every
-    phase be one program (``fitting._phase``) whose phase is an argument, not a constant:
-    a batch's length is then a number, not a shape. Rows no phase reads (group 1 of every
-    region, the leftovers and padding) come last.
+    One sort per epoch of ``phase_keys`` (packed ``phase, row`` words) replaces a sort per
+    phase, and lets every phase be one program (``fitting._phase``) whose phase is an
+    argument, not a constant: a batch's length is then a number, not a shape. Rows no phase
+    reads (group 1 of every region, the leftovers and padding) come last. A fit sorts the keys
+    between its programs (``sorting.sort_pairs``): this is the same sort inside a program.
 
     Args:
-      order: i32[D] from ``shuffle_regions``.
+      order: i32[D] from ``permute_regions``.
       per_region: i32[] points per region (``B``).
       cfg: static config.
+    """
+    return sort_by_key(phase_keys(order, per_region, cfg), order, cfg.n_phases + 1)
+
+
+def phase_keys(order: jax.Array, per_region: jax.Array, cfg: GNGConfig) -> jax.Array:
+    """u32[D]: the phase (1-based) that reads each slot of ``order``, ``n_phases + 1`` for none.
+
+    ``phase_rows`` sorts ``order`` by these keys.
     """
     n_points = order.shape[0]
     eta, groups = cfg.n_starts, cfg.group_count
@@ -187,23 +197,7 @@ def phase_rows(order: jax.Array, per_region: jax.Array, cfg: GNGConfig) -> jax.A
     region, group = slot // size, (slot % size) // group_size
     read = (region < eta) & (group < groups) & (per_region >= groups)
     in_group = jnp.asarray(group_phase)[jnp.minimum(group, groups - 1)]
-    phase_of = jnp.where(read, in_group, np.uint32(cfg.n_phases + 1))
-    return sort_by_key(phase_of, order, cfg.n_phases + 1)
-
-
-def sort_by_key(keys: jax.Array, values: jax.Array, largest_key: int) -> jax.Array:
-    """i32[N]: ``values`` sorted by ``keys``, equal keys by value.
-
-    ``values`` lie in ``[0, N)`` and ``keys`` in ``[0, largest_key]``. When both fit in 32 bits
-    together this is one sort of packed ``key, value`` words: XLA:CPU sorts one array of
-    32-bit keys 15x faster than keys with a payload (2026-12-15, commit 73b123c, the 2-core CPU
-    VM; see ``curves.spatial_order``).
-    """
-    value_bits = max(1, (values.shape[0] - 1).bit_length())
-    if value_bits + largest_key.bit_length() <= 32:
-        packed = (keys.astype(jnp.uint32) << value_bits) | values.astype(jnp.uint32)
-        return (jnp.sort(packed) & np.uint32((1 << value_bits) - 1)).astype(jnp.int32)
-    return lax.sort((keys, values), num_keys=2)[1]
+    return jnp.where(read, in_group, np.uint32(cfg.n_phases + 1))
 
 
 def phase_span(phase: jax.Array, per_region: jax.Array, cfg: GNGConfig):

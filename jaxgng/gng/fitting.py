@@ -18,14 +18,14 @@ from jax import lax
 from jaxgng._compile.buckets import bucket_length
 from jaxgng._compile.programs import StoredProgram
 from jaxgng._util.checks import check_points
-from jaxgng._util.curves import spatial_order
+from jaxgng._util.curves import INVALID_CODE, order_codes
 from jaxgng._util.open3d import as_points
 from jaxgng._util.origin import choose_origin, is_far, rebase, shift, state_origin
+from jaxgng._util.sorting import sort_pairs
 from jaxgng.gng.batches import (
     permute_regions,
-    phase_rows,
+    phase_keys,
     phase_span,
-    region_order,
     region_words,
 )
 from jaxgng.gng.cameras import camera_sharding, check_mesh, over_cameras
@@ -74,30 +74,44 @@ class FitInfo:
 # --- one cloud, pure and unbatched: the units that fit vmaps and jits ------------------------
 
 
-def _order(points, valid, n_regions: int):
-    """The cloud in Hilbert order (valid rows first), and the regions a continued fit learns by.
+# The sorts of a fit run between its programs (``sorting.sort_pairs``: numpy's sort on the host
+# on CPU, where XLA's is 5-10x slower), so each program ends where a sort begins: ``_codes``
+# gives the cloud's Hilbert keys, ``_arrange`` the cloud in their order, ``_initialise`` the
+# regions' labels, ``_shuffle`` the epoch's phase keys. ``_in_curve_order``, ``_start_jit`` and
+# ``_epoch_inputs`` put them together.
+
+
+def _codes(points, valid):
+    """u32[D]: the keys that put the cloud in Hilbert order, valid rows first
+    (``curves.order_codes``), sorted by ``_in_curve_order``.
 
     Sorting the cloud once lets every phase put its mini-batch in Hilbert order with a sort of
-    indices (``batches.phase_batch``), which the candidate winner search needs. The regions
-    (``continuation.curve_regions``) are consecutive runs of the sorted cloud, so their
-    ``batches.region_order`` is the index order itself; a fresh fit replaces them by the
+    indices (``batches.phase_rows``), which the candidate winner search needs.
+    """
+    return order_codes(points[:, :3], valid)
+
+
+def _arrange(points, valid, order, n_regions: int):
+    """The cloud in ``order`` (i32[D], its Hilbert order), and the regions a continued fit
+    learns by.
+
+    The regions (``continuation.curve_regions``) are consecutive runs of the sorted cloud, so
+    their ``batches.region_order`` is the index order itself; a fresh fit replaces them by the
     initialisation's.
 
     Returns:
       points f32[D, F], valid bool[D], the region order i32[D] and the region size i32[].
     """
-    order = spatial_order(points[:, :3], valid)
     points, valid = points[order], valid[order]
     _, per_region = curve_regions(valid, n_regions)
     return points, valid, jnp.arange(points.shape[0], dtype=jnp.int32), per_region
 
 
 def _initialise(points, valid, salts, cfg: GNGConfig):
-    """The initial map, region order (``batches.region_order``) and region size of a cloud in
-    Hilbert order (Alg. 1): the order is sorted here once, and each epoch only permutes it.
-    ``salts`` u32[n_starts] from ``_randoms``."""
-    state, labels, per_region = initialise(points, valid, None, cfg, salts=salts)
-    return state, region_order(labels, cfg.n_starts), per_region
+    """The initial map, each point's region and the region size of a cloud in Hilbert order
+    (Alg. 1). ``salts`` u32[n_starts] from ``_randoms``. ``_start_jit`` sorts the labels into
+    the region order (``batches.region_order``) once; each epoch only permutes it."""
+    return initialise(points, valid, None, cfg, salts=salts)
 
 
 def _epoch_keys(key, epoch):
@@ -139,11 +153,12 @@ def _randoms(key, epoch, cfg: GNGConfig):
 
 
 def _shuffle(regions, per_region, words, cfg: GNGConfig):
-    """i32[D]: the epoch's rows of every phase, phase after phase (``batches.phase_rows``), from
-    the region order (``batches.region_order``) the initialisation or ``_order`` gave and the
-    epoch's ``words`` (``_randoms``)."""
+    """The epoch's region order (``batches.permute_regions``) and its phase keys (u32[D],
+    ``batches.phase_keys``), from the region order (``batches.region_order``) of the
+    initialisation or of ``_arrange`` and the epoch's ``words`` (``_randoms``): sorted by key
+    (``_epoch_inputs``), the order gives the rows of every phase (``batches.phase_rows``)."""
     order = permute_regions(regions, per_region, words)
-    return phase_rows(order, per_region, cfg)
+    return phase_keys(order, per_region, cfg), order
 
 
 def _phase(state, points, rows, per_region, prune, epoch, phase, cfg: GNGConfig):
@@ -180,22 +195,52 @@ def _phase(state, points, rows, per_region, prune, epoch, phase, cfg: GNGConfig)
 
 
 # Stored programs: a later process reads them instead of tracing them again (programs.py).
-_order_jit = StoredProgram(_order, "order", static_argnames=("n_regions",))
+_codes_jit = StoredProgram(_codes, "codes")
+_arrange_jit = StoredProgram(_arrange, "arrange", static_argnames=("n_regions",))
 _randoms_jit = StoredProgram(_randoms, "randoms", static_argnames=("cfg",))
 _initialise_jit = StoredProgram(_initialise, "initialise", static_argnames=("cfg",))
 _shuffle_jit = StoredProgram(_shuffle, "shuffle", static_argnames=("cfg",))
 _phase_jit = StoredProgram(_phase, "phase", static_argnames=("cfg",))
 
 
-def _epoch_inputs(regions, per_region, key, epoch, cfg: GNGConfig, programs=None, **statics):
-    """``(rows, prune)`` of one epoch: its draws (``_randoms``), then its rows (``_shuffle``).
+@dataclasses.dataclass(frozen=True)
+class _Programs:
+    """The programs of a fit: ``fit``'s (``_SINGLE``) or the batched ones of ``fit_batch``
+    (``_BATCH``, which take the ``mesh`` as a static argument)."""
 
-    ``programs``: the (draws, shuffle) programs to run, ``fit``'s by default (``fit_batch``'s
-    batched ones take C keys and the ``mesh`` in ``statics``).
+    codes: StoredProgram
+    arrange: StoredProgram
+    randoms: StoredProgram
+    initialise: StoredProgram
+    shuffle: StoredProgram
+    phase: StoredProgram
+
+
+_SINGLE = _Programs(
+    _codes_jit, _arrange_jit, _randoms_jit, _initialise_jit, _shuffle_jit, _phase_jit
+)
+
+
+def _epoch_inputs(
+    regions, per_region, key, epoch, cfg: GNGConfig, programs: _Programs = _SINGLE, **statics
+):
+    """``(rows, prune)`` of one epoch: its draws (``_randoms``), then its rows (``_shuffle``'s
+    order sorted by its phase keys).
+
+    ``programs``: ``fit``'s by default; ``fit_batch``'s batched ones (``_BATCH``) take C keys
+    and the ``mesh`` in ``statics``.
     """
-    randoms, shuffle = programs or (_randoms_jit, _shuffle_jit)
-    _, words, prune = randoms(key, epoch, cfg=cfg, **statics)
-    return shuffle(regions, per_region, words, cfg=cfg, **statics), prune
+    _, words, prune = programs.randoms(key, epoch, cfg=cfg, **statics)
+    keys, order = programs.shuffle(regions, per_region, words, cfg=cfg, **statics)
+    return sort_pairs(keys, order, cfg.n_phases + 1), prune
+
+
+def _in_curve_order(points, valid, n_regions: int, programs: _Programs = _SINGLE, **statics):
+    """``_arrange``'s cloud in Hilbert order, its curve regions and their size: the keys of
+    ``_codes``, sorted with their row (``sorting.sort_pairs``; equal keys keep the row order).
+    """
+    order = sort_pairs(programs.codes(points, valid, **statics), None, INVALID_CODE)
+    return programs.arrange(points, valid, order, n_regions=n_regions, **statics)
 
 
 @functools.cache
@@ -207,17 +252,33 @@ def _draw_shapes(cfg: GNGConfig, lead: tuple[int, ...] = ()):
 
 
 def _start_jit(points, valid, key, cfg: GNGConfig):
-    """A fresh fit's start: the cloud in Hilbert order, its initial map, regions and region size."""
-    # The sorted cloud has the input's shapes, so its program can be prepared alongside.
-    _randoms_jit.prefetch(key, 1, cfg=cfg)
-    _initialise_jit.prefetch(points, valid, _draw_shapes(cfg)[0], cfg=cfg)
-    points, valid, _, _ = _order_jit(points, valid, n_regions=cfg.n_starts)
-    _prefetch_learning(_shuffle_jit, _phase_jit, points, cfg)
-    salts, _, _ = _randoms_jit(key, 1, cfg=cfg)
-    return (points, valid, *_initialise_jit(points, valid, salts, cfg=cfg))
+    """A fresh fit's start: the cloud in Hilbert order, its initial map, its region order
+    (``batches.region_order``) and region size."""
+    return _start(points, valid, key, cfg, _SINGLE)
 
 
-def _prefetch_learning(shuffle, phase, points, cfg: GNGConfig, **statics) -> None:
+def _start(points, valid, key, cfg: GNGConfig, programs: _Programs, **statics):
+    """``_start_jit`` by ``programs`` (see ``_epoch_inputs``)."""
+    lead = points.shape[:-2]  # () for one cloud, (C,) for a batch
+    # The sorted cloud has the input's shapes, so every program can be prepared alongside.
+    programs.codes.prefetch(points, valid, **statics)
+    programs.randoms.prefetch(key, 1, cfg=cfg, **statics)
+    programs.arrange.prefetch(points, valid, _rows_shape(points), n_regions=cfg.n_starts, **statics)
+    salts = _draw_shapes(cfg, lead)[0]
+    programs.initialise.prefetch(points, valid, salts, cfg=cfg, **statics)
+    points, valid, _, _ = _in_curve_order(points, valid, cfg.n_starts, programs, **statics)
+    _prefetch_learning(programs, points, cfg, **statics)
+    salts, _, _ = programs.randoms(key, 1, cfg=cfg, **statics)
+    state, labels, per_region = programs.initialise(points, valid, salts, cfg=cfg, **statics)
+    return points, valid, state, sort_pairs(labels, None, cfg.n_starts), per_region
+
+
+def _rows_shape(points) -> jax.ShapeDtypeStruct:
+    """i32[..., D]: an array of row indices of ``points`` f32[..., D, F], as a shape."""
+    return jax.ShapeDtypeStruct(points.shape[:-1], jnp.int32)
+
+
+def _prefetch_learning(programs: _Programs, points, cfg: GNGConfig, **statics) -> None:
     """Prepare an epoch's two programs (``programs.StoredProgram.prefetch``) from shapes alone.
 
     They are needed once the map is initialised; preparing them now reads them from the
@@ -225,16 +286,18 @@ def _prefetch_learning(shuffle, phase, points, cfg: GNGConfig, **statics) -> Non
     ``points`` f32[..., D, F] gives the shapes (its leading axis, if any, the cameras).
     """
     lead = points.shape[:-2]  # () for one cloud, (C,) for a batch
-    rows = jax.ShapeDtypeStruct((*lead, points.shape[-2]), jnp.int32)
+    rows = _rows_shape(points)
     per_region = jax.ShapeDtypeStruct(lead, jnp.int32)
     state = jax.eval_shape(lambda: empty_state(cfg.max_nodes, points.shape[-1]))
     state = jax.tree_util.tree_map(
         lambda a: jax.ShapeDtypeStruct((*lead, *a.shape), a.dtype), state
     )
     _, words, prune = _draw_shapes(cfg, lead)
-    shuffle.prefetch(rows, per_region, words, cfg=cfg, **statics)
+    programs.shuffle.prefetch(rows, per_region, words, cfg=cfg, **statics)
     extra = (jax.ShapeDtypeStruct(lead, bool),) if lead else ()  # fit_batch's ``done``
-    phase.prefetch(state, points, rows, per_region, prune, 1, *extra, 1, cfg=cfg, **statics)
+    programs.phase.prefetch(
+        state, points, rows, per_region, prune, 1, *extra, 1, cfg=cfg, **statics
+    )
 
 
 # The batched units. Each applies the one-cloud unit to every camera (``_each_camera``) and,
@@ -269,9 +332,13 @@ def _each_camera(fn, in_axes):
     return mapped
 
 
-def _order_cameras(points, valid, n_regions, mesh=None):
-    order = _each_camera(functools.partial(_order, n_regions=n_regions), (0, 0))
-    return over_cameras(order, mesh, (True, True))(points, valid)
+def _codes_cameras(points, valid, mesh=None):
+    return over_cameras(_each_camera(_codes, (0, 0)), mesh, (True, True))(points, valid)
+
+
+def _arrange_cameras(points, valid, order, n_regions, mesh=None):
+    arrange = _each_camera(functools.partial(_arrange, n_regions=n_regions), (0, 0, 0))
+    return over_cameras(arrange, mesh, (True, True, True))(points, valid, order)
 
 
 def _randoms_cameras(keys, epoch, cfg, mesh=None):
@@ -302,24 +369,24 @@ def _phase_cameras(state, points, rows, per_region, prune, epoch, done, phase, c
     )
 
 
-_order_batch = StoredProgram(_order_cameras, "order_batch", static_argnames=("n_regions", "mesh"))
+_codes_batch = StoredProgram(_codes_cameras, "codes_batch", static_argnames=("mesh",))
+_arrange_batch = StoredProgram(
+    _arrange_cameras, "arrange_batch", static_argnames=("n_regions", "mesh")
+)
 _randoms_batch = StoredProgram(_randoms_cameras, "randoms_batch", static_argnames=("cfg", "mesh"))
 _initialise_batch = StoredProgram(
     _initialise_cameras, "initialise_batch", static_argnames=("cfg", "mesh")
 )
 _shuffle_batch = StoredProgram(_shuffle_cameras, "shuffle_batch", static_argnames=("cfg", "mesh"))
 _phase_batch = StoredProgram(_phase_cameras, "phase_batch", static_argnames=("cfg", "mesh"))
+_BATCH = _Programs(
+    _codes_batch, _arrange_batch, _randoms_batch, _initialise_batch, _shuffle_batch, _phase_batch
+)
 
 
 def _start_batch(points, valid, keys, cfg: GNGConfig, mesh=None):
-    """``_start_jit`` of every camera."""
-    _randoms_batch.prefetch(keys, 1, cfg=cfg, mesh=mesh)
-    salts = _draw_shapes(cfg, (len(keys),))[0]
-    _initialise_batch.prefetch(points, valid, salts, cfg=cfg, mesh=mesh)
-    points, valid, _, _ = _order_batch(points, valid, n_regions=cfg.n_starts, mesh=mesh)
-    _prefetch_learning(_shuffle_batch, _phase_batch, points, cfg, mesh=mesh)
-    salts, _, _ = _randoms_batch(keys, 1, cfg=cfg, mesh=mesh)
-    return (points, valid, *_initialise_batch(points, valid, salts, cfg=cfg, mesh=mesh))
+    """``_start_jit`` of every camera: ``keys`` [C], the arrays with a leading camera axis."""
+    return _start(points, valid, keys, cfg, _BATCH, mesh=mesh)
 
 
 def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report=None):
@@ -345,8 +412,8 @@ def _fit_cloud(points, valid, key, cfg: GNGConfig, init=None, cloud=None, report
         # refreshed on another thread while this one sorts and shuffles the cloud (numpy and a
         # KD-tree there, XLA here: each lets the other run)
         refreshed = _on_a_thread(refresh, init, cloud)
-        points, valid, regions, per_region = _order_jit(points, valid, n_regions=cfg.n_starts)
-        _prefetch_learning(_shuffle_jit, _phase_jit, points, cfg)
+        points, valid, regions, per_region = _in_curve_order(points, valid, cfg.n_starts)
+        _prefetch_learning(_SINGLE, points, cfg)
         state = init
     phases = range(1, cfg.n_phases + 1) if init is None else continued_phases(cfg)
     if report is not None:
@@ -577,10 +644,10 @@ def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, cloud
             points_j, valid_j, keys, cfg=cfg, mesh=mesh
         )
     else:  # the old maps, learning by Hilbert-order regions
-        points_j, valid_j, regions, per_region = _order_batch(
-            points_j, valid_j, n_regions=cfg.n_starts, mesh=mesh
+        points_j, valid_j, regions, per_region = _in_curve_order(
+            points_j, valid_j, cfg.n_starts, _BATCH, mesh=mesh
         )
-        _prefetch_learning(_shuffle_batch, _phase_batch, points_j, cfg, mesh=mesh)
+        _prefetch_learning(_BATCH, points_j, cfg, mesh=mesh)
         # (on the host while XLA sorts the clouds; a top-up copy of camera 0 takes its map)
         refreshed = [refresh(inits[c], clouds[c])[0] for c in range(n_cams)]
         refreshed += [refreshed[0]] * (n_total - n_cams)
@@ -592,8 +659,7 @@ def _fit_cameras_at_once(padded, masks, keys, cfg, mesh, continued, inits, cloud
     epochs = np.zeros(n_total, np.int32)
     for epoch in range(1, cfg.max_epochs + 1):
         number = epoch if not continued else continued_epoch(epoch, cfg)
-        batched = (_randoms_batch, _shuffle_batch)
-        rows, prune = _epoch_inputs(regions, per_region, keys, number, cfg, batched, mesh=mesh)
+        rows, prune = _epoch_inputs(regions, per_region, keys, number, cfg, _BATCH, mesh=mesh)
         epochs[~done] = epoch
         inputs = (points_j, rows, per_region, prune, number, place(done))
         for phase in phases:  # one program for every phase
@@ -625,11 +691,12 @@ def _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress):
     n_cams = len(padded)
     # Ask for the programs once, from this thread, before the cameras race to them.
     points0, valid0, key0 = jnp.asarray(padded[0]), jnp.asarray(masks[0]), keys[0]
-    _order_jit.prefetch(points0, valid0, n_regions=cfg.n_starts)
+    _codes_jit.prefetch(points0, valid0)
+    _arrange_jit.prefetch(points0, valid0, _rows_shape(points0), n_regions=cfg.n_starts)
     _randoms_jit.prefetch(key0, 1, cfg=cfg)
     if all(init is None for init in inits):
         _initialise_jit.prefetch(points0, valid0, _draw_shapes(cfg)[0], cfg=cfg)
-    _prefetch_learning(_shuffle_jit, _phase_jit, points0, cfg)
+    _prefetch_learning(_SINGLE, points0, cfg)
     events = None if progress is None else _CameraEvents(progress, n_cams)
 
     def one(c):

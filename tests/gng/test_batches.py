@@ -15,20 +15,10 @@ from jaxgng.gng.batches import (
     region_order,
     region_words,
     shuffle_regions,
-    sort_by_key,
 )
 from jaxgng.gng.continuation import curve_regions
 from jaxgng.gng.initialise import initialise
 from tests.helpers import SMALL
-
-
-@pytest.mark.parametrize("largest_key", [9, 2**31 - 1])  # packed words, and the two-array sort
-def test_sort_by_key_orders_by_key_then_value(largest_key):
-    rng = np.random.default_rng(7)
-    values = rng.permutation(5000).astype(np.int32)
-    keys = rng.integers(0, 10, 5000).astype(np.uint32)
-    got = np.asarray(sort_by_key(jnp.asarray(keys), jnp.asarray(values), largest_key))
-    np.testing.assert_array_equal(got, values[np.lexsort((values, keys))])
 
 
 @pytest.mark.parametrize("n_valid", [4099, 3500])

@@ -61,6 +61,32 @@ def test_second_fit_of_same_size_compiles_nothing():
     )
 
 
+def test_sorts_on_the_host_give_the_maps_of_sorts_in_programs(monkeypatch):
+    """On CPU a fit sorts between its programs with numpy (``sorting.sort_pairs``); elsewhere
+    the same sorts run in programs. Both give the same map bit for bit, fresh and continued,
+    one cloud and a batch."""
+    from jaxgng._util import sorting
+
+    points = cloud(4, n=3000)
+    fresh = jaxgng.fit(points, seed=2, config=SMALL)
+    continued = jaxgng.fit(cloud(5, n=3000), seed=3, config=SMALL, init=fresh)
+    batch = jaxgng.fit_batch(
+        *jaxgng.pad_clouds([points, cloud(6, n=2000)]), seeds=[2, 5], config=SMALL
+    )
+    on_host = []
+    monkeypatch.setattr(sorting, "_on_host", lambda x: on_host.append(x) and False)
+    chex.assert_trees_all_equal(jaxgng.fit(points, seed=2, config=SMALL), fresh)
+    again = jaxgng.fit(cloud(5, n=3000), seed=3, config=SMALL, init=fresh)
+    chex.assert_trees_all_equal(again, continued)
+    chex.assert_trees_all_equal(
+        jaxgng.fit_batch(
+            *jaxgng.pad_clouds([points, cloud(6, n=2000)]), seeds=[2, 5], config=SMALL
+        ),
+        batch,
+    )
+    assert on_host  # the sorts asked, and went to the device path
+
+
 def test_phase_traces_once():
     from jaxgng.gng import fitting as fit_module
 
