@@ -196,7 +196,7 @@ def initialise(
     state = empty_state(cfg.max_nodes, n_features)
 
     def start(rows, planes, t, carry):
-        weights, edges, labels, remaining, candidates = carry
+        picks, labels, remaining, candidates = carry
         # A uniform pick among the candidates: the largest hashed ticket, the hash seeded by one
         # random word per start (threefry for every point would cost more than the selection).
         first = pick_candidate(candidates, mix32(rows.astype(jnp.uint32) ^ salts[t]))
@@ -218,19 +218,20 @@ def initialise(
         remaining = remaining & ~region
         candidates = remaining & ~near
 
-        weights = weights.at[2 * t].set(points[rows[first]]).at[2 * t + 1].set(points[rows[second]])
-        edges = edges.at[2 * t, 2 * t + 1].set(True).at[2 * t + 1, 2 * t].set(True)
-        return weights, edges, labels, remaining, candidates
+        # the cloud rows of nodes 2t and 2t + 1; the [M, M] edges are built after the loop, not
+        # carried through it (50 copies of 4 MB cost 30 % of a depth frame's initialisation)
+        picks = picks.at[2 * t].set(rows[first]).at[2 * t + 1].set(rows[second])
+        return picks, labels, remaining, candidates
 
     rows = jnp.arange(n_points, dtype=jnp.int32)
     planes = [points[:, k] for k in range(3)]  # one array per coordinate: faster on XLA:CPU
     labels = jnp.full((n_points,), eta, jnp.int32)
-    carry = (state.weights, state.edges, labels, valid, valid)
+    carry = (jnp.zeros(2 * eta, jnp.int32), labels, valid, valid)
     stages = start_stages(eta) if n_points >= compact_rows else []
     done, labels_out = 0, labels
     for stop in [*stages, eta]:
         body = functools.partial(start, rows, planes)  # this stage's rows: the loop's constants
-        weights, edges, labels, remaining, candidates = lax.fori_loop(done, stop, body, carry)
+        picks, labels, remaining, candidates = lax.fori_loop(done, stop, body, carry)
         # The rows a later stage labelled go back to their places (a leftover row keeps eta).
         labels_out = labels if done == 0 else labels_out.at[rows].set(labels, mode="drop")
         done = stop
@@ -243,8 +244,11 @@ def initialise(
             rows = jnp.where(filled, rows[gather], n_points)
             planes = [plane[gather] for plane in planes]
             remaining, candidates = (mask[gather] & filled for mask in (remaining, candidates))
-            carry = (weights, edges, jnp.full((size,), eta, jnp.int32), remaining, candidates)
+            carry = (picks, jnp.full((size,), eta, jnp.int32), remaining, candidates)
     active = jnp.arange(cfg.max_nodes) < 2 * eta
+    weights = state.weights.at[: 2 * eta].set(points[picks])
+    pair = jnp.arange(2 * eta, dtype=jnp.int32)
+    edges = state.edges.at[pair, pair ^ 1].set(True)  # 2t <-> 2t + 1
     state = GNGState(
         weights=weights, error=state.error, active=active, edges=edges, fresh=state.fresh
     )
