@@ -17,6 +17,7 @@ from jax import lax
 
 from jaxgng._compile.buckets import bucket_length
 from jaxgng._compile.programs import StoredProgram
+from jaxgng._util import threefry
 from jaxgng._util.checks import check_points
 from jaxgng._util.curves import INVALID_CODE, order_codes
 from jaxgng._util.open3d import as_points
@@ -126,9 +127,9 @@ def _randoms(key, epoch, cfg: GNGConfig):
     One small program draws them all, so that no large program holds a threefry call site:
     each one is a large kernel to compile (a program of the shuffle's key derivations alone
     compiled in 0.46 s, the phase program's in 0.28 s, the initialisation's in 0.18 s;
-    2026-12-24, the 2-core CPU VM). Its inputs do not depend on the cloud, so it compiles
-    once per machine and config. The draws are those the programs made themselves, bit for
-    bit.
+    2026-12-24, the 2-core CPU VM). The draws are those the programs made themselves, bit for
+    bit. A fit computes the same numbers with numpy where it can (``_draws``), and runs this
+    program only for keys ``threefry`` does not reproduce.
 
     Returns:
       salts: u32[n_starts] the initialisation's (``initialise.start_salts``), the same every
@@ -150,6 +151,38 @@ def _randoms(key, epoch, cfg: GNGConfig):
         region_words(shuffle_key, cfg.n_starts),
         prune,
     )
+
+
+def _randoms_on_host(key, epoch: int, cfg: GNGConfig):
+    """``_randoms`` in numpy (``_util.threefry``), for one key or a batch [C]: the same bits,
+    and nothing to compile (the program took 0.9 s to compile in a new process; 2026-12-24,
+    the 2-core CPU VM)."""
+    words = threefry.key_words(key)
+
+    def axes(k, n):  # the key's words against n more axes of draws
+        return tuple(w.reshape(w.shape + (1,) * n) for w in k)
+
+    init_key, second = threefry.split(words)
+    shuffle_key, update_key = threefry.split(threefry.fold_in(second, np.uint32(epoch)))
+    steps = (
+        np.arange(1, cfg.n_phases + 1, dtype=np.uint32)[:, None] * cfg.learnings_per_phase
+        + np.arange(cfg.learnings_per_phase, dtype=np.uint32)[None, :]
+    )
+    prune = threefry.uniform(threefry.fold_in(axes(update_key, 2), steps))
+    starts = np.arange(cfg.n_starts, dtype=np.uint32)
+    return (
+        threefry.bits(threefry.fold_in(axes(init_key, 1), starts), ()),
+        threefry.bits(shuffle_key, (cfg.n_starts, 4)),
+        prune < np.float32(cfg.prune_probability),
+    )
+
+
+def _draws(programs, key, epoch: int, cfg: GNGConfig, **statics):
+    """``_randoms``'s (salts, words, prune) of ``key`` (one key, or [C] for ``_BATCH``): in
+    numpy where ``threefry.usable``, placed as the key is; else by the program."""
+    if not threefry.usable(key):
+        return programs.randoms(key, epoch, cfg=cfg, **statics)
+    return tuple(jax.device_put(a, key.sharding) for a in _randoms_on_host(key, epoch, cfg))
 
 
 def _shuffle(regions, per_region, words, cfg: GNGConfig):
@@ -230,7 +263,7 @@ def _epoch_inputs(
     ``programs``: ``fit``'s by default; ``fit_batch``'s batched ones (``_BATCH``) take C keys
     and the ``mesh`` in ``statics``.
     """
-    _, words, prune = programs.randoms(key, epoch, cfg=cfg, **statics)
+    _, words, prune = _draws(programs, key, epoch, cfg, **statics)
     keys, order = programs.shuffle(regions, per_region, words, cfg=cfg, **statics)
     return sort_pairs(keys, order, cfg.n_phases + 1), prune
 
@@ -262,13 +295,14 @@ def _start(points, valid, key, cfg: GNGConfig, programs: _Programs, **statics):
     lead = points.shape[:-2]  # () for one cloud, (C,) for a batch
     # The sorted cloud has the input's shapes, so every program can be prepared alongside.
     programs.codes.prefetch(points, valid, **statics)
-    programs.randoms.prefetch(key, 1, cfg=cfg, **statics)
+    if not threefry.usable(key):
+        programs.randoms.prefetch(key, 1, cfg=cfg, **statics)
     programs.arrange.prefetch(points, valid, _rows_shape(points), n_regions=cfg.n_starts, **statics)
     salts = _draw_shapes(cfg, lead)[0]
     programs.initialise.prefetch(points, valid, salts, cfg=cfg, **statics)
     points, valid, _, _ = _in_curve_order(points, valid, cfg.n_starts, programs, **statics)
     _prefetch_learning(programs, points, cfg, **statics)
-    salts, _, _ = programs.randoms(key, 1, cfg=cfg, **statics)
+    salts, _, _ = _draws(programs, key, 1, cfg, **statics)
     state, labels, per_region = programs.initialise(points, valid, salts, cfg=cfg, **statics)
     return points, valid, state, sort_pairs(labels, None, cfg.n_starts), per_region
 
@@ -693,7 +727,8 @@ def _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress):
     points0, valid0, key0 = jnp.asarray(padded[0]), jnp.asarray(masks[0]), keys[0]
     _codes_jit.prefetch(points0, valid0)
     _arrange_jit.prefetch(points0, valid0, _rows_shape(points0), n_regions=cfg.n_starts)
-    _randoms_jit.prefetch(key0, 1, cfg=cfg)
+    if not threefry.usable(key0):
+        _randoms_jit.prefetch(key0, 1, cfg=cfg)
     if all(init is None for init in inits):
         _initialise_jit.prefetch(points0, valid0, _draw_shapes(cfg)[0], cfg=cfg)
     _prefetch_learning(_SINGLE, points0, cfg)

@@ -114,7 +114,7 @@ def test_a_second_process_compiles_nothing(tmp_path):
     assert folder == str(tmp_path / "xla") and misses > 0 and hits == 0
     programs = sorted(stored.glob("*.jaxexport"))
     names = {p.name.split("-")[0] for p in programs}
-    assert names == {"codes", "arrange", "randoms", "initialise", "shuffle", "phase"}
+    assert names == {"codes", "arrange", "initialise", "shuffle", "phase"}
     before = {p: p.stat().st_mtime_ns for p in programs}
     folder, hits, misses, again = run()
     # The second process reads the stored programs (none written again) and compiles nothing.
@@ -166,11 +166,11 @@ def test_stored_programs_give_the_plain_jit_maps_and_survive_damage(program_stor
     jax.tree.map(np.testing.assert_array_equal, jaxgng.assign(cloud, nodes), assigned)
     files = sorted(tmp_path.glob("*.jaxexport"))
     names = sorted(path.name.split("-")[0] for path in files)
-    # the start (codes, arrange, initialise), the draws, shuffle, one phase program for all
-    # phases, and assign's search of >= 1 tier: each prepared once, the prefetched ones under
-    # the same key
-    assert "search_groups" in names
-    for name in ("codes", "arrange", "randoms", "initialise", "shuffle", "phase"):
+    # the start (codes, arrange, initialise), shuffle, one phase program for all phases, and
+    # assign's search of >= 1 tier: each prepared once, the prefetched ones under the same key;
+    # the draws are made with numpy (fitting._randoms_on_host), no program
+    assert "search_groups" in names and "randoms" not in names
+    for name in ("codes", "arrange", "initialise", "shuffle", "phase"):
         assert names.count(name) == 1, names
     jax.tree.map(np.testing.assert_array_equal, stored, reference)
     for path in files:  # a damaged file is exported again, never trusted

@@ -288,6 +288,35 @@ def test_randoms_are_the_draws_each_program_made_itself(epoch):
             step_key = jax.random.fold_in(update_key, phase * 3 + repeat)
             assert bool(prune[phase - 1, repeat]) == bool(jax.random.uniform(step_key) < 0.4)
     assert 0 < int(np.sum(prune)) < 15  # some updates delete, some do not
+    # numpy's draws (what a fit uses for threefry keys): the program's, bit for bit, for one
+    # key and for a batch
+    for got, want in zip(fitting._randoms_on_host(key, epoch, cfg), (salts, words, prune)):
+        assert got.dtype == want.dtype and got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+    keys = jnp.stack([jax.random.key(s) for s in (21, 0, 2**32 - 1)])
+    batch = fitting._randoms_batch(keys, epoch, cfg=cfg)
+    for got, want in zip(fitting._randoms_on_host(keys, epoch, cfg), batch):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_keys_numpy_cannot_draw_with_go_to_the_program():
+    """An rbg key, or threefry without JAX's partitionable derivation, is drawn by the
+    ``_randoms`` program (``threefry.usable`` is False): the fit runs and repeats itself."""
+    from jaxgng.gng import fitting
+
+    points = cloud(7, n=2000)
+    key = jax.random.key(3, impl="rbg")
+    chex.assert_trees_all_equal(
+        jaxgng.fit(points, key=key, config=SMALL), jaxgng.fit(points, key=key, config=SMALL)
+    )
+    flag = jax.config.jax_threefry_partitionable
+    jax.config.update("jax_threefry_partitionable", not flag)
+    try:
+        key = jax.random.key(4)
+        drawn = fitting._draws(fitting._SINGLE, key, 1, SMALL)
+        chex.assert_trees_all_equal(drawn, fitting._randoms_jit(key, 1, cfg=SMALL))
+    finally:
+        jax.config.update("jax_threefry_partitionable", flag)
 
 
 def test_a_batch_too_small_for_the_map_is_not_learned():
