@@ -134,14 +134,20 @@ _REGISTERED: set[type] = set()
 _REGISTERING = threading.Lock()
 
 
-def _describe(args) -> str:
-    """The input tree and each leaf's shape, dtype and weak type, as text for the key."""
+def _inputs(args) -> tuple:
+    """The input tree and each leaf's (shape, dtype, weak type): what a program is kept under
+    in memory, cheap to hash (a fit looks its programs up two dozen times)."""
     leaves, tree = jax.tree_util.tree_flatten(args)
-    avals = []
-    for leaf in leaves:
-        aval = jax.typeof(leaf)
-        avals.append(f"{aval.dtype}{list(aval.shape)}{'w' if aval.weak_type else ''}")
-    return f"{tree}|{','.join(avals)}"
+    return tree, tuple(
+        (tuple(aval.shape), aval.dtype, aval.weak_type) for aval in map(jax.typeof, leaves)
+    )
+
+
+def _describe(inputs: tuple) -> str:
+    """``_inputs`` as text, for the file's key."""
+    tree, avals = inputs
+    text = [f"{dtype}{list(shape)}{'w' if weak else ''}" for shape, dtype, weak in avals]
+    return f"{tree}|{','.join(text)}"
 
 
 class StoredProgram:
@@ -206,18 +212,23 @@ class StoredProgram:
     def _resolve(self, args, kwargs):
         """``(memo, dynamic inputs, statics, folder)`` of a call on the stored path, else None."""
         folder = program_dir()
-        bound = self._signature.bind(*args, **kwargs)
-        bound.apply_defaults()
-        statics = {k: v for k, v in bound.arguments.items() if k in self._static}
+        if len(args) == len(self._signature.parameters) - len(self._static) and set(kwargs) == set(
+            self._static
+        ):  # the usual call: inputs by position, statics by name
+            dynamic, statics = args, kwargs
+        else:
+            bound = self._signature.bind(*args, **kwargs)
+            bound.apply_defaults()
+            statics = {k: v for k, v in bound.arguments.items() if k in self._static}
+            dynamic = tuple(v for k, v in bound.arguments.items() if k not in self._static)
         # A program sharded over a mesh is left to jit: it is traced per mesh anyway.
         if folder is None or self._failed or statics.get("mesh") is not None:
             return None
-        dynamic = tuple(v for k, v in bound.arguments.items() if k not in self._static)
-        return (_describe(dynamic), tuple(sorted(statics.items()))), dynamic, statics, folder
+        return (_inputs(dynamic), tuple(sorted(statics.items()))), dynamic, statics, folder
 
     def _prepare(self, memo, dynamic, statics, folder):
         """The compiled program for ``memo`` (also kept for later calls), or None on failure."""
-        path = folder / f"{self.name}-{self.key(statics, memo[0])}.jaxexport"
+        path = folder / f"{self.name}-{self.key(statics, _describe(memo[0]))}.jaxexport"
         try:
             # A program stored before has its compiled code in the cache: reading it is light,
             # and several are read side by side. A new one is traced and exported side by side

@@ -312,6 +312,13 @@ def _rows_shape(points) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(points.shape[:-1], jnp.int32)
 
 
+@functools.cache
+def _state_shapes(cfg: GNGConfig, n_features: int, lead: tuple[int, ...] = ()):
+    """A map's ``jax.ShapeDtypeStruct``s, with ``lead`` axes in front (traced once, not per fit)."""
+    state = jax.eval_shape(lambda: empty_state(cfg.max_nodes, n_features))
+    return jax.tree_util.tree_map(lambda a: jax.ShapeDtypeStruct((*lead, *a.shape), a.dtype), state)
+
+
 def _prefetch_learning(programs: _Programs, points, cfg: GNGConfig, **statics) -> None:
     """Prepare an epoch's two programs (``programs.StoredProgram.prefetch``) from shapes alone.
 
@@ -322,10 +329,7 @@ def _prefetch_learning(programs: _Programs, points, cfg: GNGConfig, **statics) -
     lead = points.shape[:-2]  # () for one cloud, (C,) for a batch
     rows = _rows_shape(points)
     per_region = jax.ShapeDtypeStruct(lead, jnp.int32)
-    state = jax.eval_shape(lambda: empty_state(cfg.max_nodes, points.shape[-1]))
-    state = jax.tree_util.tree_map(
-        lambda a: jax.ShapeDtypeStruct((*lead, *a.shape), a.dtype), state
-    )
+    state = _state_shapes(cfg, points.shape[-1], lead)
     _, words, prune = _draw_shapes(cfg, lead)
     programs.shuffle.prefetch(rows, per_region, words, cfg=cfg, **statics)
     extra = (jax.ShapeDtypeStruct(lead, bool),) if lead else ()  # fit_batch's ``done``
