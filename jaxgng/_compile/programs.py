@@ -31,7 +31,7 @@ When a program cannot be exported (``flatbuffers``, which ``jax.export`` seriali
 missing, or exporting fails) or a fresh export does not compile, the call falls back to the
 plain ``jax.jit`` with one warning naming that cause.
 
-Prefetch: a fit calls its five programs (order, draws, initialise, shuffle, phase) one after
+Prefetch: a fit calls its five programs (codes, arrange, initialise, shuffle, phase) one after
 another, and each first call waits for its program to compile (an empty cache) or to be read (XLA
 deserialises each executable in about 0.16 s: 2026-12-19, commit 6715686, the 2-core CPU VM).
 ``StoredProgram.prefetch`` prepares a program for given inputs (arrays or ``jax.ShapeDtypeStruct``s)

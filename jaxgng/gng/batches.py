@@ -41,9 +41,8 @@ def region_order(labels: jax.Array, n_regions: int) -> jax.Array:
     """i32[D]: point indices sorted by region, in index order inside each region.
 
     The order ``permute_regions`` shuffles: it depends on the regions only, so a fit sorts it
-    once (a one-array sort of packed ``label, index`` keys, ``sort_by_key``: 13 ms for a depth
-    frame's 327,680 rows, 56 ms for the fused cloud's 1,310,720 on the 2-core CPU VM,
-    2026-12-24), not once per epoch. Rows past the regions (label ``n_regions``: the
+    once, not once per epoch (``fitting._start``, with ``sorting.sort_pairs`` on the labels:
+    the same order). Rows past the regions (label ``n_regions``: the
     ``D mod n_regions`` leftovers and padding) come last, in index order.
 
     Args:
