@@ -45,7 +45,7 @@ from jaxgng.gng.learning import (
     prune_drawn,
     search_slots,
     slot_bounds,
-    update_with,
+    update_linked,
 )
 from jaxgng.gng.state import GNGState, empty_state, select
 
@@ -219,7 +219,8 @@ def _phase(state, points, rows, per_region, prune, epoch, phase, cfg: GNGConfig)
 
         def step(state):
             acc = lax.switch(which, branches, state, points, rows, start, length)
-            return grow(update_with(state, acc, prune[phase - 1, repeat], cfg), cfg)
+            state, linked = update_linked(state, acc, prune[phase - 1, repeat], cfg)
+            return grow(state, cfg, linked)
 
         large = n_batch >= cfg.min_batch_ratio * state.n_active().astype(jnp.float32)
         return lax.cond(large, step, lambda state: state, state)

@@ -38,6 +38,9 @@ class Accumulators:
         points a node won (d^2, or sqrt(d^2 + error_eps), by ``GNGConfig.node_error``).
       pair_edges: bool[M, M] c-hat (eq. 24): True where some point had this first/second winner
         pair, in either order (symmetric; no diagonal, since the two winners differ).
+      linked: bool[M] the nodes that are an end of some pair: ``any(pair_edges, axis=1)``,
+        gathered with the pairs, so that the update and growth need no [M, M] reduction
+        (0.64 ms each at M = 2000 on the 2-core CPU VM, 2026-12-24).
       full_searches: i32[] chunks whose winners needed the full search (the candidate search
         could not prove them); a diagnostic, unused by ``update``.
     """
@@ -48,6 +51,7 @@ class Accumulators:
     count_neighbour: jax.Array
     error: jax.Array
     pair_edges: jax.Array
+    linked: jax.Array
     full_searches: jax.Array
 
 
@@ -207,7 +211,7 @@ def learn_rows(
         return s1, s2, d1, jnp.any(ok, axis=1)
 
     def learn_step(i, sums):
-        sum_x, n_won, error, pairs, full = sums
+        sum_x, n_won, error, pairs, linked, full = sums
         position = start + i * step + jnp.arange(step, dtype=jnp.int32)
         ok = position < end
         index = rows[jnp.minimum(position, rows.shape[0] - 1)]
@@ -224,17 +228,20 @@ def learn_rows(
         error = error.at[first].add(point_error(d1, cfg), mode="drop")
         pairs = pairs.at[first, second].set(True, mode="drop")
         pairs = pairs.at[second, first].set(True, mode="drop")  # eq. 26's edges are undirected
-        return sum_x, n_won, error, pairs, full + jnp.sum(fell_back, dtype=jnp.int32)
+        linked = linked.at[jnp.where(second < m, first, m)].set(True, mode="drop")
+        linked = linked.at[second].set(True, mode="drop")
+        return sum_x, n_won, error, pairs, linked, full + jnp.sum(fell_back, dtype=jnp.int32)
 
     sums = (
         jnp.zeros((m, n_features), jnp.float32),
         jnp.zeros((m,), jnp.float32),
         jnp.zeros((m,), jnp.float32),
         jnp.zeros((m, m), bool),
+        jnp.zeros((m,), bool),
         jnp.zeros((), jnp.int32),
     )
     n_steps = (jnp.maximum(length, 0) + step - 1) // step
-    sum_x, n_won, error, pairs, full = lax.fori_loop(0, n_steps, learn_step, sums)
+    sum_x, n_won, error, pairs, linked, full = lax.fori_loop(0, n_steps, learn_step, sums)
 
     weights = state.weights
     # Sums of the points won by each node's neighbours: one product for both sums, so the
@@ -254,15 +261,18 @@ def learn_rows(
         count_neighbour=near_count,
         error=cfg.alpha * error,
         pair_edges=pairs,
+        linked=linked,
         full_searches=full,
     )
 
 
-def _without(state: GNGState, keep: jax.Array) -> GNGState:
+def _without(state: GNGState, keep: jax.Array, edges: bool = True) -> GNGState:
     """Delete the nodes where ``keep`` is False, and their edges; free slots are zeroed.
 
     A deletion that would leave fewer than two nodes is skipped: on a degenerate cloud (all
     points equal, so one node wins everything) the map keeps its last pair instead of vanishing.
+    ``edges=False`` (static) leaves the edges as they are, for a caller that knows no edge
+    touches a deleted node.
     """
     active = state.active & keep
     active = jnp.where(jnp.sum(active) >= 2, active, state.active)
@@ -271,7 +281,7 @@ def _without(state: GNGState, keep: jax.Array) -> GNGState:
         weights=jnp.where(active[:, None], state.weights, 0.0),
         error=jnp.where(active, state.error, 0.0),
         active=active,
-        edges=state.edges & active[:, None] & active[None, :],
+        edges=state.edges & active[:, None] & active[None, :] if edges else state.edges,
         fresh=state.fresh & active,
     )
 
@@ -292,7 +302,12 @@ def update(state: GNGState, acc: Accumulators, key: jax.Array, cfg: GNGConfig) -
 
 
 def update_with(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNGConfig) -> GNGState:
-    """Apply one mini-batch's accumulators (eqs. 25-29).
+    """Apply one mini-batch's accumulators (eqs. 25-29): ``update_linked``'s map."""
+    return update_linked(state, acc, prune, cfg)[0]
+
+
+def update_linked(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNGConfig):
+    """Apply one mini-batch's accumulators (eqs. 25-29); also say which nodes have an edge.
 
     Moves every node by its averaged winner and neighbour deltas, replaces the edges by the
     batch's first/second-winner pairs, deletes isolated nodes, discounts all errors by delta, and
@@ -307,6 +322,10 @@ def update_with(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNGCo
       acc: from ``learn``.
       prune: bool[], whether the nodes that won no point are deleted in this update.
       cfg: static config.
+
+    Returns:
+      ``(state, linked)``: the new map, and bool[M] its nodes that have an edge
+      (``any(state.edges, axis=1)``, for ``grow``).
     """
     weights = (
         state.weights
@@ -318,18 +337,21 @@ def update_with(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNGCo
     state = dataclasses.replace(
         state, weights=weights, error=state.error + acc.error, edges=acc.pair_edges
     )
-    state = _without_isolated(state)
+    # Every pair joins two active winners, both linked: deleting the unlinked nodes leaves the
+    # edges as they are, so they are not masked (an [M, M] pass).
+    state = _without(state, acc.linked, edges=False)
     state = dataclasses.replace(state, error=state.error * cfg.delta)
     spared = state.fresh if cfg.spare_new_nodes else jnp.zeros_like(state.fresh)
     keep = (acc.count_winner > 0) | spared
 
     def pruned(state):
-        return _without_isolated(_without(state, keep))
+        state = _without_isolated(_without(state, keep))
+        return state, jnp.any(state.edges, axis=1)
 
     # Without a deletion every active node already has an edge: nothing to do (and no [M, M]
     # passes to pay for) in the 90 % of updates that do not delete.
-    state = lax.cond(prune, pruned, lambda state: state, state)
-    return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh))
+    state, linked = lax.cond(prune, pruned, lambda state: (state, acc.linked), state)
+    return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh)), linked
 
 
 def _first_max(values: jax.Array, ids: jax.Array) -> jax.Array:
@@ -353,7 +375,7 @@ def growth_count(state: GNGState, cfg: GNGConfig) -> jax.Array:
     return jnp.sum(state.active & (state.error > threshold), dtype=jnp.int32)
 
 
-def grow(state: GNGState, cfg: GNGConfig) -> GNGState:
+def grow(state: GNGState, cfg: GNGConfig, linked: jax.Array | None = None) -> GNGState:
     """Insert ``growth_count`` nodes, one at a time, while the network has room (eqs. 30-35).
 
     Each new node goes halfway (all features) between the node of highest error and its
@@ -361,6 +383,7 @@ def grow(state: GNGState, cfg: GNGConfig) -> GNGState:
     two errors are multiplied by rho and the new node gets their mean (after the reduction,
     as eq. 35 is written). Only nodes with at least one edge can be the highest-error node, so
     every insertion has a neighbour to split towards. New nodes are marked ``fresh``.
+    ``linked``: bool[M] ``any(state.edges, axis=1)`` when the caller has it (``update_linked``).
     """
     m = state.capacity
     wanted = growth_count(state, cfg)
@@ -403,5 +426,6 @@ def grow(state: GNGState, cfg: GNGConfig) -> GNGState:
         )
         return state, has_edge.at[q3].set(ok | has_edge[q3])
 
-    state, _ = lax.fori_loop(0, n_inserts, insert, (state, jnp.any(state.edges, axis=1)))
+    linked = jnp.any(state.edges, axis=1) if linked is None else linked
+    state, _ = lax.fori_loop(0, n_inserts, insert, (state, linked))
     return state
