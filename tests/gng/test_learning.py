@@ -12,7 +12,7 @@ import pytest
 import jaxgng
 from jaxgng._util.curves import spatial_order
 from jaxgng.gng.batches import phase_span
-from jaxgng.gng.learning import SEARCH_CHUNK, grow, growth_count, learn, update
+from jaxgng.gng.learning import SEARCH_CHUNK, grow, growth_count, learn, update, update_linked
 from tests.helpers import SMALL, check_invariants, cloud, random_state
 from tests.reference import grow_reference, learn_reference, update_reference
 
@@ -40,6 +40,7 @@ def test_learn_matches_reference(seed, node_error, candidates):
             getattr(got, name), want[name], rtol=2e-5, atol=2e-5, err_msg=name
         )
     np.testing.assert_array_equal(got.pair_edges, want["pair_edges"])
+    np.testing.assert_array_equal(got.linked, want["pair_edges"].any(axis=1))
 
 
 @pytest.mark.parametrize("candidates", [0, 128])
@@ -101,6 +102,13 @@ def test_update_matches_reference(seed, prune, spare):
     np.testing.assert_allclose(got.error, e, rtol=1e-5, atol=1e-6)
     assert not np.asarray(got.fresh).any()
     check_invariants(got)
+    # the nodes update_linked says have an edge, which grow then takes instead of reducing
+    # the edges itself: the same set, and the same growth
+    mapped, linked = jax.jit(update_linked, static_argnames="cfg")(
+        state, acc, jnp.asarray(prune), cfg=cfg
+    )
+    np.testing.assert_array_equal(linked, np.asarray(mapped.edges).any(axis=1))
+    jax.tree.map(np.testing.assert_array_equal, grow(mapped, cfg, linked), grow(mapped, cfg))
 
 
 @pytest.mark.parametrize("seed", range(4))
