@@ -49,8 +49,7 @@ def region_order(labels: jax.Array, n_regions: int) -> jax.Array:
       labels: i32[D] each point's region (``initialise``), ``n_regions`` for none.
       n_regions: static, ``GNGConfig.n_starts``.
     """
-    index = jnp.arange(labels.shape[0], dtype=jnp.int32)
-    return sort_by_key(labels, index, n_regions)
+    return sort_by_key(labels, None, n_regions)
 
 
 def shuffle_regions(labels: jax.Array, per_region: jax.Array, key: jax.Array, n_regions: int):

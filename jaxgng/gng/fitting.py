@@ -139,18 +139,20 @@ def _randoms(key, epoch, cfg: GNGConfig):
     """
     init_key, _ = jax.random.split(key)
     shuffle_key, update_key = _epoch_keys(key, epoch)
-    # an update's key is folded from its phase (1-based) and learning, as the phases count
-    steps = (
-        jnp.arange(1, cfg.n_phases + 1, dtype=jnp.int32)[:, None] * cfg.learnings_per_phase
-        + jnp.arange(cfg.learnings_per_phase, dtype=jnp.int32)[None, :]
-    )
     draw = lambda step: prune_drawn(jax.random.fold_in(update_key, step), cfg)  # noqa: E731
-    prune = jax.vmap(jax.vmap(draw))(steps)
+    prune = jax.vmap(jax.vmap(draw))(jnp.asarray(_update_steps(cfg)))
     return (
         start_salts(init_key, cfg.n_starts),
         region_words(shuffle_key, cfg.n_starts),
         prune,
     )
+
+
+def _update_steps(cfg: GNGConfig) -> np.ndarray:
+    """i32[n_phases, learnings_per_phase]: what each update's key is folded from, its phase
+    (1-based) and learning, as the phases count."""
+    phases = np.arange(1, cfg.n_phases + 1, dtype=np.int32)[:, None]
+    return phases * cfg.learnings_per_phase + np.arange(cfg.learnings_per_phase, dtype=np.int32)
 
 
 def _randoms_on_host(key, epoch: int, cfg: GNGConfig):
@@ -164,10 +166,7 @@ def _randoms_on_host(key, epoch: int, cfg: GNGConfig):
 
     init_key, second = threefry.split(words)
     shuffle_key, update_key = threefry.split(threefry.fold_in(second, np.uint32(epoch)))
-    steps = (
-        np.arange(1, cfg.n_phases + 1, dtype=np.uint32)[:, None] * cfg.learnings_per_phase
-        + np.arange(cfg.learnings_per_phase, dtype=np.uint32)[None, :]
-    )
+    steps = _update_steps(cfg).astype(np.uint32)
     prune = threefry.uniform(threefry.fold_in(axes(update_key, 2), steps))
     starts = np.arange(cfg.n_starts, dtype=np.uint32)
     return (
@@ -293,19 +292,25 @@ def _start_jit(points, valid, key, cfg: GNGConfig):
 
 def _start(points, valid, key, cfg: GNGConfig, programs: _Programs, **statics):
     """``_start_jit`` by ``programs`` (see ``_epoch_inputs``)."""
-    lead = points.shape[:-2]  # () for one cloud, (C,) for a batch
-    # The sorted cloud has the input's shapes, so every program can be prepared alongside.
-    programs.codes.prefetch(points, valid, **statics)
-    if not threefry.usable(key):
-        programs.randoms.prefetch(key, 1, cfg=cfg, **statics)
-    programs.arrange.prefetch(points, valid, _rows_shape(points), n_regions=cfg.n_starts, **statics)
-    salts = _draw_shapes(cfg, lead)[0]
-    programs.initialise.prefetch(points, valid, salts, cfg=cfg, **statics)
+    _prefetch_start(programs, points, valid, key, cfg, **statics)
     points, valid, _, _ = _in_curve_order(points, valid, cfg.n_starts, programs, **statics)
     _prefetch_learning(programs, points, cfg, **statics)
     salts, _, _ = _draws(programs, key, 1, cfg, **statics)
     state, labels, per_region = programs.initialise(points, valid, salts, cfg=cfg, **statics)
     return points, valid, state, sort_pairs(labels, None, cfg.n_starts), per_region
+
+
+def _prefetch_start(programs, points, valid, key, cfg, fresh: bool = True, **statics) -> None:
+    """Prepare the start's programs (``StoredProgram.prefetch``): the sorted cloud has the
+    input's shapes, so all of them can be prepared alongside; the initialisation's only for a
+    ``fresh`` fit, the draws' only where numpy cannot make them (``_draws``)."""
+    programs.codes.prefetch(points, valid, **statics)
+    if not threefry.usable(key):
+        programs.randoms.prefetch(key, 1, cfg=cfg, **statics)
+    programs.arrange.prefetch(points, valid, _rows_shape(points), n_regions=cfg.n_starts, **statics)
+    if fresh:
+        salts = _draw_shapes(cfg, points.shape[:-2])[0]
+        programs.initialise.prefetch(points, valid, salts, cfg=cfg, **statics)
 
 
 def _rows_shape(points) -> jax.ShapeDtypeStruct:
@@ -730,12 +735,7 @@ def _fit_each_camera(padded, masks, keys, cfg, inits, clouds, progress):
     n_cams = len(padded)
     # Ask for the programs once, from this thread, before the cameras race to them.
     points0, valid0, key0 = jnp.asarray(padded[0]), jnp.asarray(masks[0]), keys[0]
-    _codes_jit.prefetch(points0, valid0)
-    _arrange_jit.prefetch(points0, valid0, _rows_shape(points0), n_regions=cfg.n_starts)
-    if not threefry.usable(key0):
-        _randoms_jit.prefetch(key0, 1, cfg=cfg)
-    if all(init is None for init in inits):
-        _initialise_jit.prefetch(points0, valid0, _draw_shapes(cfg)[0], cfg=cfg)
+    _prefetch_start(_SINGLE, points0, valid0, key0, cfg, fresh=all(i is None for i in inits))
     _prefetch_learning(_SINGLE, points0, cfg)
     events = None if progress is None else _CameraEvents(progress, n_cams)
 

@@ -286,10 +286,6 @@ def _without(state: GNGState, keep: jax.Array, edges: bool = True) -> GNGState:
     )
 
 
-def _without_isolated(state: GNGState) -> GNGState:
-    return _without(state, jnp.any(state.edges, axis=1))
-
-
 def prune_drawn(key: jax.Array, cfg: GNGConfig) -> jax.Array:
     """bool[]: whether an update deletes the nodes that won no point (eq. 29), drawn from
     ``key`` with probability ``prune_probability``."""
@@ -345,8 +341,11 @@ def update_linked(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNG
     keep = (acc.count_winner > 0) | spared
 
     def pruned(state):
-        state = _without_isolated(_without(state, keep))
-        return state, jnp.any(state.edges, axis=1)
+        state = _without(state, keep)
+        # a node the deletion left without an edge goes too; no edge touches it, so the
+        # edges, and with them this set, stay as they are
+        linked = jnp.any(state.edges, axis=1)
+        return _without(state, linked, edges=False), linked
 
     # Without a deletion every active node already has an edge: nothing to do (and no [M, M]
     # passes to pay for) in the 90 % of updates that do not delete.
