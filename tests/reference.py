@@ -100,12 +100,21 @@ def update_reference(
     return w, e, active, c
 
 
-def grow_reference(weights, error, active, edges, cfg):
-    """Eqs. 30-35 one insertion at a time."""
-    w, e = weights.astype(np.float64).copy(), error.astype(np.float64).copy()
+def grow_reference(weights, error, active, edges, cfg, dtype=np.float64):
+    """Eqs. 30-35 one insertion at a time; ``dtype=np.float32`` does jaxgng's float32
+    arithmetic step by step (the percentile too), for comparisons bit for bit."""
+    w, e = weights.astype(dtype).copy(), error.astype(dtype).copy()
     active, c = active.copy(), edges.copy()
     m = len(active)
-    g = int(np.sum(e[active] > np.percentile(e[active], cfg.growth_percentile)))
+    if dtype == np.float64:
+        g = int(np.sum(e[active] > np.percentile(e[active], cfg.growth_percentile)))
+    else:
+        ordered = np.sort(e[active])
+        rank = np.float32(cfg.growth_percentile / 100.0) * np.float32(max(active.sum() - 1, 0))
+        below = int(np.floor(rank))
+        low, high = ordered[below], ordered[min(below + 1, len(ordered) - 1)]
+        g = int(np.sum(e[active] > low + (high - low) * (rank - np.float32(below))))
+    rho, half = dtype(cfg.rho), dtype(0.5)
     fresh = np.zeros(m, bool)
     for _ in range(g):
         if active.sum() >= m:
@@ -115,12 +124,12 @@ def grow_reference(weights, error, active, edges, cfg):
         nb = np.flatnonzero(c[q1])
         q2 = nb[np.argmax(e[nb])]
         q3 = int(np.flatnonzero(~active)[0])
-        w[q3] = 0.5 * (w[q1] + w[q2])
+        w[q3] = half * (w[q1] + w[q2])
         c[q1, q2] = c[q2, q1] = False
         c[q1, q3] = c[q3, q1] = c[q2, q3] = c[q3, q2] = True
-        e[q1] *= cfg.rho
-        e[q2] *= cfg.rho
-        e[q3] = 0.5 * (e[q1] + e[q2])
+        e[q1] *= rho
+        e[q2] *= rho
+        e[q3] = half * (e[q1] + e[q2])
         active[q3] = True
         fresh[q3] = True
     return w, e, active, c, fresh

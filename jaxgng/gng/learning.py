@@ -353,29 +353,59 @@ def update_linked(state: GNGState, acc: Accumulators, prune: jax.Array, cfg: GNG
     return dataclasses.replace(state, fresh=jnp.zeros_like(state.fresh)), linked
 
 
-def _first_max(values: jax.Array, ids: jax.Array) -> jax.Array:
-    """i32[]: ``argmax(values)`` (the first index of the maximum; 0 for all ``-inf``), as two
-    plain reductions: XLA:CPU's ``argmax`` does not vectorise (``nearest.first_min``)."""
-    return lowest_id_at_min(-values, ids)[1].astype(jnp.int32)
+GROWTH_ROUND = 8
+"""Candidates looked at per round of ``grow``. A fresh fit of frame-000999 (seed 0) makes its
+1,903 insertions in 290 rounds of 8, 226 of 12, 194 of 32; its 24 growths took 12.3 ms with 8,
+13.1 with 12, 13.4 with 16 and 51 ms one insertion per loop step (2026-12-24, the 2-core CPU
+VM): each candidate's neighbour of highest error is a pass over a row of M, which XLA:CPU does
+not vectorise, so a wider window costs more than the rounds it saves."""
 
 
 def growth_count(state: GNGState, cfg: GNGConfig) -> jax.Array:
     """i32[]: g of eq. 30, the number of active nodes whose error exceeds the percentile.
 
-    The percentile is numpy's default (linear interpolation) over the active nodes only.
+    The percentile is numpy's default (linear interpolation) over the active nodes only. Its
+    two order statistics come from ``_order_statistics`` rather than a sort: XLA:CPU sorts 2000
+    floats in 0.26 ms, once per learning, the search takes 0.04 ms (2026-12-24, the 2-core CPU
+    VM), and both give the same values, so the same threshold bit for bit.
     """
     m_active = jnp.sum(state.active, dtype=jnp.int32)
-    ordered = jnp.sort(jnp.where(state.active, state.error, jnp.inf))
     rank = (cfg.growth_percentile / 100.0) * jnp.maximum(m_active - 1, 0).astype(jnp.float32)
     below = jnp.floor(rank).astype(jnp.int32)
     above = jnp.minimum(below + 1, jnp.maximum(m_active - 1, 0))
-    low, high = ordered[below], ordered[above]
+    low, high = _order_statistics(state.error, state.active, jnp.stack([below, above]))
     threshold = low + (high - low) * (rank - below.astype(jnp.float32))
     return jnp.sum(state.active & (state.error > threshold), dtype=jnp.int32)
 
 
-def grow(state: GNGState, cfg: GNGConfig, linked: jax.Array | None = None) -> GNGState:
-    """Insert ``growth_count`` nodes, one at a time, while the network has room (eqs. 30-35).
+def _order_statistics(values: jax.Array, include: jax.Array, ranks: jax.Array) -> jax.Array:
+    """f32[K]: the ``ranks``-th smallest (0-based) of ``values[include]``; +inf past the end.
+
+    ``values`` f32[M] are non-negative (node errors: sums of squares or distances), so their
+    bits, read as int32, are in the same order as the values and a binary search over the 31
+    bits finds each rank with 31 counting passes: the smallest bits b with at least rank + 1
+    included values at or below b. The +inf past the end is what a sort that puts the excluded
+    values last as +inf would read there.
+    """
+    bits = lax.bitcast_convert_type(values, jnp.int32)
+    counted = include[None, :]
+
+    def halve(_, bounds):
+        low, high = bounds
+        middle = low + (high - low) // 2
+        enough = jnp.sum(counted & (bits[None, :] <= middle[:, None]), axis=1) > ranks
+        return jnp.where(enough, low, middle + 1), jnp.where(enough, middle, high)
+
+    infinity = lax.bitcast_convert_type(jnp.float32(jnp.inf), jnp.int32)
+    start = (jnp.zeros_like(ranks), jnp.full_like(ranks, infinity))
+    _, found = lax.fori_loop(0, 31, halve, start)
+    return lax.bitcast_convert_type(found, jnp.float32)
+
+
+def grow(
+    state: GNGState, cfg: GNGConfig, linked: jax.Array | None = None, window: int = GROWTH_ROUND
+) -> GNGState:
+    """Insert ``growth_count`` nodes by the one-at-a-time rule while there is room (eqs. 30-35).
 
     Each new node goes halfway (all features) between the node of highest error and its
     neighbour of highest error; their edge is replaced by two edges through the new node; the
@@ -383,48 +413,88 @@ def grow(state: GNGState, cfg: GNGConfig, linked: jax.Array | None = None) -> GN
     as eq. 35 is written). Only nodes with at least one edge can be the highest-error node, so
     every insertion has a neighbour to split towards. New nodes are marked ``fresh``.
     ``linked``: bool[M] ``any(state.edges, axis=1)`` when the caller has it (``update_linked``).
+
+    The insertions are made in rounds, each the longest run of the one-at-a-time rule that can
+    be told in advance from the ``window`` candidates of highest error (``_round``), so the
+    result is that rule's, bit for bit, in a fraction of its loop steps (a fresh fit of a depth
+    frame: 1,903 insertions in 290 rounds), each of which costs launches more than arithmetic
+    on XLA:CPU. Errors are sums of non-negative terms, so ``top_k``'s order (-0.0 below +0.0)
+    is the first-maximum order of the rule.
     """
     m = state.capacity
+    window = min(window, m)
     wanted = growth_count(state, cfg)
     n_inserts = jnp.minimum(wanted, m - jnp.sum(state.active, dtype=jnp.int32))
-
-    ids = jnp.arange(m, dtype=jnp.float32)
     (free,) = jnp.nonzero(~state.active, size=m, fill_value=m - 1)
+    ids = jnp.arange(m, dtype=jnp.float32)
 
-    def insert(i, carry):
-        # Scalar-conditional writes instead of a select over whole arrays: an [M, M] copy per
-        # insertion would cost more than everything else in growth.
-        state, has_edge = carry
-        candidates = state.active & has_edge
-        ok = jnp.any(candidates)
-        q1 = _first_max(jnp.where(candidates, state.error, -jnp.inf), ids)
-        q2 = _first_max(jnp.where(state.edges[q1], state.error, -jnp.inf), ids)
-        q3 = free[i]  # the lowest free slot: insertions only fill slots
-        e1 = jnp.where(ok, state.error[q1] * cfg.rho, state.error[q1])
-        e2 = jnp.where(ok, state.error[q2] * cfg.rho, state.error[q2])
-        # One scatter of six entries, all computed from the old values: XLA then updates the
-        # [M, M] matrix in place instead of copying it per insertion.
-        rows = jnp.stack([q1, q2, q1, q3, q2, q3])
-        cols = jnp.stack([q2, q1, q3, q1, q3, q2])
-        old = state.edges[rows, cols]
-        new = jnp.where(jnp.arange(6) < 2, old & ~ok, old | ok)
-        edges = state.edges.at[rows, cols].set(new)
-        middle = 0.5 * (state.weights[q1] + state.weights[q2])
-        state = dataclasses.replace(
-            state,
-            weights=state.weights.at[q3].set(jnp.where(ok, middle, state.weights[q3])),
-            error=state.error.at[q1]
-            .set(e1)
-            .at[q2]
-            .set(e2)
-            .at[q3]
-            .set(jnp.where(ok, 0.5 * (e1 + e2), state.error[q3])),
-            active=state.active.at[q3].set(ok | state.active[q3]),
-            edges=edges,
-            fresh=state.fresh.at[q3].set(ok | state.fresh[q3]),
+    def one_round(carry):
+        state, has_edge, done = carry
+        state, has_edge, made = _round(
+            state, has_edge, free, done, n_inserts - done, ids, window, cfg
         )
-        return state, has_edge.at[q3].set(ok | has_edge[q3])
+        # No candidate left (``made`` 0): the rule's remaining steps change nothing.
+        return state, has_edge, jnp.where(made == 0, n_inserts, done + made)
 
     linked = jnp.any(state.edges, axis=1) if linked is None else linked
-    state, _ = lax.fori_loop(0, n_inserts, insert, (state, linked))
+    state, _, _ = lax.while_loop(
+        lambda c: c[2] < n_inserts, one_round, (state, linked, jnp.int32(0))
+    )
     return state
+
+
+def _round(state, has_edge, free, done, left, ids, window, cfg):
+    """Make the first r <= ``window`` insertions of the one-at-a-time rule at once.
+
+    The ``window`` candidates of highest error, in the rule's order (descending, the lower index
+    first on ties: ``top_k``), are the rule's next picks q1 as long as each one's row and value
+    are those it had at the round's start: the j-th is taken when neither it nor any of its
+    neighbours is an earlier pick's q1 or q2 (so its q2, which is read from its row, and the
+    errors it is compared with are unchanged) and its error exceeds every error the earlier
+    insertions wrote (rho e1, rho e2 and their mean), strictly, so that a tie goes to the next
+    round, where ``top_k`` breaks it as the rule does. The first pick is always the rule's, so
+    a round makes at least one insertion while a candidate is left. Within a run, the picks'
+    q1, q2 and new slots q3 are all different, so one scatter per array writes them.
+    Returns (state, has_edge, r).
+    """
+    m = state.capacity
+    top, q1 = lax.top_k(jnp.where(state.active & has_edge, state.error, -jnp.inf), window)
+    rows = state.edges[q1]  # bool[window, M]
+    q2 = lowest_id_at_min(-jnp.where(rows, state.error, -jnp.inf), ids)[1].astype(jnp.int32)
+    e1 = top * cfg.rho
+    e2 = state.error[q2] * cfg.rho
+    mean = 0.5 * (e1 + e2)
+    j = jnp.arange(window)
+    earlier = j[None, :] < j[:, None]  # [j, i]: i before j
+    written = jnp.maximum(jnp.maximum(e1, e2), mean)
+    highest_written = jnp.max(jnp.where(earlier, written[None, :], -jnp.inf), axis=1)
+    touched = rows[:, q1] | rows[:, q2] | (q1[:, None] == q2[None, :])
+    stop = (
+        jnp.any(touched & earlier, axis=1)
+        | ~(top > highest_written)  # also stops at -inf: no candidate left
+        | (j >= left)
+    )
+    made = jnp.min(jnp.where(stop, j, window)).astype(jnp.int32)
+    take = j < made
+    q3 = free[jnp.minimum(done + j, m - 1)]
+    # Entries past the run go out of bounds and are dropped.
+    q1w, q2w, q3w = (jnp.where(take, q, m) for q in (q1, q2, q3))
+    rows_at = jnp.concatenate([q1w, q2w, q1w, q3w, q2w, q3w])
+    cols_at = jnp.concatenate([q2w, q1w, q3w, q1w, q3w, q2w])
+    linked_now = jnp.arange(6 * window) >= 2 * window
+    edges = state.edges.at[rows_at, cols_at].set(linked_now, mode="drop")
+    middle = 0.5 * (state.weights[q1] + state.weights[q2])
+    state = dataclasses.replace(
+        state,
+        weights=state.weights.at[q3w].set(middle, mode="drop"),
+        error=state.error.at[q1w]
+        .set(e1, mode="drop")
+        .at[q2w]
+        .set(e2, mode="drop")
+        .at[q3w]
+        .set(mean, mode="drop"),
+        active=state.active.at[q3w].set(True, mode="drop"),
+        edges=edges,
+        fresh=state.fresh.at[q3w].set(True, mode="drop"),
+    )
+    return state, has_edge.at[q3w].set(True, mode="drop"), made

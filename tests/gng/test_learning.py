@@ -137,6 +137,85 @@ def test_grow_matches_reference(seed):
     check_invariants(got)
 
 
+def _growable(seed, m, n_active, levels=None):
+    """A random state whose active nodes all have an edge; ``levels`` quantises the errors to
+    that many values, so that many are equal (the rule's ties)."""
+    state, _, _ = random_state(seed, m=m, n_active=n_active)
+    edges = np.asarray(state.edges).copy()
+    act = np.flatnonzero(np.asarray(state.active))
+    for a, b in zip(act[:-1], act[1:]):
+        if not edges[a].any():
+            edges[a, b] = edges[b, a] = True
+    error = np.asarray(state.error)
+    if levels is not None:
+        error = (np.ceil(error * levels / 2) * (2 / levels)).astype(np.float32)
+    return dataclasses.replace(
+        state,
+        edges=jnp.asarray(edges),
+        error=jnp.asarray(np.where(np.asarray(state.active), error, 0).astype(np.float32)),
+        fresh=jnp.zeros_like(state.fresh),
+    )
+
+
+@pytest.mark.parametrize("window", [1, 2, 3, 8, 64])
+@pytest.mark.parametrize(("seed", "levels"), [(0, None), (1, None), (2, 4), (3, 2), (4, 3)])
+def test_grow_in_rounds_is_the_one_at_a_time_rule_bit_for_bit(window, seed, levels):
+    # the rounds take several insertions at once only where the rule's next picks can be told
+    # in advance; a float32 numpy loop of the rule is the reference, exactly, for any window,
+    # with ties in the errors (levels: 2 leaves two values) and a network that fills up
+    m = 64
+    state = _growable(seed, m, 40, levels)
+    cfg = dataclasses.replace(SMALL, max_nodes=m, growth_percentile=30.0)
+    got = jax.jit(grow, static_argnames=("cfg", "window"))(state, cfg=cfg, window=window)
+    w, e, active, c, fresh = grow_reference(
+        *(np.asarray(x) for x in (state.weights, state.error, state.active, state.edges)),
+        cfg,
+        dtype=np.float32,
+    )
+    assert int(active.sum()) > 40
+    np.testing.assert_array_equal(got.active, active)
+    np.testing.assert_array_equal(got.edges, c)
+    np.testing.assert_array_equal(got.fresh, fresh)
+    np.testing.assert_array_equal(got.weights, w)
+    np.testing.assert_array_equal(got.error, e)
+    check_invariants(got)
+
+
+def test_grow_of_a_fitted_map_in_rounds_equals_one_at_a_time():
+    # a real map (its errors and edges as the learning leaves them), half of it freed: the
+    # default window against one insertion per round, bit for bit
+    fitted = jaxgng.fit(cloud(2, n=4000), config=dataclasses.replace(SMALL, max_nodes=96), seed=0)
+    keep = jnp.arange(96) < 48
+    state = dataclasses.replace(
+        fitted,
+        active=fitted.active & keep,
+        edges=fitted.edges & keep[:, None] & keep[None, :],
+        error=jnp.where(keep, fitted.error + jnp.arange(96, dtype=jnp.float32) * 1e-3, 0.0),
+    )
+    linked = jnp.any(state.edges, axis=1)
+    state = dataclasses.replace(state, active=state.active & linked)
+    cfg = dataclasses.replace(SMALL, max_nodes=96)
+    one = grow(state, cfg, window=1)
+    assert int(one.n_active()) > int(state.n_active())
+    jax.tree.map(np.testing.assert_array_equal, grow(state, cfg), one)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_order_statistics_equal_a_sort(seed):
+    from jaxgng.gng.learning import _order_statistics
+
+    rng = np.random.default_rng(seed)
+    values = rng.choice([0.0, 1e-30, 0.5, 0.5, 2.0, 3e38], 50) * rng.uniform(0.5, 1, 50)
+    values = np.where(rng.uniform(size=50) < 0.3, 0.5, values).astype(np.float32)
+    include = rng.uniform(size=50) < 0.7
+    ranks = np.arange(-0, 52)  # past the end: +inf, as a sort with the rest as +inf reads
+    got = _order_statistics(jnp.asarray(values), jnp.asarray(include), jnp.asarray(ranks))
+    want = np.concatenate([np.sort(values[include]), np.full(60, np.inf, np.float32)])[ranks]
+    np.testing.assert_array_equal(got, want)
+    none = _order_statistics(jnp.asarray(values), jnp.zeros(50, bool), jnp.asarray([0, 1]))
+    np.testing.assert_array_equal(none, [np.inf, np.inf])
+
+
 def test_grow_stops_at_capacity():
     state, _, _ = random_state(0, m=24, n_active=22)
     edges = np.asarray(state.edges) | np.eye(24, k=1, dtype=bool) | np.eye(24, k=-1, dtype=bool)
