@@ -96,7 +96,11 @@ def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
     (2026-12-24, commit aa8a3d8, the 2-core CPU VM, load 1.4-1.6): fused 1.418 s with M/2 and
     1.410 s without, frame-000999 0.408 / 0.409 s, its 56,716-point voxel cloud 0.144 / 0.149
     s, while the phase program compiled 0.5-1.2 s longer (frame 3.0-3.1 against 2.5-2.6 s,
-    fused 3.4-3.6 against 2.3-2.9 s; new processes, cache off): no longer worth it.
+    fused 3.4-3.6 against 2.3-2.9 s; new processes, cache off): no longer worth it. M alone
+    would compile the phase program 1.6 s faster (4.7 -> 3.1 s) for a frame fit about 0.04 s
+    slower, but XLA then fuses the update differently and rounds some of its divisions 1 ulp
+    apart, so the maps would change in their last bits from the second learning on (2026-12-24,
+    commit cc3741c, the 2-core CPU VM, cache off): kept for the same maps.
     """
     smallest = -(-cfg.max_nodes // (4 * block)) * block
     return tuple(sorted({min(cfg.max_nodes, smallest), cfg.max_nodes}))
