@@ -231,6 +231,19 @@ def test_grow_stops_at_capacity():
     check_invariants(got)
 
 
+def test_vmap_of_grow_equals_loop():
+    # under vmap (accelerators) the rounds' loop runs until every map is done; a map that
+    # needs fewer rounds, or none (levels=1: no error above the percentile), must not change
+    states = [_growable(seed, 64, 40, levels) for seed, levels in [(0, None), (3, 2), (5, 1)]]
+    cfg = dataclasses.replace(SMALL, max_nodes=64, growth_percentile=30.0)
+    stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
+    got = jax.jit(jax.vmap(functools.partial(grow, cfg=cfg)))(stacked)
+    for c, state in enumerate(states):
+        want = grow(state, cfg)
+        jax.tree.map(lambda a, b, c=c: np.testing.assert_array_equal(a[c], b), got, want)
+    assert int(got.n_active()[2]) == 40  # the map with nothing to grow
+
+
 def test_vmap_of_learn_equals_loop():
     states, batches, valids = zip(*(random_state(s) for s in range(3)))
     stacked = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *states)
