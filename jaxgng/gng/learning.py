@@ -253,7 +253,11 @@ def learn_rows(
     # every edge lies (the other rows and columns are zeros: the same sums, bit for bit, for
     # a sixteenth of the [M, M] work at M / 4). HIGHEST: accelerators would otherwise
     # multiply in TF32/bf16 (10-bit mantissas: millimetres lost on metre coordinates).
-    adjacency = state.edges[:slots, :slots].astype(jnp.float32)
+    # A select, not ``astype``: XLA:CPU's bool -> f32 conversion of [M, M] is slow, and the
+    # select fills the same matrix (so the same product, bit for bit) about 0.9 ms sooner per
+    # learning at M = 2000 (frame-000999's phase 6, two learnings: 160.7 against 158.9 ms, 15
+    # alternating calls in one process; 2026-12-24, the 2-core CPU VM, load 1.4).
+    adjacency = jnp.where(state.edges[:slots, :slots], jnp.float32(1.0), jnp.float32(0.0))
     won = jnp.concatenate([sum_x, n_won[:, None]], axis=1)[:slots]
     near = jnp.matmul(adjacency, won, precision=lax.Precision.HIGHEST)
     near = jnp.pad(near, ((0, m - slots), (0, 0)))
