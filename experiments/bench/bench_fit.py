@@ -93,6 +93,7 @@ def bench_config(points, config, repeats, counter) -> dict:
     import jax
 
     import jaxgng
+    from jaxgng.gng.learning import search_candidates
 
     def timed_fit(seed, events=None):
         start = time.perf_counter()
@@ -121,7 +122,9 @@ def bench_config(points, config, repeats, counter) -> dict:
     nodes, edges = jaxgng.export_graph(state)
     return {
         "max_nodes": config.max_nodes,
-        "candidates": config.candidates,
+        "candidates": search_candidates(
+            config, jaxgng.bucket_length(len(points)), config.max_nodes
+        ),
         "nodes": int(len(nodes)),
         "edges": int(len(edges)),
         "compile_s": first_s - statistics.median(times),
@@ -131,7 +134,9 @@ def bench_config(points, config, repeats, counter) -> dict:
         "compilations_first_fit": int(first_compiles),
         "compilations_later_fits": int(later_compiles),
         "qe": jaxgng.quantization_error(points, nodes),
-        "fallback_share": _fallback_share(points, state, config) if config.candidates else 1.0,
+        "fallback_share": (
+            _fallback_share(points, state, config) if config.candidates != 0 else 1.0
+        ),
     }
 
 

@@ -55,7 +55,10 @@ class GNGConfig:
       candidates: the winners of a chunk are searched among this many nodes near the chunk's
         box (rounded up to whole blocks of ``nearest.NODE_BLOCK`` nodes) and proved exact,
         falling back to the full search where the proof fails (``nearest.two_nearest_block``);
-        the maps are those of the full search. 0 always searches all nodes.
+        the maps are those of the full search whatever the number, which only sets the speed.
+        0 always searches all nodes. None (the default) takes what was fastest where measured
+        (``learning.search_candidates``): 96 for clouds of at least 32 points per node with
+        ``max_nodes <= 2048``, else 128.
       max_points: the most points a fit learns from. A cloud holding more valid points is
         fitted on a uniform random sample of ``max_points`` of them (without replacement,
         drawn on the host from the fit's key, kept in input order): the initialisation and
@@ -87,7 +90,7 @@ class GNGConfig:
     neighbour_rank: int = 2
     max_epochs: int = 8
     chunk_size: int = 256
-    candidates: int = 128
+    candidates: int | None = None
     max_points: int | None = 1_310_720
 
     def __post_init__(self):
@@ -109,14 +112,14 @@ class GNGConfig:
                 f"GNGConfig: 2 * n_starts ({2 * self.n_starts}) initial nodes exceed max_nodes "
                 f"({self.max_nodes}); lower n_starts or raise max_nodes"
             )
-        if (
+        if self.candidates is not None and (
             not isinstance(self.candidates, int)
             or isinstance(self.candidates, bool)
             or self.candidates < 0
         ):
             raise ValueError(
-                "GNGConfig.candidates must be an int >= 0 (0: the full search); got "
-                f"{self.candidates!r}"
+                "GNGConfig.candidates must be None (chosen by the cloud's size) or an int >= 0 "
+                f"(0: the full search); got {self.candidates!r}"
             )
         if self.max_points is not None and (
             not isinstance(self.max_points, int)

@@ -106,6 +106,27 @@ def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
     return tuple(sorted({min(cfg.max_nodes, smallest), cfg.max_nodes}))
 
 
+def search_candidates(cfg: GNGConfig, n_rows: int, m: int) -> int:
+    """The candidates per chunk of the winner search: ``cfg.candidates``, or for None 96
+    where the cloud holds at least 32 rows per node and ``m <= 2048``, else 128.
+
+    The number only sets the speed: every chunk's winners are proved or searched again, so
+    the maps are the same bit for bit (the fit digests of frame-000999, its 1 cm voxel cloud,
+    a continued fit and the fused cloud unchanged with 64, 80, 96, 112 or 128). Fewer
+    candidates read fewer distances per chunk and prove fewer chunks: dense batches need few,
+    sparse ones more, and a failed chunk costs more in a larger map. Warm fits, median of 7-9
+    alternating in one process, 96 against 128 (2026-12-24, commit 305ce1a, the 2-core CPU
+    VM, load 1.0-1.7): frame-000999 (293,525 points) 0.325 against 0.396 s, its 4 mm and 6 mm
+    voxel clouds (199,788 and 124,842 points) 345 / 375 and 238 / 254 ms, the fused cloud
+    1.48 / 1.58 s; its 1 cm voxel cloud (56,716 points, 28 per node) 156 / 155 ms and 1 cm
+    frame pairs continued 84 / 80 ms: no gain below about 30 points per node; the fused
+    cloud with ``max_nodes = 8192`` 5.22 against 4.85 s: 128 there.
+    """
+    if cfg.candidates is not None:
+        return cfg.candidates
+    return 96 if m <= 2048 and n_rows >= 32 * m else 128
+
+
 # Points per chunk of the candidate search: a run of 32 points in Hilbert order has a box a few
 # node spacings wide whether a batch holds 2 points per node (a continued fit's phase 3) or 270
 # (the fused cloud's last phase), and its 8 nearest node blocks prove it 96-99 % of the time.
@@ -189,7 +210,8 @@ def learn_rows(
     m = state.capacity
     n_features = points.shape[1]
     slots = m if slots is None else min(slots, m)
-    candidate_search = 0 < cfg.candidates < slots
+    candidates = search_candidates(cfg, points.shape[0], m)
+    candidate_search = 0 < candidates < slots
     # The full search is fastest in chunk_size chunks, the candidate search in short ones.
     chunk = min((chunk or SEARCH_CHUNK) if candidate_search else cfg.chunk_size, rows.shape[0])
     n_chunks = min(16, -(-rows.shape[0] // chunk))  # chunks per step
@@ -199,7 +221,7 @@ def learn_rows(
     end = start + length
     if candidate_search:  # the nodes do not move during the batch: index them once
         blocks = node_blocks(nodes_xyz, searched)
-        n_pick = -(-cfg.candidates // NODE_BLOCK)
+        n_pick = -(-candidates // NODE_BLOCK)
 
     def search(planes, ok):
         if candidate_search:

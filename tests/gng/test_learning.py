@@ -12,7 +12,15 @@ import pytest
 import jaxgng
 from jaxgng._util.curves import spatial_order
 from jaxgng.gng.batches import phase_span
-from jaxgng.gng.learning import SEARCH_CHUNK, grow, growth_count, learn, update, update_linked
+from jaxgng.gng.learning import (
+    SEARCH_CHUNK,
+    grow,
+    growth_count,
+    learn,
+    search_candidates,
+    update,
+    update_linked,
+)
 from tests.helpers import SMALL, check_invariants, cloud, random_state
 from tests.reference import grow_reference, learn_reference, update_reference
 
@@ -257,7 +265,8 @@ def test_vmap_of_learn_equals_loop():
         np.testing.assert_array_equal(got.pair_edges[i], want.pair_edges)
 
 
-def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir):
+@pytest.mark.parametrize("candidates", [96, 128])
+def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir, candidates):
     from jaxgng.baselines import voxel_downsample
     from jaxgng.io import read_cloud
 
@@ -283,7 +292,7 @@ def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir):
     batch = jnp.asarray(cloud[rng.choice(len(cloud), 32768, replace=False)])
     valid = jnp.ones(len(batch), bool)
     batch = batch[spatial_order(batch[:, :3], valid)]
-    cfg = jaxgng.GNGConfig()
+    cfg = jaxgng.GNGConfig(candidates=candidates)
     fast = jax.jit(learn, static_argnames="cfg")(state, batch, valid, cfg=cfg)
     full = jax.jit(learn, static_argnames="cfg")(
         state, batch, valid, cfg=dataclasses.replace(cfg, candidates=0)
@@ -355,3 +364,28 @@ def test_slot_bounds_hold_during_a_fit():
                 highest = int(np.flatnonzero(np.asarray(state.active)).max())
                 assert highest < epoch_bounds[phase - 1][repeat]
                 state = step(state, batch, valid, jax.random.key(100 * epoch + repeat))
+
+
+def test_search_candidates_default_by_cloud_and_map_size():
+    # None picks by the cloud's rows per node and the map's size; an int is taken as given
+    auto = jaxgng.GNGConfig()
+    assert auto.candidates is None
+    assert search_candidates(auto, 327_680, 2000) == 96  # a depth frame's bucket
+    assert search_candidates(auto, 57_344, 2000) == 128  # a 1 cm voxel frame: 28 rows per node
+    assert search_candidates(auto, 1_310_720, 8192) == 128  # a large map
+    assert search_candidates(auto, 64_000, 2000) == 96  # 32 rows per node
+    for given in (0, 8, 128, 4096):
+        cfg = jaxgng.GNGConfig(candidates=given)
+        assert search_candidates(cfg, 327_680, 2000) == given
+
+
+def test_fit_with_the_default_candidates_equals_any_other_count():
+    # the count only sets the speed: the default (None) and explicit counts give one map
+    points = cloud(3, n=6000)
+    base = dataclasses.replace(SMALL, max_nodes=48)
+    maps = [
+        jaxgng.fit(points, seed=1, config=dataclasses.replace(base, candidates=c))
+        for c in (None, 16, 48, 0)
+    ]
+    for other in maps[1:]:
+        jax.tree.map(np.testing.assert_array_equal, other, maps[0])
