@@ -53,12 +53,12 @@ class GNGConfig:
       chunk_size: points per chunk of the winner search; bounds memory to
         ``chunk_size * max_nodes`` distances whatever the cloud size.
       candidates: the winners of a chunk are searched among this many nodes near the chunk's
-        box (rounded up to whole blocks of ``nearest.NODE_BLOCK`` nodes) and proved exact,
-        falling back to the full search where the proof fails (``nearest.two_nearest_block``);
+        box (rounded up to whole blocks of ``winners.NODE_BLOCK`` nodes) and proved exact,
+        falling back to the full search where the proof fails (``winners.two_nearest_block``);
         the maps are those of the full search whatever the number, which only sets the speed.
         0 always searches all nodes. None (the default) takes what was fastest where measured
-        (``learning.search_candidates``): 96 for clouds of at least 32 points per node with
-        ``max_nodes <= 2048``, else 128.
+        (``learning.search_candidates``): 64 for clouds of at least 32 points per node, 96 for
+        sparser ones, 128 where ``max_nodes`` exceeds 2048.
       max_points: the most points a fit learns from. A cloud holding more valid points is
         fitted on a uniform random sample of ``max_points`` of them (without replacement,
         drawn on the host from the fit's key, kept in input order): the initialisation and

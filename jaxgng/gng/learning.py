@@ -107,29 +107,43 @@ def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
 
 
 def search_candidates(cfg: GNGConfig, n_rows: int, m: int) -> int:
-    """The candidates per chunk of the winner search: ``cfg.candidates``, or for None 96
-    where the cloud holds at least 32 rows per node and ``m <= 2048``, else 128.
+    """The candidates per chunk of the winner search: ``cfg.candidates``, or for None 64 where
+    the cloud holds at least 32 rows per node, 96 below that, and 128 for maps of more than
+    2048 nodes.
 
-    The number only sets the speed: every chunk's winners are proved or searched again, so
-    the maps are the same bit for bit (the fit digests of frame-000999, its 1 cm voxel cloud,
-    a continued fit and the fused cloud unchanged with 64, 80, 96, 112 or 128). Fewer
+    The number only sets the speed: every chunk's winners are proved or searched again, so the
+    maps are the same bit for bit (the fit digests of frame-000999, its 1 cm voxel cloud, a
+    continued fit and the fused cloud unchanged for every count and block size tried). Fewer
     candidates read fewer distances per chunk and prove fewer chunks: dense batches need few,
-    sparse ones more, and a failed chunk costs more in a larger map. Warm fits, median of 7-9
-    alternating in one process, 96 against 128 (2026-12-24, commit 305ce1a, the 2-core CPU
-    VM, load 1.0-1.7): frame-000999 (293,525 points) 0.325 against 0.396 s, its 4 mm and 6 mm
-    voxel clouds (199,788 and 124,842 points) 345 / 375 and 238 / 254 ms, the fused cloud
-    1.48 / 1.58 s; its 1 cm voxel cloud (56,716 points, 28 per node) 156 / 155 ms and 1 cm
-    frame pairs continued 84 / 80 ms: no gain below about 30 points per node; the fused
-    cloud with ``max_nodes = 8192`` 5.22 against 4.85 s: 128 there.
+    sparse ones more, and a failed chunk's retry and full search read more nodes in a larger
+    map. Warm fits alternating in one process, cache off, in ms (s for the fused cloud), one
+    figure per run (median of 7; 3 at 8192 nodes; 18 pairs continued), blocks of
+    ``NODE_BLOCK`` nodes / candidates (2026-12-24, commits d0a686f-305ce1a, the 2-core CPU VM,
+    load 1.5-1.9):
+
+    ===========================  =============  ==========  =====  =============  ==========
+    cloud                        8 / 64         8 / 96      8/128  16 / 96        16 / 128
+    ===========================  =============  ==========  =====  =============  ==========
+    frame-000999, 293,525 pts    323, 384, 345  389, 394           364, 542, 359  416, 416
+    fused cloud, 1,087,409 pts   1.48, 1.27     1.51, 1.48         2.08, 1.45     1.71, 1.62
+    its 1 cm voxels, 28 per node 154            161         168    162            162
+    1 cm frame pairs, continued  91             86                                87
+    fused, max_nodes = 8192      5.22                       4.92                  6.45
+    ===========================  =============  ==========  =====  =============  ==========
     """
     if cfg.candidates is not None:
         return cfg.candidates
-    return 96 if m <= 2048 and n_rows >= 32 * m else 128
+    if m > 2048:
+        return 128
+    return 64 if n_rows >= 32 * m else 96
 
 
 # Points per chunk of the candidate search: a run of 32 points in Hilbert order has a box a few
 # node spacings wide whether a batch holds 2 points per node (a continued fit's phase 3) or 270
-# (the fused cloud's last phase), and its 8 nearest node blocks prove it 96-99 % of the time.
+# (the fused cloud's last phase). On the final 2000-node maps of frame-000999 and the fused
+# cloud, its 8 nearest blocks of 8 nodes prove 97 / 95 % of the chunks of the last phase, 70 /
+# 74 % of phase 3's and 21 / 34 % of phase 1's, where the retry in 32 blocks takes over
+# (2026-12-24, the rows of epoch 2).
 SEARCH_CHUNK = 32
 
 

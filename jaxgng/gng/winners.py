@@ -89,9 +89,12 @@ def first_min(values: jax.Array) -> tuple[jax.Array, jax.Array]:
     return lowest, jnp.where(first < n, first, 0.0).astype(jnp.int32)
 
 
-# Nodes per block of the winner search's node index: blocks of 16 Hilbert-consecutive nodes have
-# boxes a few node spacings wide, and 8 of them (128 candidates) prove 96-99 % of 32-point chunks.
-NODE_BLOCK = 16
+# Nodes per block of the winner search's node index: blocks of 8 Hilbert-consecutive nodes have
+# boxes a node spacing or two wide, so a chunk's nearest blocks hold fewer far nodes than blocks
+# of 16 did: with 64 candidates (8 blocks) a depth frame's warm fit took 323-384 ms against
+# 416 ms with blocks of 16 and 128 candidates, the fused cloud 1.27-1.48 against 1.62-1.71 s,
+# the same maps (2026-12-24, alternating in one process; learning.search_candidates).
+NODE_BLOCK = 8
 
 
 # A chunk the search cannot prove is searched again in this many times the blocks.

@@ -370,10 +370,10 @@ def test_search_candidates_default_by_cloud_and_map_size():
     # None picks by the cloud's rows per node and the map's size; an int is taken as given
     auto = jaxgng.GNGConfig()
     assert auto.candidates is None
-    assert search_candidates(auto, 327_680, 2000) == 96  # a depth frame's bucket
-    assert search_candidates(auto, 57_344, 2000) == 128  # a 1 cm voxel frame: 28 rows per node
+    assert search_candidates(auto, 327_680, 2000) == 64  # a depth frame's bucket
+    assert search_candidates(auto, 57_344, 2000) == 96  # a 1 cm voxel frame: 28 rows per node
     assert search_candidates(auto, 1_310_720, 8192) == 128  # a large map
-    assert search_candidates(auto, 64_000, 2000) == 96  # 32 rows per node
+    assert search_candidates(auto, 64_000, 2000) == 64  # 32 rows per node
     for given in (0, 8, 128, 4096):
         cfg = jaxgng.GNGConfig(candidates=given)
         assert search_candidates(cfg, 327_680, 2000) == given

@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from jaxgng._util.curves import hilbert_codes, spatial_order
-from jaxgng.gng.winners import node_blocks, two_nearest, two_nearest_block, two_nearest_indexed
+from jaxgng.gng.winners import (
+    NODE_BLOCK,
+    node_blocks,
+    two_nearest,
+    two_nearest_block,
+    two_nearest_indexed,
+)
 
 
 def reference_two_nearest(points, nodes, active):
@@ -51,7 +57,7 @@ def test_node_blocks_hold_every_active_node_once_inside_its_box():
     blocks = jax.jit(node_blocks)(nodes, active)
     ids = np.asarray(blocks.ids)
     m = len(nodes)
-    assert ids.shape == (-(-m // 16), 16)
+    assert ids.shape == (-(-m // NODE_BLOCK), NODE_BLOCK)
     held = ids[ids < m].astype(int)
     np.testing.assert_array_equal(np.sort(held), np.flatnonzero(np.asarray(active)))
     for j in range(3):
@@ -92,7 +98,7 @@ def test_chunked_search_equals_full_search_on_both_paths():
     full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(points.reshape(-1, 32, 3))
     falls = []
     first_tier = jax.jit(two_nearest_indexed, static_argnames=("n_pick", "none"))
-    for n_pick in (1, 2, 3):  # failed chunks are retried in 4 n_pick of the 32 blocks
+    for n_pick in (1, 2, 3):  # failed chunks are retried in 4 n_pick of the blocks
         found = [
             search([b[..., j] for j in range(3)], o, nodes, active, blocks, n_pick=n_pick)
             for b, o in zip(steps, ok)
