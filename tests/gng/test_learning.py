@@ -121,14 +121,8 @@ def test_update_matches_reference(seed, prune, spare):
 
 @pytest.mark.parametrize("seed", range(4))
 def test_grow_matches_reference(seed):
-    state, _, _ = random_state(seed, m=48, n_active=30)
-    # growth needs every candidate to have an edge somewhere; give isolated nodes one
-    edges = np.asarray(state.edges).copy()
+    state = _growable(seed, 48, 30)
     act = np.flatnonzero(np.asarray(state.active))
-    for a, b in zip(act[:-1], act[1:]):
-        if not edges[a].any():
-            edges[a, b] = edges[b, a] = True
-    state = dataclasses.replace(state, edges=jnp.asarray(edges), fresh=jnp.zeros_like(state.fresh))
     cfg = dataclasses.replace(SMALL, max_nodes=48)
     got = jax.jit(grow, static_argnames="cfg")(state, cfg=cfg)
     w, e, active, c, fresh = grow_reference(
@@ -146,8 +140,9 @@ def test_grow_matches_reference(seed):
 
 
 def _growable(seed, m, n_active, levels=None):
-    """A random state whose active nodes all have an edge; ``levels`` quantises the errors to
-    that many values, so that many are equal (the rule's ties)."""
+    """A random state whose active nodes all have an edge (growth needs every candidate to have
+    one); ``levels`` quantises the errors to that many values, so that many are equal (the
+    rule's ties)."""
     state, _, _ = random_state(seed, m=m, n_active=n_active)
     edges = np.asarray(state.edges).copy()
     act = np.flatnonzero(np.asarray(state.active))
