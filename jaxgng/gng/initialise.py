@@ -29,8 +29,8 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
 
     A radix select on the float bits: a non-negative float32's bit pattern, read as an
     unsigned integer, orders as the float does (``+inf`` last). A histogram of the high 16
-    bits (one scatter-add over ``D``) finds the bin holding the k-th smallest, a histogram of
-    the low 16 bits of that bin's values the exact value: two passes over the data per ``k``
+    bits (one scatter-add over ``D``) finds the bin holding the k-th smallest (``rank_bin``), a
+    histogram of the low 16 bits of that bin's values the exact value: two passes per ``k``
     where sorting ``D`` values, or bisecting on the value (~25 counting passes), costs 5-10x
     more on XLA:CPU (2026-12-15, commit 73b123c, the 2-core CPU VM). Only values tied across the
     threshold need the running count that takes the first of them, and that runs only when such a
@@ -46,10 +46,10 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
     bits = lax.bitcast_convert_type(dist, jnp.uint32)
     high = (bits >> 16).astype(jnp.int32)
     high_count = jnp.zeros(_BINS, jnp.int32).at[high].add(1)
-    high_cumulative = jnp.cumsum(high_count)
     ks = [jnp.asarray(k, jnp.int32) for k in ks]
     # The bin of each k-th smallest: the first whose cumulative count reaches k.
-    tops = [jnp.minimum(jnp.sum(high_cumulative < k, dtype=jnp.int32), _BINS - 1) for k in ks]
+    high_rows = _row_totals(high_count)
+    tops, befores = zip(*(rank_bin(high_count, high_rows, k)[:2] for k in ks))
     # One scatter gives the low-bit histograms of every k's bin: a value goes to the first k
     # whose bin holds it, and a k whose bin an earlier k shares reads that k's histogram.
     low = (bits & 0xFFFF).astype(jnp.int32)
@@ -63,13 +63,12 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
         for i in reversed(range(j)):
             source = jnp.where(tops[i] == top, i, source)
         low_count = lax.dynamic_slice(low_counts, (source * _BINS,), (_BINS,))
-        before = high_cumulative[top] - high_count[top]
-        low_cumulative = jnp.cumsum(low_count)
-        bottom = jnp.minimum(jnp.sum(low_cumulative < k - before, dtype=jnp.int32), _BINS - 1)
+        before = befores[j]
+        bottom, in_bin_before, in_bin = rank_bin(low_count, _row_totals(low_count), k - before)
         threshold = (top.astype(jnp.uint32) << 16) | bottom.astype(jnp.uint32)
-        at_or_below = before + low_cumulative[bottom]
+        at_or_below = before + in_bin_before + in_bin
 
-        def with_ties(threshold=threshold, k=k, below=at_or_below - low_count[bottom]):
+        def with_ties(threshold=threshold, k=k, below=before + in_bin_before):
             tied = bits == threshold
             room = k - below
             return (bits < threshold) | (tied & (jnp.cumsum(tied, dtype=jnp.int32) <= room))
@@ -80,6 +79,40 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
 
 
 _BINS = 1 << 16  # histogram bins of each radix pass (16 bits of the float)
+_ROW = 1 << 8  # bins per row of ``rank_bin``'s two-level search
+
+
+def _row_totals(counts: jax.Array) -> jax.Array:
+    """i32[_BINS / _ROW]: the counts of each row of ``_ROW`` consecutive bins."""
+    return jnp.sum(counts.reshape(-1, _ROW), axis=1, dtype=jnp.int32)
+
+
+def rank_bin(counts: jax.Array, row_totals: jax.Array, k: jax.Array):
+    """The first bin whose cumulative count reaches ``k`` (the last bin if none does).
+
+    ``min(sum(cumsum(counts) < k), n - 1)``, found row by row: the cumulative counts of the
+    ``_ROW``-bin rows, then of the bins of the one row that holds the answer. Integer sums,
+    so the same bin exactly, without the cumulative sum of every bin, which XLA:CPU computes
+    as a reduce-window at about 3 ns a bin: three of them over 65,536 bins took about a fifth
+    of a depth frame's initialisation (21 of 102 ms, 2026-12-25, the 2-core CPU VM).
+
+    Args:
+      counts: i32[n] non-negative, ``n`` a multiple of ``_ROW``.
+      row_totals: ``_row_totals(counts)``.
+      k: i32[].
+
+    Returns:
+      ``(bin, before, count)``, i32[] each: the bin, the count of the bins before it and its
+      own count (``cumsum(counts)[bin] == before + count``).
+    """
+    grid = counts.reshape(-1, _ROW)
+    row_end = jnp.cumsum(row_totals)
+    row = jnp.minimum(jnp.sum(row_end < k, dtype=jnp.int32), grid.shape[0] - 1)
+    start = row_end[row] - row_totals[row]
+    within = start + jnp.cumsum(grid[row])  # the cumulative counts of the row's bins
+    column = jnp.minimum(jnp.sum(within < k, dtype=jnp.int32), _ROW - 1)
+    count = grid[row, column]
+    return row * _ROW + column, within[column] - count, count
 
 
 def pick_candidate(candidates: jax.Array, ticket: jax.Array) -> jax.Array:

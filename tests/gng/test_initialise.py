@@ -55,6 +55,26 @@ def test_smallest_k_masks_share_one_histogram_and_match_a_sort():
             np.testing.assert_array_equal(np.asarray(mask), want, err_msg=f"k={k} of {ks}")
 
 
+def test_rank_bin_is_the_cumulative_rule():
+    """rank_bin's row-by-row search against min(sum(cumsum(counts) < k), n - 1) in numpy."""
+    from jaxgng.gng.initialise import _row_totals, rank_bin
+
+    rng = np.random.default_rng(7)
+    sparse = np.zeros(1 << 16, np.int32)
+    sparse[rng.integers(0, 1 << 16, 40)] = rng.integers(1, 9, 40)  # empty rows between counts
+    dense = rng.integers(0, 4, 1 << 16).astype(np.int32)
+    clumped = np.zeros(1 << 16, np.int32)
+    clumped[[255, 256, 40_000]] = [5, 0, 3]  # a row's last bin, the next row's first
+    search = jax.jit(lambda c, k: rank_bin(c, _row_totals(c), k))
+    for counts in (sparse, dense, clumped):
+        total = int(counts.sum())
+        cumulative = np.cumsum(counts)
+        for k in sorted({0, 1, 2, 5, 6, total // 3, total - 1, total, total + 1}):
+            want = min(int(np.sum(cumulative < k)), len(counts) - 1)
+            got = [int(a) for a in search(jnp.asarray(counts), jnp.int32(k))]
+            assert got == [want, int(cumulative[want] - counts[want]), int(counts[want])], k
+
+
 def test_initialise_regions_and_pairs():
     rng = np.random.default_rng(1)
     points = rng.uniform(0, 1, (2003, 3)).astype(np.float32)
