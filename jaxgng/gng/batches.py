@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from jaxgng._util.division import divmod_rows
 from jaxgng._util.sorting import sort_by_key
 from jaxgng.gng.config import GNGConfig
 from jaxgng.gng.initialise import mix32
@@ -84,7 +85,7 @@ def permute_regions(by_region: jax.Array, per_region: jax.Array, words: jax.Arra
     n_points = by_region.shape[0]
     index = jnp.arange(n_points, dtype=jnp.int32)
     size = jnp.maximum(per_region, 1)
-    region, inside = index // size, index % size
+    region, inside = divmod_rows(index, size)
     own_words = words[jnp.minimum(region, n_regions - 1)]
     moved = region_permutation(inside.astype(jnp.uint32), size, own_words)
     source = jnp.where(region < n_regions, region * size + moved.astype(jnp.int32), index)
@@ -192,7 +193,8 @@ def phase_keys(order: jax.Array, per_region: jax.Array, cfg: GNGConfig) -> jax.A
     slot = jnp.arange(n_points, dtype=jnp.int32)
     size = jnp.maximum(per_region, 1)
     group_size = jnp.maximum(per_region // groups, 1)
-    region, group = slot // size, (slot % size) // group_size
+    region, inside = divmod_rows(slot, size)
+    group = divmod_rows(inside, group_size)[0]
     read = (region < eta) & (group < groups) & (per_region >= groups)
     in_group = jnp.asarray(group_phase)[jnp.minimum(group, groups - 1)]
     return jnp.where(read, in_group, np.uint32(cfg.n_phases + 1))

@@ -74,6 +74,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxgng._util.division import divmod_rows
 from jaxgng.gng.config import GNGConfig
 from jaxgng.gng.state import ERROR_LIMIT, GNGState
 
@@ -97,7 +98,7 @@ def curve_regions(valid: jax.Array, n_regions: int) -> tuple[jax.Array, jax.Arra
     """
     per_region = jnp.sum(valid, dtype=jnp.int32) // n_regions
     rank = jnp.arange(valid.shape[0], dtype=jnp.int32)
-    run = rank // jnp.maximum(per_region, 1)
+    run = divmod_rows(rank, jnp.maximum(per_region, 1))[0]
     return jnp.where(rank < per_region * n_regions, run, n_regions), per_region
 
 
