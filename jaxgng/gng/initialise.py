@@ -234,12 +234,14 @@ def initialise(
         # random word per start (threefry for every point would cost more than the selection).
         first = pick_candidate(candidates, mix32(rows.astype(jnp.uint32) ^ salts[t]))
         dist = sum((plane - plane[first]) ** 2 for plane in planes)
-        # The start is rank 0; drop it and the next ranks below neighbour_rank.
+        # The start is rank 0; drop it and the next ranks below neighbour_rank. By selects
+        # that XLA fuses into the reductions, not writes into a copy of the distances.
         dist = jnp.where(remaining, dist, jnp.inf)
-        masked = dist.at[first].set(jnp.inf)
+        slot = jnp.arange(dist.shape[0], dtype=jnp.int32)
+        dropped = slot == first
         for _ in range(cfg.neighbour_rank - 1):
-            masked = masked.at[first_min(masked)[1]].set(jnp.inf)
-        second = first_min(masked)[1]
+            dropped = dropped | (slot == first_min(jnp.where(dropped, jnp.inf, dist))[1])
+        second = first_min(jnp.where(dropped, jnp.inf, dist))[1]
 
         # Region t is the B nearest remaining points; the next start's candidates are the B
         # farthest, i.e. the remaining points outside the n_left - B nearest (the region is

@@ -101,6 +101,25 @@ def test_initialise_regions_and_pairs():
         assert bool(state.edges[2 * t, 2 * t + 1])
 
 
+@pytest.mark.parametrize("rank", [1, 2, 3])
+def test_partner_is_the_point_of_its_rank_with_duplicates(rank):
+    """The partner of each start is the remaining point of rank ``neighbour_rank`` in distance,
+    the start itself rank 0, also when points repeat (ties at distance 0 and beyond)."""
+    import dataclasses
+
+    rng = np.random.default_rng(3)
+    base = rng.uniform(0, 1, (700, 3)).astype(np.float32)
+    points = np.concatenate([base, base[:300], base[:100]])  # every third point repeated
+    cfg = dataclasses.replace(SMALL, neighbour_rank=rank)
+    n = len(points)
+    state, labels, _ = initialise(jnp.asarray(points), jnp.ones(n, bool), jax.random.key(2), cfg)
+    labels, w = np.asarray(labels), np.asarray(state.weights)
+    for t in range(cfg.n_starts):
+        start, partner = w[2 * t], w[2 * t + 1]
+        d_left = np.sort(np.linalg.norm(points[labels >= t] - start, axis=1))
+        np.testing.assert_allclose(np.linalg.norm(partner - start), d_left[rank], atol=1e-7)
+
+
 @pytest.mark.parametrize("seed, two_stages", [(0, False), (1, False), (0, True)])
 def test_compacted_initialisation_is_the_plain_one_bit_for_bit(seed, two_stages, monkeypatch):
     """The large-cloud initialisation gathers the remaining rows half-way (and, if asked, a
