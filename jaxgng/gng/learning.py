@@ -251,7 +251,7 @@ def learn_rows(
         return s1, s2, d1, jnp.any(ok, axis=1)
 
     def learn_step(i, sums):
-        sum_x, n_won, error, pairs, linked, full = sums
+        totals, pairs, linked, full = sums
         position = start + i * step + jnp.arange(step, dtype=jnp.int32)
         ok = position < end
         index = rows[jnp.minimum(position, rows.shape[0] - 1)]
@@ -263,25 +263,25 @@ def learn_rows(
         s1, s2, d1 = s1.reshape(-1), s2.reshape(-1), d1.reshape(-1)
         first = jnp.where(ok, s1, m)  # out of range: dropped by the scatters below
         second = jnp.where(ok & (s2 < slots), s2, m)
-        sum_x = sum_x.at[first].add(block, mode="drop")
-        n_won = n_won.at[first].add(1.0, mode="drop")
-        error = error.at[first].add(point_error(d1, cfg), mode="drop")
-        pairs = pairs.at[first, second].set(True, mode="drop")
-        pairs = pairs.at[second, first].set(True, mode="drop")  # eq. 26's edges are undirected
-        linked = linked.at[jnp.where(second < m, first, m)].set(True, mode="drop")
-        linked = linked.at[second].set(True, mode="drop")
-        return sum_x, n_won, error, pairs, linked, full + jnp.sum(fell_back, dtype=jnp.int32)
+        # One scatter per array (each row adds its point, a count of 1 and its error), not one
+        # per sum: every column gets the same additions in the same order, so the same sums.
+        gained = [block, jnp.ones((step, 1), jnp.float32), point_error(d1, cfg)[:, None]]
+        totals = totals.at[first].add(jnp.concatenate(gained, axis=1), mode="drop")
+        # eq. 26's edges are undirected: both directions in one scatter
+        ends, others = jnp.concatenate([first, second]), jnp.concatenate([second, first])
+        pairs = pairs.at[ends, others].set(True, mode="drop")
+        linked = linked.at[jnp.where(others < m, ends, m)].set(True, mode="drop")
+        return totals, pairs, linked, full + jnp.sum(fell_back, dtype=jnp.int32)
 
     sums = (
-        jnp.zeros((m, n_features), jnp.float32),
-        jnp.zeros((m,), jnp.float32),
-        jnp.zeros((m,), jnp.float32),
+        jnp.zeros((m, n_features + 2), jnp.float32),  # sum_x, n_won, error
         jnp.zeros((m, m), bool),
         jnp.zeros((m,), bool),
         jnp.zeros((), jnp.int32),
     )
     n_steps = (jnp.maximum(length, 0) + step - 1) // step
-    sum_x, n_won, error, pairs, linked, full = lax.fori_loop(0, n_steps, learn_step, sums)
+    totals, pairs, linked, full = lax.fori_loop(0, n_steps, learn_step, sums)
+    sum_x, n_won, error = totals[:, :n_features], totals[:, n_features], totals[:, -1]
 
     weights = state.weights
     # Sums of the points won by each node's neighbours: one product for both sums, so the
@@ -294,7 +294,7 @@ def learn_rows(
     # learning at M = 2000 (frame-000999's phase 6, two learnings: 160.7 against 158.9 ms, 15
     # alternating calls in one process; 2026-12-24, the 2-core CPU VM, load 1.4).
     adjacency = jnp.where(state.edges[:slots, :slots], jnp.float32(1.0), jnp.float32(0.0))
-    won = jnp.concatenate([sum_x, n_won[:, None]], axis=1)[:slots]
+    won = totals[:slots, : n_features + 1]  # sum_x and n_won
     near = jnp.matmul(adjacency, won, precision=lax.Precision.HIGHEST)
     near = jnp.pad(near, ((0, m - slots), (0, 0)))
     near_sum, near_count = near[:, :n_features], near[:, n_features]
