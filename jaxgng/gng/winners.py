@@ -99,6 +99,11 @@ NODE_BLOCK = 8
 
 # A chunk the search cannot prove is searched again in this many times the blocks.
 RETRY_PICKS = 4
+# The chunks of one search step pick their blocks among this many times their picks
+# (``_nearest_blocks``): on frame-000999's full map its phase 6 took 49.6 -> 38.1 ms, phase 3
+# 16.3 -> 15.0, phases 1-2 the same (2026-12-25, alternating in one process, the 2-core CPU VM;
+# 2 and 6 times were slower).
+POOL_PICKS = 4
 
 
 _HUGE = 3e38
@@ -147,11 +152,11 @@ def node_blocks(nodes: jax.Array, active: jax.Array, size: int = NODE_BLOCK) -> 
 def two_nearest_indexed(planes, valid: jax.Array, blocks: NodeBlocks, n_pick: int, none: int):
     """``two_nearest`` for G compact chunks, each searched in the ``n_pick`` blocks nearest it.
 
-    A chunk's candidates are the nodes of the ``n_pick`` blocks whose boxes are nearest its
-    bounding box (``top_k`` over B block distances, not over M nodes: the cost of choosing
-    candidates no longer grows with the map). Its answer is proved when every other block
-    lies farther from the chunk's box than ``bound``, the largest squared distance from a
-    valid point of the chunk to its second winner among the candidates: a node outside them
+    A chunk's candidates are the nodes of ``n_pick`` blocks whose boxes are near its bounding
+    box (``_nearest_blocks``, over B block distances, not over M nodes: the cost of choosing
+    candidates no longer grows with the map). Its answer is proved when every block not
+    picked lies farther from the chunk's box than ``bound``, the largest squared distance from
+    a valid point of the chunk to its second winner among the candidates: a node outside them
     is then farther from every point than that point's second candidate, so it is neither a
     winner nor tied with one, and the candidates (which keep their node ids, so ties go to
     the lower index) give the full search's answer bit for bit. In float32 too: a gap between
@@ -184,7 +189,7 @@ def two_nearest_indexed(planes, valid: jax.Array, blocks: NodeBlocks, n_pick: in
         ** 2
         for j in range(3)
     )  # [G, B]
-    pick = lax.top_k(-to_block, n_pick)[1]  # [G, n_pick]
+    pick = _nearest_blocks(to_block, n_pick)
     n_chunks = pick.shape[0]
     ids = blocks.ids[pick].reshape(n_chunks, 1, -1)
     dist = sum(
@@ -193,9 +198,41 @@ def two_nearest_indexed(planes, valid: jax.Array, blocks: NodeBlocks, n_pick: in
     )
     s1, s2, d1, d2 = _first_two(dist, ids, none)
     bound = jnp.max(jnp.where(valid, d2, 0.0), axis=1)  # [G]
-    outside = jnp.sum(to_block <= bound[:, None], axis=1) <= n_pick  # only picked blocks are near
+    near = to_block <= bound[:, None]
+    # every block that near is one of the picked blocks (which are distinct)
+    outside = jnp.sum(near, axis=1) == jnp.sum(jnp.take_along_axis(near, pick, axis=1), axis=1)
     proved = (outside & jnp.isfinite(bound)) | ~jnp.any(valid, axis=1)
     return s1, s2, d1, proved
+
+
+def _nearest_blocks(to_block: jax.Array, n_pick: int) -> jax.Array:
+    """i32[G, n_pick]: for each of G chunks, ``n_pick`` distinct blocks near it, from the box
+    distances f32[G, B].
+
+    XLA:CPU's ``top_k`` compares through a called function, about 30 us for 16 rows of 250
+    blocks: at M = 2000 the largest single cost of a search step. So the step first keeps the
+    ``POOL_PICKS * n_pick`` blocks nearest to any of its chunks (one row), and each chunk takes
+    its nearest among those; a step spread over more blocks than that (its chunks' boxes touch
+    more than half the pool: a sparse batch) takes each chunk's nearest of all blocks. Which
+    blocks are searched only sets the speed: the proof in ``two_nearest_indexed`` asks that
+    every block near enough be searched, whichever were picked.
+    """
+    n_chunks, n_blocks = to_block.shape
+    pool = POOL_PICKS * n_pick
+
+    def each_of_all():
+        return lax.top_k(-to_block, n_pick)[1]
+
+    if n_chunks == 1 or pool >= n_blocks:
+        return each_of_all()
+    nearest_any = jnp.min(to_block, axis=0)  # [B]
+
+    def from_pool():
+        pooled = lax.top_k(-nearest_any, pool)[1]  # [pool]
+        return pooled[lax.top_k(-to_block[:, pooled], n_pick)[1]]
+
+    spread = 2 * jnp.sum(nearest_any == 0.0) > pool
+    return lax.cond(spread, each_of_all, from_pool)
 
 
 def two_nearest_block(planes, valid, nodes, active, blocks: NodeBlocks, n_pick: int):

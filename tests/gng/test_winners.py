@@ -125,6 +125,59 @@ def test_chunked_search_equals_full_search_on_both_paths():
     assert falls[0] > falls[1] > falls[2], falls  # more candidates prove more chunks
 
 
+def test_pooled_picks_never_prove_a_chunk_whose_near_blocks_were_left_out():
+    """A step whose chunks but one sit in one spot picks from the pool of blocks nearest any of
+    them. The other chunk then searches a pooled block P while a nearer block X, left out of
+    the pool, lies within its bound: only P and X are that near, as many as it picked, but X
+    holds its true winners, so it must not be proved. The retry (one chunk, all blocks) finds
+    them."""
+    from jaxgng.gng.winners import POOL_PICKS, _nearest_blocks
+
+    # clusters of 8 equal nodes, one block each: 7 beside the spot, P between the spot and the
+    # far chunk, X beyond the far chunk
+    centres = [-0.02 * k for k in range(1, 8)] + [0.1, 0.9]
+    nodes = np.repeat(np.array([[c, 0.5, 0.5] for c in centres]), 8, axis=0).astype(np.float32)
+    nodes, active = jnp.asarray(nodes), jnp.ones(72, bool)
+    blocks = node_blocks(nodes, active)
+    cluster_of = np.asarray(blocks.ids).astype(int) // 8  # [block, entry]
+    assert (cluster_of == cluster_of[:, :1]).all() and sorted(cluster_of[:, 0]) == list(range(9))
+    rng = np.random.default_rng(0)
+    box = rng.uniform(0, 0.02, (16, 32, 3)) * [1, 0.25, 0.25]
+    corners = np.array([[0.0, 0.5, 0.5]] * 15 + [[0.6, 0.5, 0.5]])
+    chunks = (corners[:, None, :] + box).astype(np.float32)
+    planes, valid = [jnp.asarray(chunks[:, :, j]) for j in range(3)], jnp.ones((16, 32), bool)
+    n_pick = 2
+    s1, s2, d1, proved = jax.jit(two_nearest_indexed, static_argnames=("n_pick", "none"))(
+        planes, valid, blocks, n_pick=n_pick, none=72
+    )
+    full = jax.jit(jax.vmap(lambda p: two_nearest(p, nodes, active)))(jnp.asarray(chunks))
+    assert (np.asarray(s1[15]) // 8 == 7).all() and (np.asarray(full[0][15]) // 8 == 8).all()
+    np.testing.assert_array_equal(np.asarray(proved), [True] * 15 + [False])
+    # winners exactly; distances to within rounding (two programs may contract a multiply-add
+    # differently: the fits' bit-for-bit tests compare whole fits, one program each)
+    for got, want in zip((s1, s2), full):
+        np.testing.assert_array_equal(np.asarray(got)[:15], np.asarray(want)[:15])
+    np.testing.assert_allclose(np.asarray(d1)[:15], np.asarray(full[2])[:15], rtol=1e-6)
+    # the picks came from the pool (no block touches a chunk's box), X not among them
+    gaps = [
+        jnp.maximum(
+            blocks.low[j][None] - planes[j].max(1)[:, None],
+            planes[j].min(1)[:, None] - blocks.high[j][None],
+        )
+        for j in range(3)
+    ]
+    to_block = sum(jnp.maximum(g, 0.0) ** 2 for g in gaps)
+    assert not bool(jnp.any(to_block == 0.0)) and POOL_PICKS * n_pick < 9
+    x_block = int(np.flatnonzero(cluster_of[:, 0] == 8)[0])
+    assert x_block not in np.asarray(_nearest_blocks(to_block, n_pick))[15]
+    found = jax.jit(two_nearest_block, static_argnames="n_pick")(
+        planes, valid, nodes, active, blocks, n_pick=n_pick
+    )
+    for got, want in zip(found[:2], full):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    np.testing.assert_allclose(np.asarray(found[2]), np.asarray(full[2]), rtol=1e-6)
+
+
 def test_block_search_with_fewer_than_two_active_nodes_is_not_proved():
     nodes = jnp.asarray(np.eye(3, dtype=np.float32))
     active = jnp.asarray([True, False, False])
