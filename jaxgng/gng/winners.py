@@ -102,7 +102,7 @@ RETRY_PICKS = 4
 # The chunks of one search step pick their blocks among this many times their picks
 # (``_nearest_blocks``): on frame-000999's full map its phase 6 took 49.6 -> 38.1 ms, phase 3
 # 16.3 -> 15.0, phases 1-2 the same (2026-12-25, alternating in one process, the 2-core CPU VM;
-# 2 and 6 times were slower).
+# 2 times was slower in phase 3, 3 and 6 times no faster).
 POOL_PICKS = 4
 
 
@@ -150,7 +150,7 @@ def node_blocks(nodes: jax.Array, active: jax.Array, size: int = NODE_BLOCK) -> 
 
 
 def two_nearest_indexed(planes, valid: jax.Array, blocks: NodeBlocks, n_pick: int, none: int):
-    """``two_nearest`` for G compact chunks, each searched in the ``n_pick`` blocks nearest it.
+    """``two_nearest`` for G compact chunks, each searched in ``n_pick`` blocks near it.
 
     A chunk's candidates are the nodes of ``n_pick`` blocks whose boxes are near its bounding
     box (``_nearest_blocks``, over B block distances, not over M nodes: the cost of choosing
