@@ -48,8 +48,7 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
     high_count = jnp.zeros(_BINS, jnp.int32).at[high].add(1)
     ks = [jnp.asarray(k, jnp.int32) for k in ks]
     # The bin of each k-th smallest: the first whose cumulative count reaches k.
-    high_rows = _row_totals(high_count)
-    tops, befores = zip(*(rank_bin(high_count, high_rows, k)[:2] for k in ks))
+    tops, befores = zip(*(rank_bin(high_count, k)[:2] for k in ks))
     # One scatter gives the low-bit histograms of every k's bin: a value goes to the first k
     # whose bin holds it, and a k whose bin an earlier k shares reads that k's histogram.
     low = (bits & 0xFFFF).astype(jnp.int32)
@@ -64,7 +63,7 @@ def smallest_k_masks(dist: jax.Array, ks) -> list[jax.Array]:
             source = jnp.where(tops[i] == top, i, source)
         low_count = lax.dynamic_slice(low_counts, (source * _BINS,), (_BINS,))
         before = befores[j]
-        bottom, in_bin_before, in_bin = rank_bin(low_count, _row_totals(low_count), k - before)
+        bottom, in_bin_before, in_bin = rank_bin(low_count, k - before)
         threshold = (top.astype(jnp.uint32) << 16) | bottom.astype(jnp.uint32)
         at_or_below = before + in_bin_before + in_bin
 
@@ -82,12 +81,7 @@ _BINS = 1 << 16  # histogram bins of each radix pass (16 bits of the float)
 _ROW = 1 << 8  # bins per row of ``rank_bin``'s two-level search
 
 
-def _row_totals(counts: jax.Array) -> jax.Array:
-    """i32[_BINS / _ROW]: the counts of each row of ``_ROW`` consecutive bins."""
-    return jnp.sum(counts.reshape(-1, _ROW), axis=1, dtype=jnp.int32)
-
-
-def rank_bin(counts: jax.Array, row_totals: jax.Array, k: jax.Array):
+def rank_bin(counts: jax.Array, k: jax.Array):
     """The first bin whose cumulative count reaches ``k`` (the last bin if none does).
 
     ``min(sum(cumsum(counts) < k), n - 1)``, found row by row: the cumulative counts of the
@@ -98,7 +92,6 @@ def rank_bin(counts: jax.Array, row_totals: jax.Array, k: jax.Array):
 
     Args:
       counts: i32[n] non-negative, ``n`` a multiple of ``_ROW``.
-      row_totals: ``_row_totals(counts)``.
       k: i32[].
 
     Returns:
@@ -106,6 +99,7 @@ def rank_bin(counts: jax.Array, row_totals: jax.Array, k: jax.Array):
       own count (``cumsum(counts)[bin] == before + count``).
     """
     grid = counts.reshape(-1, _ROW)
+    row_totals = jnp.sum(grid, axis=1, dtype=jnp.int32)  # shared by calls on the same counts (CSE)
     row_end = jnp.cumsum(row_totals)
     row = jnp.minimum(jnp.sum(row_end < k, dtype=jnp.int32), grid.shape[0] - 1)
     start = row_end[row] - row_totals[row]

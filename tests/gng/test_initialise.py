@@ -57,7 +57,7 @@ def test_smallest_k_masks_share_one_histogram_and_match_a_sort():
 
 def test_rank_bin_is_the_cumulative_rule():
     """rank_bin's row-by-row search against min(sum(cumsum(counts) < k), n - 1) in numpy."""
-    from jaxgng.gng.initialise import _row_totals, rank_bin
+    from jaxgng.gng.initialise import rank_bin
 
     rng = np.random.default_rng(7)
     sparse = np.zeros(1 << 16, np.int32)
@@ -65,7 +65,7 @@ def test_rank_bin_is_the_cumulative_rule():
     dense = rng.integers(0, 4, 1 << 16).astype(np.int32)
     clumped = np.zeros(1 << 16, np.int32)
     clumped[[255, 256, 40_000]] = [5, 0, 3]  # a row's last bin, the next row's first
-    search = jax.jit(lambda c, k: rank_bin(c, _row_totals(c), k))
+    search = jax.jit(rank_bin)
     for counts in (sparse, dense, clumped):
         total = int(counts.sum())
         cumulative = np.cumsum(counts)
