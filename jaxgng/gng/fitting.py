@@ -43,7 +43,6 @@ from jaxgng.gng.learning import (
     grow,
     learn_rows,
     prune_drawn,
-    search_slots,
     slot_bounds,
     update_linked,
 )
@@ -198,8 +197,8 @@ def _phase(state, points, rows, per_region, prune, epoch, phase, cfg: GNGConfig)
 
     ``epoch`` and ``phase`` are traced: one program serves every phase of every epoch, as the
     mini-batch is a run of ``rows`` (``batches.phase_span``) whose length is a number, not a
-    shape. The winner search covers the smallest of ``learning.search_slots`` that bounds
-    this learning's slots (``slot_bounds``): a switch of one learning step per bound.
+    shape. The neighbour product covers the smallest of ``learning.product_slots`` that
+    bounds this learning's slots (``slot_bounds``): a switch inside the one learning.
     ``prune`` bool[n_phases, learnings_per_phase]: the epoch's deletions (``_randoms``).
     """
     start, length = phase_span(phase, per_region, cfg)
@@ -207,17 +206,13 @@ def _phase(state, points, rows, per_region, prune, epoch, phase, cfg: GNGConfig)
     table = slot_bounds(cfg)
     table.append([[cfg.max_nodes] * cfg.learnings_per_phase] * cfg.n_phases)
     bounds = jnp.asarray(table, jnp.int32)[jnp.minimum(epoch - 1, len(table) - 1), phase - 1]
-    variants = search_slots(cfg)
-    branches = [functools.partial(learn_rows, cfg=cfg, slots=slots) for slots in variants]
     # GNGConfig.min_batch_ratio: a batch too small for the map is not learned.
     n_batch = length.astype(jnp.float32)
 
     def learning(repeat, state):
         # A loop, not an unrolled sequence, so each phase compiles its step once.
-        which = jnp.sum(jnp.asarray(variants[:-1], jnp.int32) < bounds[repeat])
-
         def step(state):
-            acc = lax.switch(which, branches, state, points, rows, start, length)
+            acc = learn_rows(state, points, rows, start, length, cfg, bound=bounds[repeat])
             state, linked = update_linked(state, acc, prune[phase - 1, repeat], cfg)
             return grow(state, cfg, linked)
 

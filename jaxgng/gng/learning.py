@@ -7,6 +7,7 @@ under jit: a full network stops growing and says so through its node count.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -85,22 +86,22 @@ def slot_bounds(cfg: GNGConfig, block: int = 128) -> list[list[list[int]]]:
             return epochs
 
 
-def search_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
-    """The slot bounds ``fit``'s phase program is compiled for, ascending: about M/4, and M.
+def product_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
+    """The sizes of the neighbour product ``fit``'s phase program holds, ascending: about M/4,
+    and M.
 
-    Each is one copy of the learning step in the program (``fitting._phase``), and a learning
-    searches the smallest that covers its ``slot_bounds``: the first epoch's map of 100-600
-    nodes searches 512 slots, not 2000. A third bound at M/2 (for the second epoch's first
-    phases) saved 7 % of the fused cloud's warm fit before the node index (2026-12-19, commit
-    3fcff73); with it, fits in one process alternating the two programs, 7 each, the same maps
-    (2026-12-24, commit aa8a3d8, the 2-core CPU VM, load 1.4-1.6): fused 1.418 s with M/2 and
-    1.410 s without, frame-000999 0.408 / 0.409 s, its 56,716-point voxel cloud 0.144 / 0.149
-    s, while the phase program compiled 0.5-1.2 s longer (frame 3.0-3.1 against 2.5-2.6 s,
-    fused 3.4-3.6 against 2.3-2.9 s; new processes, cache off): no longer worth it. M alone
-    would compile the phase program 1.6 s faster (4.7 -> 3.1 s) for a frame fit about 0.04 s
-    slower, but XLA then fuses the update differently and rounds some of its divisions 1 ulp
-    apart, so the maps would change in their last bits from the second learning on (2026-12-24,
-    commit cc3741c, the 2-core CPU VM, cache off): kept for the same maps.
+    A learning multiplies the smallest that covers its ``slot_bounds`` (``learn_rows``'s
+    ``bound``): the first epoch's map of 100-600 nodes multiplies 512 rows and columns of the
+    edges, not 2000 (the [M, M] product and its float conversion cost 4-7 ms per learning at
+    M = 2000). Only the product is switched; the winner search covers all ``M`` slots, whose
+    inactive blocks it never reads (``winners.node_blocks`` sorts the active nodes first). With
+    one search per size, as before, the phase program compiled about a third longer for the
+    same warm fits: frame-000999 2.1-2.3 s against 1.7 s, three pairs of new processes, cache
+    off; warm fits within the noise, frame 0.16-0.28 against 0.16-0.17 s, fused cloud 0.56-0.61
+    against 0.57-0.59 s; the 1 cm clouds of ``live_update`` fresh 0.082-0.109 against
+    0.084-0.097 s, continued 0.056-0.060 against 0.061-0.066 s (2026-12-25, the 2-core CPU VM,
+    load 1.3-1.9). A third size at M/2 saved nothing measurable and compiled 0.5-1.2 s longer
+    (2026-12-24, commit aa8a3d8).
     """
     smallest = -(-cfg.max_nodes // (4 * block)) * block
     return tuple(sorted({min(cfg.max_nodes, smallest), cfg.max_nodes}))
@@ -195,6 +196,7 @@ def learn_rows(
     slots: int | None = None,
     chunk: int | None = None,
     valid: jax.Array | None = None,
+    bound: jax.Array | None = None,
 ) -> Accumulators:
     """``learn`` of the mini-batch ``points[rows[start : start + length]]``; its length is traced.
 
@@ -218,6 +220,10 @@ def learn_rows(
       slots: static, as for ``learn``.
       chunk: static, points per chunk of the candidate search; default ``SEARCH_CHUNK``.
       valid: bool[D] optional: rows of ``points`` to leave out (``learn``'s mask).
+      bound: i32[] optional, traced: every node lies in the first ``bound`` slots
+        (``slot_bounds``); the neighbour product then covers the smallest of
+        ``product_slots`` (at most ``slots``) that holds them, a switch, so that one compiled
+        learning serves every bound.
     """
     points, rows = jnp.asarray(points), jnp.asarray(rows)  # numpy inputs are indexed by tracers
     valid = None if valid is None else jnp.asarray(valid)
@@ -284,23 +290,29 @@ def learn_rows(
     sum_x, n_won, error = totals[:, :n_features], totals[:, n_features], totals[:, -1]
 
     weights = state.weights
-    # Sums of the points won by each node's neighbours: one product for both sums, so the
-    # matrix is read once, and only over the first ``slots`` slots, where every node and so
-    # every edge lies (the other rows and columns are zeros: the same sums, bit for bit, for
-    # a sixteenth of the [M, M] work at M / 4). HIGHEST: accelerators would otherwise
-    # multiply in TF32/bf16 (10-bit mantissas: millimetres lost on metre coordinates).
-    # A select, not ``astype``: XLA:CPU's bool -> f32 conversion of [M, M] is slow, and the
-    # select fills the same matrix (so the same product, bit for bit) about 0.9 ms sooner per
-    # learning at M = 2000 (frame-000999's phase 6, two learnings: 160.7 against 158.9 ms, 15
-    # alternating calls in one process; 2026-12-24, the 2-core CPU VM, load 1.4).
-    adjacency = jnp.where(state.edges[:slots, :slots], jnp.float32(1.0), jnp.float32(0.0))
-    won = totals[:slots, : n_features + 1]  # sum_x and n_won
-    near = jnp.matmul(adjacency, won, precision=lax.Precision.HIGHEST)
-    near = jnp.pad(near, ((0, m - slots), (0, 0)))
+    won = totals[:, : n_features + 1]  # sum_x and n_won
+    if bound is None:
+        near = neighbour_sums(state.edges, won, slots)
+    else:
+        sizes = sorted({min(size, slots) for size in product_slots(cfg)})
+        which = jnp.sum(jnp.asarray(sizes[:-1], jnp.int32) < bound)
+        products = [functools.partial(neighbour_sums, size=size) for size in sizes]
+        near = lax.switch(which, products, state.edges, won)
     near_sum, near_count = near[:, :n_features], near[:, n_features]
+    # The deltas are rounded as eqs. 20-21 write them, before ``update`` divides them by the
+    # counts: without the barrier XLA's simplifier may fold the constant beta into the
+    # division, beta / (A2 + eps), which rounds 1 ulp apart in some nodes (the fit digests of
+    # frame-000999 and the fused cloud changed), and whether it does depends on how the
+    # program around it is fused.
+    delta_winner, delta_neighbour = lax.optimization_barrier(
+        (
+            cfg.alpha * (sum_x - n_won[:, None] * weights),
+            cfg.beta * (near_sum - near_count[:, None] * weights),
+        )
+    )
     return Accumulators(
-        delta_winner=cfg.alpha * (sum_x - n_won[:, None] * weights),
-        delta_neighbour=cfg.beta * (near_sum - near_count[:, None] * weights),
+        delta_winner=delta_winner,
+        delta_neighbour=delta_neighbour,
         count_winner=n_won,
         count_neighbour=near_count,
         error=cfg.alpha * error,
@@ -308,6 +320,25 @@ def learn_rows(
         linked=linked,
         full_searches=full,
     )
+
+
+def neighbour_sums(edges: jax.Array, won: jax.Array, size: int) -> jax.Array:
+    """f32[M, K]: ``edges @ won``, each node's sums over its neighbours, from the first ``size``
+    rows and columns of the edges (bool[M, M]), where every edge must lie; won f32[M, K].
+
+    One product for all of ``won``'s columns (sum_x and n_won), so the matrix is read once. The
+    other rows and columns are zeros: the same sums bit for bit for a sixteenth of the [M, M]
+    work at M / 4. HIGHEST: accelerators would otherwise multiply in TF32/bf16 (10-bit
+    mantissas: millimetres lost on metre coordinates). A select, not ``astype``: XLA:CPU's
+    bool -> f32 conversion of [M, M] is slow, and the select fills the same matrix (so the same
+    product, bit for bit) about 0.9 ms sooner per learning at M = 2000 (frame-000999's phase 6,
+    two learnings: 160.7 against 158.9 ms, 15 alternating calls in one process; 2026-12-24,
+    the 2-core CPU VM, load 1.4).
+    """
+    m = edges.shape[0]
+    adjacency = jnp.where(edges[:size, :size], jnp.float32(1.0), jnp.float32(0.0))
+    near = jnp.matmul(adjacency, won[:size], precision=lax.Precision.HIGHEST)
+    return jnp.pad(near, ((0, m - size), (0, 0)))
 
 
 def _without(state: GNGState, keep: jax.Array, edges: bool = True) -> GNGState:

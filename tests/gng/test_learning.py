@@ -17,6 +17,8 @@ from jaxgng.gng.learning import (
     grow,
     growth_count,
     learn,
+    learn_rows,
+    product_slots,
     search_candidates,
     update,
     update_linked,
@@ -76,6 +78,40 @@ def test_learn_within_a_slot_bound_equals_all_slots(candidates):
     bounded = run(state, batch, valid, cfg=cfg, slots=bound)
     full = run(state, batch, valid, cfg=cfg)
     assert float(jnp.sum(full.count_neighbour)) > 0  # the neighbour sums are exercised
+    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
+        np.testing.assert_array_equal(getattr(bounded, name), getattr(full, name), err_msg=name)
+    np.testing.assert_array_equal(bounded.pair_edges, full.pair_edges)
+
+
+@pytest.mark.parametrize("bound", [130, 512, 513, 2000])
+def test_learn_rows_bounded_product_equals_all_slots(bound):
+    """A traced ``bound`` picks the neighbour product's size (``product_slots``: 512 or 2000)
+    inside one compiled learning: with nodes up to slot ``bound - 1`` (513: one node past the
+    small product, so picking it would drop that node's edges), the accumulators are those of
+    all M slots, bit for bit."""
+    rng = np.random.default_rng(bound)
+    m = 2000
+    active = np.zeros(m, bool)
+    active[rng.choice(bound - 1, min(bound - 1, 300), replace=False)] = True
+    active[bound - 1] = True
+    weights = np.where(active[:, None], rng.uniform(0, 1, (m, 6)), 0).astype(np.float32)
+    upper = np.triu(rng.uniform(size=(m, m)) < 0.05, 1)
+    edges = (upper | upper.T) & active[:, None] & active[None, :]
+    state = jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.asarray(active, jnp.float32),
+        active=jnp.asarray(active),
+        edges=jnp.asarray(edges),
+        fresh=jnp.zeros(m, bool),
+    )
+    points = jnp.asarray(rng.uniform(0, 1, (3000, 6)).astype(np.float32))
+    rows = jnp.arange(3000, dtype=jnp.int32)
+    cfg = dataclasses.replace(SMALL, max_nodes=m, candidates=64)
+    assert product_slots(cfg) == (512, 2000)
+    run = jax.jit(learn_rows, static_argnames="cfg")
+    full = run(state, points, rows, 0, 3000, cfg=cfg)
+    bounded = run(state, points, rows, 0, 3000, cfg=cfg, bound=jnp.int32(bound))
+    assert float(full.count_neighbour[bound - 1]) > 0  # the last node's neighbour sums count
     for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
         np.testing.assert_array_equal(getattr(bounded, name), getattr(full, name), err_msg=name)
     np.testing.assert_array_equal(bounded.pair_edges, full.pair_edges)
