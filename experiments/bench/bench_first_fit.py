@@ -3,14 +3,14 @@
     python -m experiments.bench.bench_first_fit --out results/first_fit   (--smoke: a room)
 
 For each way, `jaxgng fit CLOUD -o map.npz --json` runs twice in new processes sharing an empty
-compilation cache: the first compiles every program, the second reads them from the cache.
-"one after another" is the fit with `StoredProgram.prefetch` turned into a no-op (each program
+compilation cache: the first compiles every program, the second reads them from the cache. "one
+after another" is the fit with `StoredProgram.prefetch` turned into a no-op (each program
 prepared when it is first called, as before session 10); "side by side" is the default (the
-fit's four programs prepared at its start on one thread per core, programs new to the cache
-compiled one at a time, ``programs._COMPILING``); "side by side, compiled together" lifts
-that lock (as in session 10). The ways alternate (A B C C B A) so that a drift of the machine's
-speed does not favour one. Each run's peak RSS is the child's own. Prints a
-table, writes JSON.
+fit's programs prepared at its start on one thread per core, programs new to the cache compiled
+at most ``programs.COMPILE_AT_ONCE`` = 2 at a time); "side by side, one compilation at a time"
+holds them to one (the default until 2026-12-25). The ways alternate (A B C C B A) so that a
+drift of the machine's speed does not favour one. Each run's peak RSS is the child's own. Prints
+a table, writes JSON.
 """
 
 from __future__ import annotations
@@ -35,16 +35,16 @@ SEQUENTIAL = (
     "sys.exit(main(sys.argv[1:]))\n"
 )
 DEFAULT = "import sys\nfrom jaxgng.cli import main\nsys.exit(main(sys.argv[1:]))\n"
-TOGETHER = (
-    "import contextlib, sys, jaxgng._compile.programs as p\n"
-    "p._COMPILING = contextlib.nullcontext()\n"
+ONE_AT_A_TIME = (
+    "import sys, threading, jaxgng._compile.programs as p\n"
+    "p._COMPILING = threading.Lock()\n"
     "from jaxgng.cli import main\n"
     "sys.exit(main(sys.argv[1:]))\n"
 )
 WAYS = {
     "one after another": SEQUENTIAL,
+    "side by side, one compilation at a time": ONE_AT_A_TIME,
     "side by side (default)": DEFAULT,
-    "side by side, compiled together": TOGETHER,
 }
 ORDER = tuple(WAYS)
 ORDER = ORDER + ORDER[::-1]  # A B C C B A

@@ -32,14 +32,15 @@ missing, or exporting fails) or a fresh export does not compile, the call falls 
 plain ``jax.jit`` with one warning naming that cause.
 
 Prefetch: a fit calls its five programs (codes, arrange, initialise, shuffle, phase) one after
-another, and each first call waits for its program to compile (an empty cache) or to be read (XLA
-deserialises each executable in about 0.16 s: 2026-12-19, commit 6715686, the 2-core CPU VM).
-``StoredProgram.prefetch`` prepares a program for given inputs (arrays or ``jax.ShapeDtypeStruct``s)
-on a thread pool (one thread per core), so ``fit`` asks for all of them at its start and the cores
-prepare them side by side; each call then waits for its own. Programs not stored before are compiled
-one at a time (``_COMPILING``): XLA's compiler already uses every core, and two compilations at once
-only add their memory. The compiled program is the same either way (``Compiled`` of the same
-lowering).
+another, and each first call waits for its program to compile (an empty cache) or to be read
+(XLA deserialises each executable in about 0.16 s: 2026-12-19, commit 6715686, the 2-core CPU
+VM). ``StoredProgram.prefetch`` prepares a program for given inputs (arrays or
+``jax.ShapeDtypeStruct``s) on a thread pool (one thread per core), so ``fit`` asks for all of
+them at its start and the cores prepare them side by side; each call then waits for its own.
+Programs not stored before are compiled at most two at a time (``COMPILE_AT_ONCE``): XLA
+generates much of a program's machine code on one thread, which a second compilation fills, and
+each one holds the compiler's memory. The compiled program is the same either way (``Compiled``
+of the same lowering).
 """
 
 from __future__ import annotations
@@ -232,7 +233,7 @@ class StoredProgram:
         try:
             # A program stored before has its compiled code in the cache: reading it is light,
             # and several are read side by side. A new one is traced and exported side by side
-            # (one core's work, little memory) but compiled one at a time.
+            # (one core's work, little memory) but compiled at most COMPILE_AT_ONCE at a time.
             loaded = self._load(path)
             if loaded is not None:
                 try:
@@ -338,12 +339,18 @@ def _short(error: Exception, limit: int = 240) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-# Held while a program not stored before is compiled. XLA's compiler already uses
-# every core, so compiling two at once does not finish sooner and adds their memory: the first
-# `jaxgng fit frame-000999.ply` of a new process peaked at 1.59-1.62 GB RSS compiled together,
-# 1.04-1.08 GB one at a time, in the same time within the machine's drift (2026-12-19, commit
-# 7a89fdd, the 2-core CPU VM; experiments/bench/bench_first_fit.py, docs/algorithm.md).
-_COMPILING = threading.Lock()
+# Programs not stored before compile at most this many at once. XLA:CPU spreads a program's
+# kernels over the cores, but then links and generates their machine code largely on one
+# thread (a profile of the phase program: 1.3 s of kernels on both cores, then 1.9 s mostly on
+# one), which a second compilation fills. A new process's first `jaxgng fit` of frame-000999
+# took 5.7-8.0 s against 6.8-8.7 s one compilation at a time (four alternating pairs), the
+# fused cloud's 7.3-7.4 against 7.3-7.8 s (two), for 0.02-0.07 GB more peak RSS (frame) and
+# 0.08-0.12 GB (fused cloud: 0.85-0.90 GB) (2026-12-25, commit dfc2726, the 2-core CPU VM;
+# experiments/bench/bench_first_fit.py). A bound, not one per core: each compilation holds
+# the compiler's memory (with six phase programs, two at once peaked at 1.59-1.62 GB against
+# 1.04-1.08 GB; 2026-12-19, commit 7a89fdd).
+COMPILE_AT_ONCE = 2
+_COMPILING = threading.BoundedSemaphore(COMPILE_AT_ONCE)
 
 
 @functools.cache

@@ -1,5 +1,5 @@
 """jaxgng._compile.programs: stored programs give the plain jit's maps, are prepared once,
-compile one at a time, survive damage (a flipped bit, a program for other shapes), fall back
+compile at most two at a time, survive damage (a flipped bit, a program for other shapes), fall back
 to jit, and let a second process compile nothing."""
 
 import subprocess
@@ -221,9 +221,10 @@ def test_prefetched_programs_are_prepared_once_and_give_the_jit_result(tmp_path,
     assert len(list(tmp_path.glob("test_scaled-*.jaxexport"))) == 2
 
 
-def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_path, monkeypatch):
+def test_new_programs_compile_two_at_a_time_stored_ones_load_side_by_side(tmp_path, monkeypatch):
     import threading
     import time
+    from concurrent.futures import ThreadPoolExecutor
 
     from jaxgng._compile import programs
 
@@ -231,6 +232,8 @@ def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_pa
         return (x**power).sum() + offset
 
     monkeypatch.setattr(programs, "program_dir", lambda: tmp_path)
+    pool = ThreadPoolExecutor(max_workers=4)  # more threads than the bound, as on 4+ cores
+    monkeypatch.setattr(programs, "_pool", lambda: pool)
     running, most = [0], [0]
     guard = threading.Lock()
     real_compile = programs.StoredProgram._compile
@@ -239,7 +242,7 @@ def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_pa
         with guard:
             running[0] += 1
             most[0] = max(most[0], running[0])
-        time.sleep(0.2)  # long enough for the pool's other thread to start its own
+        time.sleep(0.3)  # long enough for the pool's other threads to start their own
         try:
             return real_compile(loaded, args)
         finally:
@@ -248,12 +251,13 @@ def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_pa
 
     monkeypatch.setattr(programs.StoredProgram, "_compile", staticmethod(watched))
     x = jnp.arange(6, dtype=jnp.float32)
-    powers = (2, 3, 4)
+    powers = (2, 3, 4, 5)
     first = programs.StoredProgram(scaled, "test_serial", static_argnames=("power",))
     for power in powers:
         first.prefetch(x, 1.0, power=power)
     results = [first(x, 1.0, power=power) for power in powers]
-    assert most[0] == 1  # nothing was stored: compiled one after another
+    assert programs.COMPILE_AT_ONCE == 2
+    assert most[0] == 2  # nothing was stored: compiled two at a time, never four
     assert len(list(tmp_path.glob("test_serial-*.jaxexport"))) == len(powers)
 
     most[0] = 0
@@ -263,7 +267,8 @@ def test_new_programs_compile_one_at_a_time_stored_ones_load_side_by_side(tmp_pa
     for power in powers:
         later.prefetch(x, 1.0, power=power)
     assert [later(x, 1.0, power=power) for power in powers] == results
-    assert most[0] == min(len(powers), programs._pool()._max_workers)
+    assert most[0] == len(powers)  # stored ones are read side by side, all four at once
+    pool.shutdown()
 
 
 def test_a_program_that_cannot_be_stored_falls_back_to_jit(program_store, monkeypatch):
