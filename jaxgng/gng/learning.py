@@ -92,9 +92,10 @@ def product_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
 
     A learning multiplies the smallest that covers its ``slot_bounds`` (``learn_rows``'s
     ``bound``): the first epoch's map of 100-600 nodes multiplies 512 rows and columns of the
-    edges, not 2000 (the [M, M] product and its float conversion cost 4-7 ms per learning at
-    M = 2000). Only the product is switched; the winner search covers all ``M`` slots, whose
-    inactive blocks it never reads (``winners.node_blocks`` sorts the active nodes first). With
+    edges, not 2000 (the product and its float conversion took 0.99 ms at 2000 against 0.18 ms
+    at 512, a map's edges in isolation, 2026-12-25). Only the product is switched; the winner
+    search covers all ``M`` slots, whose padding blocks (after the active nodes,
+    ``winners.node_blocks``) are never near a chunk. With
     one search per size, as before, the phase program compiled about a third longer for the
     same warm fits: frame-000999 2.1-2.3 s against 1.7 s, three pairs of new processes, cache
     off; warm fits within the noise, frame 0.16-0.28 against 0.16-0.17 s, fused cloud 0.56-0.61
