@@ -340,15 +340,15 @@ def _short(error: Exception, limit: int = 240) -> str:
 
 
 # Programs not stored before compile at most this many at once. XLA:CPU spreads a program's
-# kernels over the cores, but then links and generates their machine code largely on one
-# thread (a profile of the phase program: 1.3 s of kernels on both cores, then 1.9 s mostly on
-# one), which a second compilation fills. A new process's first `jaxgng fit` of frame-000999
-# took 5.7-8.0 s against 6.8-8.7 s one compilation at a time (four alternating pairs), the
-# fused cloud's 7.3-7.4 against 7.3-7.8 s (two), for 0.02-0.07 GB more peak RSS (frame) and
-# 0.08-0.12 GB (fused cloud: 0.85-0.90 GB, 0.94 GB in a later run) (2026-12-25, commit
-# dfc2726, the 2-core CPU VM; experiments/bench/bench_first_fit.py). A bound, not one per core: each compilation holds
-# the compiler's memory (with six phase programs, two at once peaked at 1.59-1.62 GB against
-# 1.04-1.08 GB; 2026-12-19, commit 7a89fdd).
+# kernels over the cores, but then links and generates their machine code largely on one thread (a
+# profile of the phase program: 1.3 s of kernels on both cores, then 1.9 s mostly on one), which a
+# second compilation fills. A new process's first `jaxgng fit` of frame-000999 took 5.7-8.0 s
+# against 6.8-8.7 s one compilation at a time (four alternating pairs), the fused cloud's 7.3-7.4
+# against 7.3-7.8 s (two), for 0.02-0.07 GB more peak RSS (frame) and 0.08-0.12 GB (fused cloud:
+# 0.85-0.90 GB, 0.94 GB in a later run) (2026-12-25, commit dfc2726, the 2-core CPU VM;
+# experiments/bench/bench_first_fit.py). A bound, not one per core: each compilation holds the
+# compiler's memory (with six phase programs, two at once peaked at 1.59-1.62 GB against 1.04-1.08
+# GB; 2026-12-19, commit 7a89fdd).
 COMPILE_AT_ONCE = 2
 _COMPILING = threading.BoundedSemaphore(COMPILE_AT_ONCE)
 
