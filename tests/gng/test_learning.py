@@ -53,6 +53,28 @@ def test_learn_matches_reference(seed, node_error, candidates):
     np.testing.assert_array_equal(got.linked, want["pair_edges"].any(axis=1))
 
 
+def _state_on(rng, active: np.ndarray, edge_probability: float) -> jaxgng.GNGState:
+    """A map with random weights on the ``active`` nodes and random edges among them."""
+    m = len(active)
+    weights = np.where(active[:, None], rng.uniform(0, 1, (m, 6)), 0).astype(np.float32)
+    upper = np.triu(rng.uniform(size=(m, m)) < edge_probability, 1)
+    edges = (upper | upper.T) & active[:, None] & active[None, :]
+    return jaxgng.GNGState(
+        weights=jnp.asarray(weights),
+        error=jnp.asarray(active, jnp.float32),
+        active=jnp.asarray(active),
+        edges=jnp.asarray(edges),
+        fresh=jnp.zeros(m, bool),
+    )
+
+
+def _assert_same_accumulators(got, want) -> None:
+    """Every accumulator of ``got`` equals ``want``'s, bit for bit."""
+    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    np.testing.assert_array_equal(got.pair_edges, want.pair_edges)
+
+
 @pytest.mark.parametrize("candidates", [0, 128])
 def test_learn_within_a_slot_bound_equals_all_slots(candidates):
     """``slots`` searches and sums over the first slots only (the neighbour product too): with
@@ -61,16 +83,7 @@ def test_learn_within_a_slot_bound_equals_all_slots(candidates):
     m, n_active, bound = 2000, 400, 512
     active = np.zeros(m, bool)
     active[rng.choice(bound, n_active, replace=False)] = True  # every node below the bound
-    weights = np.where(active[:, None], rng.uniform(0, 1, (m, 6)), 0).astype(np.float32)
-    upper = np.triu(rng.uniform(size=(m, m)) < 0.02, 1)
-    edges = (upper | upper.T) & active[:, None] & active[None, :]
-    state = jaxgng.GNGState(
-        weights=jnp.asarray(weights),
-        error=jnp.asarray(active, jnp.float32),
-        active=jnp.asarray(active),
-        edges=jnp.asarray(edges),
-        fresh=jnp.zeros(m, bool),
-    )
+    state = _state_on(rng, active, edge_probability=0.02)
     batch = rng.uniform(0, 1, (5000, 6)).astype(np.float32)
     valid = rng.uniform(size=5000) < 0.95
     cfg = dataclasses.replace(SMALL, max_nodes=m, candidates=candidates)
@@ -78,9 +91,7 @@ def test_learn_within_a_slot_bound_equals_all_slots(candidates):
     bounded = run(state, batch, valid, cfg=cfg, slots=bound)
     full = run(state, batch, valid, cfg=cfg)
     assert float(jnp.sum(full.count_neighbour)) > 0  # the neighbour sums are exercised
-    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
-        np.testing.assert_array_equal(getattr(bounded, name), getattr(full, name), err_msg=name)
-    np.testing.assert_array_equal(bounded.pair_edges, full.pair_edges)
+    _assert_same_accumulators(bounded, full)
 
 
 @pytest.mark.parametrize("bound", [130, 512, 513, 2000])
@@ -94,16 +105,7 @@ def test_learn_rows_bounded_product_equals_all_slots(bound):
     active = np.zeros(m, bool)
     active[rng.choice(bound - 1, min(bound - 1, 300), replace=False)] = True
     active[bound - 1] = True
-    weights = np.where(active[:, None], rng.uniform(0, 1, (m, 6)), 0).astype(np.float32)
-    upper = np.triu(rng.uniform(size=(m, m)) < 0.05, 1)
-    edges = (upper | upper.T) & active[:, None] & active[None, :]
-    state = jaxgng.GNGState(
-        weights=jnp.asarray(weights),
-        error=jnp.asarray(active, jnp.float32),
-        active=jnp.asarray(active),
-        edges=jnp.asarray(edges),
-        fresh=jnp.zeros(m, bool),
-    )
+    state = _state_on(rng, active, edge_probability=0.05)
     points = jnp.asarray(rng.uniform(0, 1, (3000, 6)).astype(np.float32))
     rows = jnp.arange(3000, dtype=jnp.int32)
     cfg = dataclasses.replace(SMALL, max_nodes=m, candidates=64)
@@ -112,9 +114,7 @@ def test_learn_rows_bounded_product_equals_all_slots(bound):
     full = run(state, points, rows, 0, 3000, cfg=cfg)
     bounded = run(state, points, rows, 0, 3000, cfg=cfg, bound=jnp.int32(bound))
     assert float(full.count_neighbour[bound - 1]) > 0  # the last node's neighbour sums count
-    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
-        np.testing.assert_array_equal(getattr(bounded, name), getattr(full, name), err_msg=name)
-    np.testing.assert_array_equal(bounded.pair_edges, full.pair_edges)
+    _assert_same_accumulators(bounded, full)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -331,9 +331,7 @@ def test_learn_with_candidates_equals_full_search_on_a_real_frame(data_dir, cand
     chunks = len(batch) // SEARCH_CHUNK
     assert int(fast.full_searches) < chunks // 2  # the proof works for most chunks ...
     assert int(full.full_searches) == len(batch) // cfg.chunk_size
-    for name in ("delta_winner", "delta_neighbour", "count_winner", "count_neighbour", "error"):
-        np.testing.assert_array_equal(getattr(fast, name), getattr(full, name), err_msg=name)
-    np.testing.assert_array_equal(fast.pair_edges, full.pair_edges)
+    _assert_same_accumulators(fast, full)
 
 
 def test_inactive_deletion_happens_in_one_update_of_ten():
