@@ -96,12 +96,12 @@ def product_slots(cfg: GNGConfig, block: int = 128) -> tuple[int, ...]:
     at 512, a map's edges in isolation, 2026-12-25). Only the product is switched; the winner
     search covers all ``M`` slots, whose padding blocks (after the active nodes,
     ``winners.node_blocks``) are never near a chunk. With one search per size, as before, the
-    phase program compiled about a third longer for the same warm fits: frame-000999 2.1-2.3 s against 1.7 s, three pairs of new processes, cache
-    off; warm fits within the noise, frame 0.16-0.28 against 0.16-0.17 s, fused cloud 0.56-0.61
-    against 0.57-0.59 s; the 1 cm clouds of ``live_update`` fresh 0.082-0.109 against
-    0.084-0.097 s, continued 0.056-0.060 against 0.061-0.066 s (2026-12-25, the 2-core CPU VM,
-    load 1.3-1.9). A third size at M/2 saved nothing measurable and compiled 0.5-1.2 s longer
-    (2026-12-24, commit aa8a3d8).
+    phase program compiled about a third longer for the same warm fits: frame-000999 2.1-2.3 s
+    against 1.7 s, three pairs of new processes, cache off; warm fits within the noise, frame
+    0.16-0.28 against 0.16-0.17 s, fused cloud 0.56-0.61 against 0.57-0.59 s; the 1 cm clouds of
+    ``live_update`` fresh 0.082-0.109 against 0.084-0.097 s, continued 0.056-0.060 against
+    0.061-0.066 s (2026-12-25, the 2-core CPU VM, load 1.3-1.9). A third size at M/2 saved
+    nothing measurable and compiled 0.5-1.2 s longer (2026-12-24, commit aa8a3d8).
     """
     smallest = -(-cfg.max_nodes // (4 * block)) * block
     return tuple(sorted({min(cfg.max_nodes, smallest), cfg.max_nodes}))
